@@ -1,0 +1,8 @@
+# Metrics against ground truth, when the scene has it (the demo does); empty otherwise.
+defaults:
+  - evaluate_schema
+  - _self_
+stage: evaluate
+inputs:
+  registrations: filter.registrations
+  ground_truth: input.ground_truth

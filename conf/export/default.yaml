@@ -1,0 +1,9 @@
+defaults:
+  - export_scene_schema
+  - _self_
+stage: export_scene
+inputs:
+  registrations: filter.registrations
+  scene: input.scene
+  model: input.model
+model_path: ${oc.select:input.model,demo}

@@ -1,0 +1,12 @@
+# The paper's instance filtering and optimisation (Section 3.4): works on any estimator's hypotheses.
+defaults:
+  - filter_optimize_schema
+  - _self_
+stage: filter_optimize
+inputs:
+  hypotheses: estimator.hypotheses
+  model: preprocess.model_coarse
+  scene: preprocess.scene_coarse
+  model_fine: preprocess.model_fine
+  scene_fine: preprocess.scene_fine
+theta: 0.8

@@ -1,0 +1,300 @@
+"""Artefact types: the typed values that flow between stages.
+
+Every artefact is a plain dataclass of numpy arrays (plus a few scalars and
+strings). Units are metres and radians throughout. Each type has exactly one
+MCAP codec (``mrg_pipeline.codecs``), so every cached artefact can be read
+back by type, by downstream tools, without running the stage that made it.
+
+Points are stored in float32 *relative to* ``origin`` (float64), so that
+georeferenced scans (coordinates around 1e6 m) keep millimetre precision:
+world coordinates are ``points + origin``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+
+import numpy as np
+
+
+def _as_array(name: str, value, dtype, shape_tail: tuple[int, ...] | None, owner: str):
+    """Return ``value`` as a C-contiguous array of ``dtype``, checking its trailing shape."""
+    array = np.ascontiguousarray(np.asarray(value), dtype=dtype)
+    if shape_tail is not None:
+        ndim = 1 + len(shape_tail)
+        if array.ndim != ndim or tuple(array.shape[1:]) != shape_tail:
+            expected = "(N" + "".join(f", {d}" for d in shape_tail) + ")"
+            raise ValueError(f"{owner}.{name} must have shape {expected}, got {array.shape}")
+    return array
+
+
+def _check_rows(owner: str, count: int, **arrays) -> None:
+    for name, array in arrays.items():
+        if array is not None and len(array) != count:
+            raise ValueError(
+                f"{owner}.{name} has {len(array)} rows but {owner} has {count}; "
+                "every per-element array must have one row per element"
+            )
+
+
+class Artefact:
+    """Marker base class; subclasses are dataclasses."""
+
+    def nbytes(self) -> int:
+        total = 0
+        for f in fields(self):  # type: ignore[arg-type]
+            value = getattr(self, f.name)
+            if isinstance(value, np.ndarray):
+                total += value.nbytes
+        return total
+
+
+@dataclass(eq=False)
+class PointCloud(Artefact):
+    """A point cloud.
+
+    points:  (N, 3) float32, metres, relative to ``origin``.
+    normals: (N, 3) float32 unit vectors, or None.
+    colors:  (N, 3) uint8 RGB, or None.
+    labels:  (N,) int32 per-point label (instance index, -1 for background), or None.
+    origin:  (3,) float64, metres: world coordinates are ``points + origin``.
+    """
+
+    points: np.ndarray
+    normals: np.ndarray | None = None
+    colors: np.ndarray | None = None
+    labels: np.ndarray | None = None
+    origin: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+    def __post_init__(self) -> None:
+        self.points = _as_array("points", self.points, np.float32, (3,), "PointCloud")
+        if self.normals is not None:
+            self.normals = _as_array("normals", self.normals, np.float32, (3,), "PointCloud")
+        if self.colors is not None:
+            self.colors = _as_array("colors", self.colors, np.uint8, (3,), "PointCloud")
+        if self.labels is not None:
+            self.labels = _as_array("labels", self.labels, np.int32, None, "PointCloud").reshape(-1)
+        self.origin = np.asarray(self.origin, dtype=np.float64).reshape(3)
+        _check_rows("PointCloud", len(self.points), normals=self.normals, colors=self.colors, labels=self.labels)
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+    def world_points(self) -> np.ndarray:
+        """(N, 3) float64 world coordinates."""
+        return self.points.astype(np.float64) + self.origin
+
+    def subset(self, index: np.ndarray) -> "PointCloud":
+        """A new cloud with the rows selected by ``index`` (bool mask or integer indices)."""
+        pick = lambda a: None if a is None else a[index]  # noqa: E731
+        return PointCloud(self.points[index], pick(self.normals), pick(self.colors), pick(self.labels), self.origin.copy())
+
+
+@dataclass(eq=False)
+class TriangleMesh(Artefact):
+    """A triangle mesh (a robot CAD model).
+
+    vertices: (V, 3) float32, metres, relative to ``origin``.
+    faces:    (F, 3) int32 vertex indices; (0, 3) when the model was given as a point cloud.
+    origin:   (3,) float64, metres.
+    name:     model name used for instance names in exports (e.g. ``ur10``).
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray = field(default_factory=lambda: np.zeros((0, 3), np.int32))
+    origin: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    name: str = "model"
+
+    def __post_init__(self) -> None:
+        self.vertices = _as_array("vertices", self.vertices, np.float32, (3,), "TriangleMesh")
+        self.faces = _as_array("faces", self.faces, np.int32, (3,), "TriangleMesh")
+        self.origin = np.asarray(self.origin, dtype=np.float64).reshape(3)
+        if len(self.faces) and (self.faces.min() < 0 or self.faces.max() >= len(self.vertices)):
+            raise ValueError(
+                f"TriangleMesh.faces index vertices outside [0, {len(self.vertices)}); the mesh file is corrupt"
+            )
+
+
+@dataclass(eq=False)
+class Features(Artefact):
+    """Per-point descriptors.
+
+    descriptors: (N, D) float32, one row per point of the cloud they describe.
+    """
+
+    descriptors: np.ndarray
+
+    def __post_init__(self) -> None:
+        self.descriptors = np.ascontiguousarray(self.descriptors, dtype=np.float32)
+        if self.descriptors.ndim != 2:
+            raise ValueError(f"Features.descriptors must be (N, D), got {self.descriptors.shape}")
+
+
+@dataclass(eq=False)
+class Correspondences(Artefact):
+    """Putative point correspondences between a source (model) and a target (scene) cloud.
+
+    source_index: (C,) int64 row in the source cloud.
+    target_index: (C,) int64 row in the target cloud.
+    score:        (C,) float32 matching confidence in [0, 1] (higher is better).
+    """
+
+    source_index: np.ndarray
+    target_index: np.ndarray
+    score: np.ndarray
+
+    def __post_init__(self) -> None:
+        self.source_index = np.ascontiguousarray(self.source_index, dtype=np.int64).reshape(-1)
+        self.target_index = np.ascontiguousarray(self.target_index, dtype=np.int64).reshape(-1)
+        self.score = np.ascontiguousarray(self.score, dtype=np.float32).reshape(-1)
+        _check_rows("Correspondences", len(self.source_index), target_index=self.target_index, score=self.score)
+
+    def __len__(self) -> int:
+        return len(self.source_index)
+
+
+def _check_transforms(owner: str, transforms) -> np.ndarray:
+    array = np.ascontiguousarray(transforms, dtype=np.float64)
+    if array.size == 0:
+        return array.reshape(0, 4, 4)
+    if array.ndim != 3 or array.shape[1:] != (4, 4):
+        raise ValueError(f"{owner}.transforms must have shape (J, 4, 4), got {array.shape}")
+    return array
+
+
+@dataclass(eq=False)
+class InstanceHypotheses(Artefact):
+    """Candidate instance poses from an estimator, before filtering.
+
+    transforms:     (H, 4, 4) float64 model-to-scene rigid transforms (x_scene = R x_model + t).
+    scores:         (H,) float64 estimator confidence (higher is better).
+    inlier_counts:  (H,) int64 correspondences supporting each hypothesis.
+    """
+
+    transforms: np.ndarray
+    scores: np.ndarray
+    inlier_counts: np.ndarray
+
+    def __post_init__(self) -> None:
+        self.transforms = _check_transforms("InstanceHypotheses", self.transforms)
+        self.scores = np.ascontiguousarray(self.scores, dtype=np.float64).reshape(-1)
+        self.inlier_counts = np.ascontiguousarray(self.inlier_counts, dtype=np.int64).reshape(-1)
+        _check_rows("InstanceHypotheses", len(self.transforms), scores=self.scores, inlier_counts=self.inlier_counts)
+
+    def __len__(self) -> int:
+        return len(self.transforms)
+
+
+@dataclass(eq=False)
+class Registrations(Artefact):
+    """Final registered instances.
+
+    transforms:    (J, 4, 4) float64 model-to-scene rigid transforms, in the scene's
+                   world frame (origin already applied).
+    scores:        (J,) float64 confidence in [0, 1].
+    overlap:       (J,) float64 fraction of model points within the inlier distance of the scene.
+    rmse:          (J,) float64 metres, RMS distance of the inlier pairs.
+    inlier_counts: (J,) int64 number of inlier model points.
+    """
+
+    transforms: np.ndarray
+    scores: np.ndarray
+    overlap: np.ndarray
+    rmse: np.ndarray
+    inlier_counts: np.ndarray
+
+    def __post_init__(self) -> None:
+        self.transforms = _check_transforms("Registrations", self.transforms)
+        self.scores = np.ascontiguousarray(self.scores, dtype=np.float64).reshape(-1)
+        self.overlap = np.ascontiguousarray(self.overlap, dtype=np.float64).reshape(-1)
+        self.rmse = np.ascontiguousarray(self.rmse, dtype=np.float64).reshape(-1)
+        self.inlier_counts = np.ascontiguousarray(self.inlier_counts, dtype=np.int64).reshape(-1)
+        _check_rows(
+            "Registrations", len(self.transforms),
+            scores=self.scores, overlap=self.overlap, rmse=self.rmse, inlier_counts=self.inlier_counts,
+        )
+
+    def __len__(self) -> int:
+        return len(self.transforms)
+
+    @staticmethod
+    def empty() -> "Registrations":
+        return Registrations(np.zeros((0, 4, 4)), np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0, np.int64))
+
+
+@dataclass(eq=False)
+class GroundTruth(Artefact):
+    """Known instance poses of a scene (synthetic scenes, annotated benchmarks).
+
+    transforms:       (G, 4, 4) float64 model-to-scene transforms, world frame.
+    visible_fraction: (G,) float64 in [0, 1], fraction of each instance's surface observed.
+    known:            False when the scene comes without ground truth (then G = 0 and
+                      no metrics are computed).
+    """
+
+    transforms: np.ndarray
+    visible_fraction: np.ndarray
+    known: bool = True
+
+    def __post_init__(self) -> None:
+        self.transforms = _check_transforms("GroundTruth", self.transforms)
+        self.visible_fraction = np.ascontiguousarray(self.visible_fraction, dtype=np.float64).reshape(-1)
+        _check_rows("GroundTruth", len(self.transforms), visible_fraction=self.visible_fraction)
+
+    def __len__(self) -> int:
+        return len(self.transforms)
+
+    @staticmethod
+    def unknown() -> "GroundTruth":
+        return GroundTruth(np.zeros((0, 4, 4)), np.zeros(0), known=False)
+
+
+@dataclass(eq=False)
+class Metrics(Artefact):
+    """Evaluation of registrations against ground truth.
+
+    scalars:                  name -> value (recall, precision, f1, counts, ...).
+    rotation_error_deg:       (J,) float64 per prediction, against its matched ground truth
+                              (NaN when unmatched).
+    translation_error_m:      (J,) float64 per prediction (NaN when unmatched).
+    matched_ground_truth:     (J,) int64 index of the ground-truth instance each prediction
+                              is matched to one-to-one, -1 for a false positive.
+    """
+
+    scalars: dict[str, float]
+    rotation_error_deg: np.ndarray
+    translation_error_m: np.ndarray
+    matched_ground_truth: np.ndarray
+
+    def __post_init__(self) -> None:
+        self.scalars = {str(k): float(v) for k, v in self.scalars.items()}
+        self.rotation_error_deg = np.ascontiguousarray(self.rotation_error_deg, dtype=np.float64).reshape(-1)
+        self.translation_error_m = np.ascontiguousarray(self.translation_error_m, dtype=np.float64).reshape(-1)
+        self.matched_ground_truth = np.ascontiguousarray(self.matched_ground_truth, dtype=np.int64).reshape(-1)
+
+
+@dataclass(eq=False)
+class FileBundle(Artefact):
+    """Files a stage produces for the user (exports). The runner writes them into the run
+    directory, atomically, also when the stage itself came from the cache.
+
+    files: file name (relative, no directories) -> content bytes.
+    """
+
+    files: dict[str, bytes]
+
+    def __post_init__(self) -> None:
+        for name in self.files:
+            if "/" in name or "\\" in name or name in ("", ".", ".."):
+                raise ValueError(f"FileBundle file name {name!r} must be a plain file name")
+            if not isinstance(self.files[name], (bytes, bytearray)):
+                raise TypeError(f"FileBundle file {name!r} must be bytes")
+
+
+ARTEFACT_TYPES: dict[str, type[Artefact]] = {
+    cls.__name__: cls
+    for cls in (
+        PointCloud, TriangleMesh, Features, Correspondences, InstanceHypotheses,
+        Registrations, GroundTruth, Metrics, FileBundle,
+    )
+}

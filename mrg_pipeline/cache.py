@@ -1,0 +1,154 @@
+"""Content-addressed cache of stage outputs in MCAP files.
+
+A stage's key is a sha256 chained from its name, declared version, code hash,
+the canonical JSON of the result-affecting part of its resolved config, and the
+keys of its inputs (for a source stage, the content hashes of the files it
+reads). Entries live at ``<cache dir>/<stage>/<key>.mcap``.
+
+Writes go to a temporary file in the same folder, are fsynced and renamed, so
+readers only ever see complete files and two writers of one key both leave a
+valid entry. A per-key lock file makes a second process wait for the first and
+reuse its result instead of computing it again (parallel sweeps).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import fcntl
+import hashlib
+import json
+import logging
+import os
+import tempfile
+from pathlib import Path
+from typing import Any, Iterator
+
+from .artefacts import Artefact
+from .codecs import CorruptEntryError, has_footer, read_artefacts, write_artefacts
+
+log = logging.getLogger(__name__)
+
+KEY_SCHEMA_VERSION = "1"
+
+
+def canonical_json(value: Any) -> str:
+    return json.dumps(value, sort_keys=True, separators=(",", ":"), ensure_ascii=True, allow_nan=True)
+
+
+def stage_key(
+    name: str, version: str, code_hash: str, config: dict, input_keys: dict[str, str | None],
+    file_hashes: dict[str, str | None],
+) -> str:
+    """sha256 hex digest identifying one stage computation."""
+    material = {
+        "schema": KEY_SCHEMA_VERSION,
+        "stage": name,
+        "version": version,
+        "code": code_hash,
+        "config": config,
+        "inputs": input_keys,
+        "files": file_hashes,
+    }
+    return hashlib.sha256(canonical_json(material).encode()).hexdigest()
+
+
+def file_content_hash(path: str | os.PathLike, block_size: int = 1 << 22) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as stream:
+        while True:
+            block = stream.read(block_size)
+            if not block:
+                break
+            digest.update(block)
+    return digest.hexdigest()
+
+
+class CacheWriteError(OSError):
+    pass
+
+
+class Cache:
+    """The on-disk cache. ``enabled=False`` computes everything and stores nothing;
+    ``refresh=True`` recomputes everything and overwrites the entries."""
+
+    def __init__(self, directory: str | os.PathLike, enabled: bool = True, refresh: bool = False) -> None:
+        self.directory = Path(directory)
+        self.enabled = enabled
+        self.refresh = refresh
+
+    def path(self, stage: str, key: str) -> Path:
+        return self.directory / stage / f"{key}.mcap"
+
+    def has(self, stage: str, key: str) -> bool:
+        """True if a complete-looking entry exists (footer check only; full CRC checks happen on load)."""
+        return self.enabled and not self.refresh and has_footer(self.path(stage, key))
+
+    def load(self, stage: str, key: str, ports: dict[str, type[Artefact]]) -> dict[str, Artefact] | None:
+        """The cached outputs, or None when absent. A corrupt entry is removed with a warning."""
+        if not self.enabled or self.refresh:
+            return None
+        path = self.path(stage, key)
+        if not path.exists():
+            return None
+        try:
+            return read_artefacts(path, ports)
+        except CorruptEntryError as error:
+            log.warning("cache entry %s is corrupt (%s); removing it and recomputing", path, error)
+            with contextlib.suppress(FileNotFoundError):
+                path.unlink()
+            return None
+
+    def store(self, stage: str, key: str, outputs: dict[str, Artefact], metadata: dict[str, Any]) -> Path | None:
+        if not self.enabled:
+            return None
+        path = self.path(stage, key)
+        write_atomic(path, lambda stream: write_artefacts(stream, outputs, metadata))
+        return path
+
+    @contextlib.contextmanager
+    def lock(self, stage: str, key: str) -> Iterator[None]:
+        """Exclusive lock for computing one key (advisory; a no-op when the cache is off)."""
+        if not self.enabled:
+            yield
+            return
+        lock_path = self.path(stage, key).with_suffix(".lock")
+        lock_path.parent.mkdir(parents=True, exist_ok=True)
+        with open(lock_path, "a+b") as handle:
+            try:
+                fcntl.flock(handle.fileno(), fcntl.LOCK_EX)
+            except OSError:  # filesystems without flock (some NFS): the atomic rename still keeps entries valid
+                pass
+            try:
+                yield
+            finally:
+                with contextlib.suppress(OSError):
+                    fcntl.flock(handle.fileno(), fcntl.LOCK_UN)
+
+
+def write_atomic(path: str | os.PathLike, write) -> None:
+    """Write a file by ``write(stream)`` into a temporary sibling, fsync, then rename over ``path``.
+
+    On any failure (a full disk included) the temporary file is removed and nothing at
+    ``path`` changes; the error says which file could not be written.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    descriptor, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(descriptor, "wb") as stream:
+            write(stream)
+            stream.flush()
+            os.fsync(stream.fileno())
+        os.replace(temporary, path)
+    except BaseException as error:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(temporary)
+        if isinstance(error, OSError) and error.errno in (errno.ENOSPC, errno.EDQUOT):
+            raise CacheWriteError(error.errno, f"no space left to write {path}; free disk space or move "
+                                  f"the cache (cache.dir=...)") from error
+        raise
+
+
+def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> None:
+    write_atomic(path, lambda stream: stream.write(data))

@@ -1,0 +1,211 @@
+"""Plugin registry: stages declare a name, a version, typed ports and a config dataclass.
+
+A stage is a plain function ``func(config, **inputs) -> dict[port, Artefact]``
+registered with :func:`stage`. Stages of this repository live in ``plugins/``;
+packages outside it register theirs through the entry-point group
+``mrg_pipeline.plugins`` (each entry point names a module to import). Nothing is
+imported until :func:`load_plugins` is called, so importing the engine has no
+side effects.
+
+Names are versioned (``name@version``): the registry can hold several versions
+of one stage; a config that says ``stage: name`` gets the highest version.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import importlib
+import inspect
+import logging
+from dataclasses import dataclass, field
+from importlib.metadata import entry_points
+from typing import Any, Callable
+
+from .artefacts import Artefact
+
+log = logging.getLogger(__name__)
+
+ENTRY_POINT_GROUP = "mrg_pipeline.plugins"
+
+
+class RegistryError(ValueError):
+    """A stage is declared wrongly or looked up by a name that does not exist."""
+
+
+def non_key(default: Any = dataclasses.MISSING, **kwargs) -> Any:
+    """A config field that cannot change a stage's result (workers, logging, progress bars).
+
+    Such fields stay out of the cache key, so changing them reuses cached results.
+    """
+    metadata = dict(kwargs.pop("metadata", {}) or {})
+    metadata["cache_key"] = False
+    return field(default=default, metadata=metadata, **kwargs)
+
+
+def key_fields(config_cls: type) -> list[str]:
+    return [f.name for f in dataclasses.fields(config_cls) if f.metadata.get("cache_key", True)]
+
+
+@dataclass(frozen=True)
+class StageSpec:
+    """Everything the engine knows about one registered stage."""
+
+    name: str
+    version: str
+    func: Callable[..., dict[str, Artefact]]
+    inputs: dict[str, type[Artefact]]
+    outputs: dict[str, type[Artefact]]
+    config: type
+    source_files: tuple[str, ...] = ()
+    optional_inputs: tuple[str, ...] = ()
+    description: str = ""
+
+    @property
+    def qualified_name(self) -> str:
+        return f"{self.name}@{self.version}"
+
+    @property
+    def code_hash(self) -> str:
+        """sha256 of the source of the module that defines the stage.
+
+        Part of the cache key, so editing a stage's code invalidates its cached
+        results even when its author forgot to bump ``version``.
+        """
+        return _module_source_hash(self.func.__module__)
+
+
+_SOURCE_HASHES: dict[str, str] = {}
+
+
+def _module_source_hash(module_name: str) -> str:
+    if module_name not in _SOURCE_HASHES:
+        module = importlib.import_module(module_name)
+        try:
+            source = inspect.getsource(module)
+        except (OSError, TypeError):  # frozen or interactive modules have no source file
+            source = module_name
+        _SOURCE_HASHES[module_name] = hashlib.sha256(source.encode()).hexdigest()
+    return _SOURCE_HASHES[module_name]
+
+
+class Registry:
+    def __init__(self) -> None:
+        self._stages: dict[str, dict[str, StageSpec]] = {}
+
+    def add(self, spec: StageSpec) -> None:
+        versions = self._stages.setdefault(spec.name, {})
+        existing = versions.get(spec.version)
+        if existing is not None and existing.func is not spec.func:
+            if (existing.func.__module__, existing.func.__qualname__) != (spec.func.__module__, spec.func.__qualname__):
+                raise RegistryError(
+                    f"stage {spec.qualified_name} is registered twice: by {existing.func.__module__} "
+                    f"and by {spec.func.__module__}; bump the version or rename one of them"
+                )
+        versions[spec.version] = spec
+
+    def get(self, name: str) -> StageSpec:
+        base, _, version = name.partition("@")
+        versions = self._stages.get(base)
+        if not versions:
+            known = ", ".join(sorted(self._stages)) or "(none: were the plugins loaded?)"
+            raise RegistryError(f"unknown stage '{base}'; registered stages: {known}")
+        if version:
+            if version not in versions:
+                raise RegistryError(
+                    f"stage '{base}' has no version '{version}'; versions: {', '.join(sorted(versions))}"
+                )
+            return versions[version]
+        return versions[max(versions, key=_version_sort_key)]
+
+    def all(self) -> list[StageSpec]:
+        return [spec for name in sorted(self._stages) for _, spec in sorted(self._stages[name].items())]
+
+    def __contains__(self, name: str) -> bool:
+        try:
+            self.get(name)
+        except RegistryError:
+            return False
+        return True
+
+
+def _version_sort_key(version: str) -> tuple:
+    return tuple(int(p) if p.isdigit() else p for p in version.split("."))
+
+
+REGISTRY = Registry()
+
+
+def stage(
+    name: str,
+    *,
+    version: str,
+    inputs: dict[str, type[Artefact]],
+    outputs: dict[str, type[Artefact]],
+    config: type,
+    source_files: tuple[str, ...] = (),
+    optional_inputs: tuple[str, ...] = (),
+    registry: Registry | None = None,
+) -> Callable:
+    """Register ``func(config, **inputs) -> {output port: artefact}`` as a pipeline stage.
+
+    source_files: names of config fields that hold paths of files the stage reads;
+        their content hashes enter the cache key (for source stages).
+    optional_inputs: input ports that may be left unwired (the stage gets None).
+    """
+    if "@" in name or not name.isidentifier():
+        raise RegistryError(f"stage name {name!r} must be an identifier (the version goes in version=)")
+    if not dataclasses.is_dataclass(config):
+        raise RegistryError(f"stage '{name}': config must be a dataclass, got {config!r}")
+    for port, kind in {**inputs, **outputs}.items():
+        if not (isinstance(kind, type) and issubclass(kind, Artefact)):
+            raise RegistryError(f"stage '{name}': port '{port}' must be typed with an Artefact class, got {kind!r}")
+    no_default = [f.name for f in dataclasses.fields(config)
+                  if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING]
+    if no_default:
+        raise RegistryError(f"stage '{name}': config fields {no_default} need defaults (they are Hydra schemas)")
+    config_names = {f.name for f in dataclasses.fields(config)}
+    for file_field in source_files:
+        if file_field not in config_names:
+            raise RegistryError(f"stage '{name}': source_files names '{file_field}', which is not a config field")
+    for port in optional_inputs:
+        if port not in inputs:
+            raise RegistryError(f"stage '{name}': optional input '{port}' is not an input port")
+
+    def decorate(func: Callable) -> Callable:
+        parameters = inspect.signature(func).parameters
+        missing = [port for port in inputs if port not in parameters]
+        if missing:
+            raise RegistryError(f"stage '{name}': function {func.__qualname__} lacks parameters for inputs {missing}")
+        spec = StageSpec(
+            name=name, version=str(version), func=func, inputs=dict(inputs), outputs=dict(outputs),
+            config=config, source_files=tuple(source_files), optional_inputs=tuple(optional_inputs),
+            description=(inspect.getdoc(func) or "").split("\n\n")[0],
+        )
+        (registry or REGISTRY).add(spec)
+        func.stage_spec = spec  # type: ignore[attr-defined]
+        return func
+
+    return decorate
+
+
+_LOADED = False
+
+
+def load_plugins(force: bool = False) -> Registry:
+    """Import the built-in stages and every module named in the ``mrg_pipeline.plugins`` entry points."""
+    global _LOADED
+    if _LOADED and not force:
+        return REGISTRY
+    names = set()
+    for entry in entry_points(group=ENTRY_POINT_GROUP):
+        names.add(entry.name)
+        try:
+            entry.load()
+        except Exception as error:  # a broken third-party plugin must not hide the others
+            raise RegistryError(f"plugin entry point '{entry.name}' ({entry.value}) failed to import: {error}") from error
+    if "builtin" not in names:
+        # Running from a source checkout that was not pip-installed: the built-in plugins are still ours.
+        importlib.import_module("plugins")
+    _LOADED = True
+    return REGISTRY

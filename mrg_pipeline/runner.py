@@ -1,0 +1,176 @@
+"""Runs a validated pipeline: cache keys first, then only the stages whose results are needed.
+
+Keys are computed for every node before anything runs (they depend only on
+configs, code and input files). A node is computed only if a requested node
+needs its outputs and they are not cached; a cached node whose consumers are
+all cached is not even read. Each stage's time and status go into the manifest.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterable
+
+from tqdm.auto import tqdm
+
+from .artefacts import Artefact
+from .cache import Cache, file_content_hash, stage_key
+from .dag import Node, Pipeline
+
+log = logging.getLogger(__name__)
+
+
+class StageError(RuntimeError):
+    """A stage failed; the message names the node and stage."""
+
+
+class InputFileError(StageError):
+    """A file named in the config cannot be read."""
+
+
+@dataclass
+class StageRecord:
+    name: str
+    stage: str
+    key: str
+    status: str = "skipped"  # "ran" | "cached" | "skipped" (not needed and not cached)
+    seconds: float = 0.0
+
+
+@dataclass
+class RunResult:
+    outputs: dict[str, dict[str, Artefact]]
+    records: dict[str, StageRecord]
+    total_seconds: float
+    keys: dict[str, str] = field(default_factory=dict)
+
+    def manifest(self) -> dict:
+        return {
+            "stages": [
+                {"name": r.name, "stage": r.stage, "key": r.key, "status": r.status, "seconds": round(r.seconds, 4)}
+                for r in self.records.values()
+            ],
+            "total_seconds": round(self.total_seconds, 4),
+        }
+
+
+def compute_keys(pipeline: Pipeline) -> dict[str, str]:
+    keys: dict[str, str] = {}
+    for name, node in pipeline.nodes.items():
+        file_hashes = {}
+        for field_name in node.spec.source_files:
+            path = getattr(node.config, field_name)
+            if path in (None, ""):
+                file_hashes[field_name] = None
+                continue
+            try:
+                file_hashes[field_name] = file_content_hash(path)
+            except OSError as error:
+                raise InputFileError(f"cannot read {field_name} file '{path}' (node '{name}'): "
+                                     f"{error.strerror or error}") from error
+        input_keys = {port: f"{keys[src]}:{src_port}" for port, (src, src_port) in sorted(node.wiring.items())}
+        keys[name] = stage_key(node.spec.name, node.spec.version, node.spec.code_hash, node.key_config(),
+                               input_keys, file_hashes)
+    return keys
+
+
+def run_pipeline(
+    pipeline: Pipeline,
+    cache: Cache,
+    requested: Iterable[str] | None = None,
+    progress: bool = True,
+) -> RunResult:
+    """Materialise the requested nodes (default: the leaves) and return their outputs."""
+    started = time.perf_counter()
+    keys = compute_keys(pipeline)
+    records = {name: StageRecord(name, node.spec.qualified_name, keys[name]) for name, node in pipeline.nodes.items()}
+    wanted = list(requested) if requested is not None else pipeline.leaves()
+    for name in wanted:
+        if name not in pipeline.nodes:
+            raise KeyError(f"requested node '{name}' is not in the pipeline; nodes: {', '.join(pipeline.nodes)}")
+    values: dict[str, dict[str, Artefact]] = {}
+    bar = tqdm(total=len(pipeline.nodes), desc="pipeline", unit="stage", disable=not progress, leave=False)
+
+    def materialise(name: str) -> dict[str, Artefact]:
+        if name in values:
+            return values[name]
+        node = pipeline.nodes[name]
+        record = records[name]
+        bar.set_postfix_str(name)
+        tick = time.perf_counter()
+        outputs = cache.load(node.spec.name, keys[name], node.spec.outputs)
+        if outputs is not None:
+            record.status = "cached"
+        else:
+            inputs = {port: materialise(src)[src_port] for port, (src, src_port) in node.wiring.items()}
+            for port in node.spec.optional_inputs:
+                inputs.setdefault(port, None)
+            tick = time.perf_counter()
+            with cache.lock(node.spec.name, keys[name]):
+                outputs = cache.load(node.spec.name, keys[name], node.spec.outputs)  # another process may have won
+                if outputs is not None:
+                    record.status = "cached"
+                else:
+                    log.info("running %s (%s)", name, node.spec.qualified_name)
+                    outputs = _call(node, inputs)
+                    record.status = "ran"
+                    cache.store(node.spec.name, keys[name], outputs, _metadata(node, keys[name]))
+        record.seconds = time.perf_counter() - tick
+        values[name] = outputs
+        bar.update(1)
+        return outputs
+
+    for name in wanted:
+        materialise(name)
+    for name, record in records.items():
+        if record.status == "skipped" and cache.has(pipeline.nodes[name].spec.name, keys[name]):
+            record.status = "cached"
+    bar.update(len(pipeline.nodes) - bar.n)
+    bar.close()
+    return RunResult(values, records, time.perf_counter() - started, keys)
+
+
+def _call(node: Node, inputs: dict[str, Artefact]) -> dict[str, Artefact]:
+    try:
+        outputs = node.spec.func(node.config, **inputs)
+    except (StageError, KeyboardInterrupt):
+        raise
+    except (ValueError, OSError) as error:
+        # Bad input data: the stage's own message says what and how to fix it.
+        raise StageError(f"node '{node.name}' (stage {node.spec.qualified_name}): {error}") from error
+    if not isinstance(outputs, dict) or set(outputs) != set(node.spec.outputs):
+        got = sorted(outputs) if isinstance(outputs, dict) else type(outputs).__name__
+        raise StageError(f"stage {node.spec.qualified_name} returned {got}, but declares outputs "
+                         f"{sorted(node.spec.outputs)}")
+    for port, kind in node.spec.outputs.items():
+        if not isinstance(outputs[port], kind):
+            raise StageError(f"stage {node.spec.qualified_name} output '{port}' is "
+                             f"{type(outputs[port]).__name__}, declared {kind.__name__}")
+    return outputs
+
+
+def _metadata(node: Node, key: str) -> dict:
+    return {
+        "stage": node.spec.name,
+        "version": node.spec.version,
+        "node": node.name,
+        "key": key,
+        "code_hash": node.spec.code_hash,
+        "config": node.config_dict(),
+    }
+
+
+def stage_config_fields(config_cls: type) -> list[dict]:
+    return [
+        {"name": f.name, "type": getattr(f.type, "__name__", str(f.type)),
+         "default": None if f.default is dataclasses.MISSING else f.default,
+         "in_key": f.metadata.get("cache_key", True)}
+        for f in dataclasses.fields(config_cls)
+    ]
+
+
+__all__ = ["run_pipeline", "compute_keys", "RunResult", "StageRecord", "StageError", "InputFileError", "Path"]

@@ -1,0 +1,125 @@
+"""The source stage: a scan and a CAD model from files, or the built-in demo cell."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Optional
+
+import numpy as np
+
+from mrg_pipeline.artefacts import GroundTruth, PointCloud, TriangleMesh
+from mrg_pipeline.registry import stage
+from plugins.synth.demo import DemoConfig
+
+from .readers import UNIT_SCALE, InputError, model_name_from_path, read_model, read_poses, read_scene
+
+# Coordinates beyond this (metres) are georeferenced: keep them in a float64 origin so the
+# float32 points that stages compute on keep sub-millimetre precision.
+RECENTRE_ABOVE_M = 1.0e3
+
+
+@dataclass
+class InputConfig:
+    scene: Optional[str] = None         # scan file; null (with model null) runs the built-in demo cell
+    model: Optional[str] = None         # CAD model file (mesh or point cloud)
+    ground_truth: Optional[str] = None  # optional instances.json-style file of true poses, for metrics
+    units: str = "m"                    # units of the scene file: m, cm or mm
+    model_units: Optional[str] = None   # units of the model file when they differ from `units`
+    model_name: Optional[str] = None    # name used for instances (ur10_01, ...); default: model file stem
+    demo: DemoConfig = field(default_factory=DemoConfig)
+
+
+@stage(
+    "load_inputs", version="1",
+    inputs={},
+    outputs={"scene": PointCloud, "model": TriangleMesh, "ground_truth": GroundTruth},
+    config=InputConfig,
+    source_files=("scene", "model", "ground_truth"),
+)
+def load_inputs(config: InputConfig) -> dict:
+    """Read the scan and the model (or build the demo cell), in metres, with ground truth if known."""
+    if config.scene is None and config.model is None:
+        return _demo(config.demo)
+    if config.scene is None or config.model is None:
+        missing = "input.scene" if config.scene is None else "input.model"
+        raise InputError(f"{missing} is not set; give both input.scene=SCAN and input.model=MODEL "
+                         "(or neither, for the built-in demo)")
+    scene_scale = _unit_scale(config.units, "input.units")
+    model_scale = _unit_scale(config.model_units or config.units, "input.model_units")
+
+    raw_scene = read_scene(config.scene)
+    raw_model = read_model(config.model)
+    scene_points = raw_scene.points * scene_scale
+    model_vertices = raw_model.vertices * model_scale
+    _check_extents(scene_points, model_vertices, config)
+
+    scene_origin = _origin_for(scene_points)
+    model_origin = _origin_for(model_vertices)
+    normals = raw_scene.normals
+    scene = PointCloud(scene_points - scene_origin, normals=normals, colors=raw_scene.colors, origin=scene_origin)
+    model = TriangleMesh(
+        model_vertices - model_origin, raw_model.faces, origin=model_origin,
+        name=config.model_name or model_name_from_path(config.model),
+    )
+    if config.ground_truth:
+        transforms = read_poses(config.ground_truth)
+        ground_truth = GroundTruth(transforms, np.full(len(transforms), np.nan))
+    else:
+        ground_truth = GroundTruth.unknown()
+    return {"scene": scene, "model": model, "ground_truth": ground_truth}
+
+
+def _demo(demo: DemoConfig) -> dict:
+    from plugins.synth.demo import make_demo_scene
+
+    cell = make_demo_scene(demo)
+    scene = PointCloud(cell.scene_points, labels=cell.scene_labels)
+    model = TriangleMesh(cell.model_vertices, cell.model_faces, name=cell.robot_name)
+    return {"scene": scene, "model": model, "ground_truth": GroundTruth(cell.gt_poses, cell.visible_fraction)}
+
+
+def _unit_scale(units: str, parameter: str) -> float:
+    if units not in UNIT_SCALE:
+        raise InputError(f"{parameter}={units!r} is not a unit; use one of {', '.join(UNIT_SCALE)}")
+    return UNIT_SCALE[units]
+
+
+def _finite_extent(points: np.ndarray) -> float:
+    finite = points[np.isfinite(points).all(axis=1)]
+    if len(finite) == 0:
+        return 0.0
+    return float(np.linalg.norm(finite.max(axis=0) - finite.min(axis=0)))
+
+
+def _check_extents(scene_points: np.ndarray, model_vertices: np.ndarray, config: InputConfig) -> None:
+    """Catch the usual unit mistakes before hours of computing a meaningless answer."""
+    finite_scene = np.isfinite(scene_points).all(axis=1)
+    if not finite_scene.any():
+        raise InputError(f"scene file '{config.scene}' has no finite coordinates (all NaN or Inf)")
+    if not np.isfinite(model_vertices).all():
+        raise InputError(f"model file '{config.model}' has NaN or Inf coordinates; repair the model")
+    scene_size = _finite_extent(scene_points)
+    model_size = _finite_extent(model_vertices)
+    if model_size == 0.0:
+        raise InputError(f"model file '{config.model}': all vertices are identical; it has no shape")
+    if scene_size == 0.0:
+        raise InputError(f"scene file '{config.scene}': all points are identical; it is not a scan")
+    if model_size > 50.0:
+        raise InputError(
+            f"model file '{config.model}' is {model_size:.0f} m across in units '{config.model_units or config.units}'; "
+            "a robot model that large is almost certainly in millimetres: set input.model_units=mm")
+    if scene_size > 5.0e4:
+        raise InputError(
+            f"scene file '{config.scene}' is {scene_size:.0f} m across in units '{config.units}'; "
+            "a cell that large is almost certainly in millimetres: set input.units=mm")
+    if model_size > 1.5 * scene_size:
+        raise InputError(
+            f"model file '{config.model}' ({model_size:.2f} m across) is larger than the scene "
+            f"'{config.scene}' ({scene_size:.2f} m across); check input.units and input.model_units")
+
+
+def _origin_for(points: np.ndarray) -> np.ndarray:
+    finite = points[np.isfinite(points).all(axis=1)]
+    if len(finite) and np.abs(finite).max() > RECENTRE_ABOVE_M:
+        return np.round(finite.mean(axis=0), 0)
+    return np.zeros(3)
