@@ -8,11 +8,9 @@ all cached is not even read. Each stage's time and status go into the manifest.
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Iterable
 
 from tqdm.auto import tqdm
@@ -47,9 +45,11 @@ class RunResult:
     records: dict[str, StageRecord]
     total_seconds: float
     keys: dict[str, str] = field(default_factory=dict)
+    cache_dir: str | None = None
 
     def manifest(self) -> dict:
         return {
+            "cache_dir": self.cache_dir,
             "stages": [
                 {"name": r.name, "stage": r.stage, "key": r.key, "status": r.status, "seconds": round(r.seconds, 4)}
                 for r in self.records.values()
@@ -131,7 +131,8 @@ def run_pipeline(
             record.status = "cached"
     bar.update(len(pipeline.nodes) - bar.n)
     bar.close()
-    return RunResult(values, records, time.perf_counter() - started, keys)
+    return RunResult(values, records, time.perf_counter() - started, keys,
+                     str(cache.directory.resolve()) if cache.enabled else None)
 
 
 def _call(node: Node, inputs: dict[str, Artefact]) -> dict[str, Artefact]:
@@ -164,13 +165,4 @@ def _metadata(node: Node, key: str) -> dict:
     }
 
 
-def stage_config_fields(config_cls: type) -> list[dict]:
-    return [
-        {"name": f.name, "type": getattr(f.type, "__name__", str(f.type)),
-         "default": None if f.default is dataclasses.MISSING else f.default,
-         "in_key": f.metadata.get("cache_key", True)}
-        for f in dataclasses.fields(config_cls)
-    ]
-
-
-__all__ = ["run_pipeline", "compute_keys", "RunResult", "StageRecord", "StageError", "InputFileError", "Path"]
+__all__ = ["run_pipeline", "compute_keys", "RunResult", "StageRecord", "StageError", "InputFileError"]

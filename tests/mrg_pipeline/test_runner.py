@@ -63,7 +63,7 @@ def test_cache_disabled_and_refresh(toy, tmp_path):
 
 def test_manifest_layout(toy, tmp_path):
     manifest = _run(toy, tmp_path, toy.chain()).manifest()
-    assert set(manifest) == {"stages", "total_seconds"}
+    assert set(manifest) == {"stages", "total_seconds", "cache_dir"}
     assert [s["name"] for s in manifest["stages"]] == ["make", "shift", "pose"]
     for entry in manifest["stages"]:
         assert {"name", "key", "status", "seconds"} <= set(entry) and len(entry["key"]) == 64
