@@ -254,9 +254,9 @@ class Metrics(Artefact):
     """Evaluation of registrations against ground truth.
 
     scalars:                  name -> value (recall, precision, f1, counts, ...).
-    rotation_error_deg:       (J,) float64 per prediction, against its matched ground truth
-                              (NaN when unmatched).
-    translation_error_m:      (J,) float64 per prediction (NaN when unmatched).
+    rotation_error_deg:       (J,) float64 per prediction, against its matched ground truth, or
+                              the nearest one (by TE) when unmatched; NaN when there is none.
+    translation_error_m:      (J,) float64 per prediction, same convention.
     matched_ground_truth:     (J,) int64 index of the ground-truth instance each prediction
                               is matched to one-to-one, -1 for a false positive.
     """

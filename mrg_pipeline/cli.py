@@ -65,7 +65,9 @@ def execute(cfg: DictConfig, output_dir: Path) -> RunResult:
                     write_bytes_atomic(output_dir / name, data)
     metrics = _last_of(result, Metrics)
     if metrics is not None and metrics.scalars:
-        write_bytes_atomic(output_dir / "metrics.json", json.dumps(metrics.scalars, indent=2).encode())
+        # Strict JSON for downstream tools: an undefined mean (no hits) is null, not NaN.
+        scalars = {k: (v if np.isfinite(v) else None) for k, v in metrics.scalars.items()}
+        write_bytes_atomic(output_dir / "metrics.json", json.dumps(scalars, indent=2, allow_nan=False).encode())
     write_bytes_atomic(output_dir / "manifest.json", json.dumps(result.manifest(), indent=2).encode())
     return result
 

@@ -91,16 +91,27 @@ def pairwise_add(transforms_a: np.ndarray, transforms_b: np.ndarray, model_point
     return np.linalg.norm(moved_a[:, None] - moved_b[None], axis=-1).mean(axis=-1)
 
 
-def model_diameter(points: np.ndarray) -> float:
-    """Largest distance between two model points (approximated by the bounding-box diagonal
-    of the points in their principal axes, within a few percent and O(N))."""
+def model_diameter(points: np.ndarray, max_points: int = 20000) -> float:
+    """Largest distance between two model points, metres (the paper's normalisation factor r).
+
+    Exact over the convex hull of an evenly strided subsample of at most ``max_points``.
+    """
     points = np.asarray(points, dtype=np.float64)
+    points = points[np.isfinite(points).all(axis=1)]
     if len(points) < 2:
         return 0.0
-    centred = points - points.mean(axis=0)
-    _, _, axes = np.linalg.svd(centred[:: max(1, len(points) // 20000)], full_matrices=False)
-    projected = centred @ axes.T
-    return float(np.linalg.norm(projected.max(axis=0) - projected.min(axis=0)))
+    points = points[:: max(1, len(points) // max_points)]
+    try:
+        from scipy.spatial import ConvexHull
+
+        points = points[ConvexHull(points).vertices]
+    except Exception:  # flat or degenerate sets have no 3D hull; the subsample itself is small enough
+        points = points[:: max(1, len(points) // 3000)]
+    best = 0.0
+    for start in range(0, len(points), 1024):  # blocks keep the pairwise matrix small
+        block = points[start:start + 1024]
+        best = max(best, float(np.sqrt(((block[:, None] - points[None]) ** 2).sum(-1).max())))
+    return best
 
 
 def rotation_to_quaternion(rotation: np.ndarray) -> tuple[float, float, float, float]:

@@ -20,6 +20,7 @@ import inspect
 import logging
 from dataclasses import dataclass, field
 from importlib.metadata import entry_points
+from pathlib import Path
 from typing import Any, Callable
 
 from .artefacts import Artefact
@@ -59,6 +60,7 @@ class StageSpec:
     config: type
     source_files: tuple[str, ...] = ()
     optional_inputs: tuple[str, ...] = ()
+    code_dependencies: tuple[str, ...] = ()
     description: str = ""
 
     @property
@@ -67,26 +69,46 @@ class StageSpec:
 
     @property
     def code_hash(self) -> str:
-        """sha256 of the source of the module that defines the stage.
+        """sha256 over the source of the stage's package (every .py file beside its module) and of
+        the engine modules stages compute with (artefacts, geometry).
 
-        Part of the cache key, so editing a stage's code invalidates its cached
-        results even when its author forgot to bump ``version``.
+        Part of the cache key, so editing a stage's code, or a helper it imports from its own
+        package or the geometric core, invalidates its cached results even when its author forgot
+        to bump ``version``.
         """
-        return _module_source_hash(self.func.__module__)
+        return _code_hash(self.func.__module__, self.code_dependencies)
 
 
-_SOURCE_HASHES: dict[str, str] = {}
+# Engine modules whose code can change a stage's numbers.
+SHARED_CODE = ("mrg_pipeline.artefacts", "mrg_pipeline.geometry")
+_CODE_HASHES: dict[str, str] = {}
 
 
-def _module_source_hash(module_name: str) -> str:
-    if module_name not in _SOURCE_HASHES:
-        module = importlib.import_module(module_name)
-        try:
-            source = inspect.getsource(module)
-        except (OSError, TypeError):  # frozen or interactive modules have no source file
-            source = module_name
-        _SOURCE_HASHES[module_name] = hashlib.sha256(source.encode()).hexdigest()
-    return _SOURCE_HASHES[module_name]
+def _code_hash(module_name: str, dependencies: tuple[str, ...] = ()) -> str:
+    cache_key = module_name + "|" + ",".join(dependencies)
+    if cache_key not in _CODE_HASHES:
+        digest = hashlib.sha256()
+        paths = [*_package_sources(module_name), *(p for d in dependencies for p in _package_sources(d))]
+        for path in [*paths, *(_module_file(m) for m in SHARED_CODE)]:
+            digest.update(str(path.name).encode())
+            digest.update(path.read_bytes() if path.is_file() else module_name.encode())
+        _CODE_HASHES[cache_key] = digest.hexdigest()
+    return _CODE_HASHES[cache_key]
+
+
+def _module_file(module_name: str) -> Path:
+    module = importlib.import_module(module_name)
+    return Path(inspect.getsourcefile(module) or module_name)
+
+
+def _package_sources(module_name: str) -> list[Path]:
+    """The stage module's own file plus its siblings (a stage family's package)."""
+    own = _module_file(module_name)
+    if not own.is_file():
+        return [own]
+    if own.name == "__init__.py" or (own.parent.joinpath("__init__.py").is_file() and own.parent.name != "plugins"):
+        return sorted(own.parent.rglob("*.py"))
+    return [own]
 
 
 class Registry:
@@ -145,6 +167,7 @@ def stage(
     config: type,
     source_files: tuple[str, ...] = (),
     optional_inputs: tuple[str, ...] = (),
+    code_dependencies: tuple[str, ...] = (),
     registry: Registry | None = None,
 ) -> Callable:
     """Register ``func(config, **inputs) -> {output port: artefact}`` as a pipeline stage.
@@ -152,6 +175,8 @@ def stage(
     source_files: names of config fields that hold paths of files the stage reads;
         their content hashes enter the cache key (for source stages).
     optional_inputs: input ports that may be left unwired (the stage gets None).
+    code_dependencies: modules or packages outside the stage's own package whose code can change
+        its result; their source enters the code hash (the cache key).
     """
     if "@" in name or not name.isidentifier():
         raise RegistryError(f"stage name {name!r} must be an identifier (the version goes in version=)")
@@ -180,6 +205,7 @@ def stage(
         spec = StageSpec(
             name=name, version=str(version), func=func, inputs=dict(inputs), outputs=dict(outputs),
             config=config, source_files=tuple(source_files), optional_inputs=tuple(optional_inputs),
+            code_dependencies=tuple(code_dependencies),
             description=(inspect.getdoc(func) or "").split("\n\n")[0],
         )
         (registry or REGISTRY).add(spec)

@@ -32,3 +32,14 @@ def compose_config(tmp_path):
 def _quiet_threads(monkeypatch):
     # Two cores on CI: keep BLAS from oversubscribing when tests run open3d and numpy together.
     monkeypatch.setenv("OMP_NUM_THREADS", os.environ.get("OMP_NUM_THREADS", "2"))
+
+
+def pytest_addoption(parser):
+    parser.addoption("--benchmarks", action="store_true", default=False,
+                     help="also collect tests/benchmarks (pytest-benchmark; not part of the default run)")
+
+
+def pytest_ignore_collect(collection_path, config):
+    if "benchmarks" in collection_path.parts and not config.getoption("--benchmarks"):
+        return True
+    return None

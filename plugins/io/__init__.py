@@ -35,6 +35,7 @@ class InputConfig:
     outputs={"scene": PointCloud, "model": TriangleMesh, "ground_truth": GroundTruth},
     config=InputConfig,
     source_files=("scene", "model", "ground_truth"),
+    code_dependencies=("plugins.synth",),
 )
 def load_inputs(config: InputConfig) -> dict:
     """Read the scan and the model (or build the demo cell), in metres, with ground truth if known."""

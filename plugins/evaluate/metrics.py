@@ -1,0 +1,183 @@
+"""Stage ``evaluate``: registrations against ground truth, as in the paper's Section 4.1.
+
+Pose errors (world frame): ``RE = arccos((tr(R_gt^T R) - 1) / 2)`` in degrees and
+``TE = ||t - t_gt||`` in metres. A prediction *hits* a ground-truth instance when
+``RE <= rotation threshold`` and ``TE <= translation threshold`` (inclusive).
+
+Two ways of counting successes, each at two threshold pairs (the paper's Welding-Station
+15 deg / 0.2 m, and a strict industrial 2 deg / 0.02 m, suffix ``_strict``):
+
+``pointclm``
+    As PointCLM's evaluation code (``cal_precision_and_recall``), which the paper follows:
+    a prediction is successful if it hits *any* ground-truth instance, and a ground-truth
+    instance is recalled if *any* prediction hits it. Duplicates of one robot all count as
+    successes, so precision does not punish them. ``precision = successes / n_pred``,
+    ``recall = recalled / n_gt`` (recall counts ground-truth instances, not predictions,
+    so it never exceeds 1 however many duplicates there are).
+``o2o``
+    One-to-one: every ground-truth instance is matched to at most one prediction, by an
+    optimal assignment that maximises the number of hits and, among those, minimises the
+    summed TE. Unmatched predictions (duplicates included) are false positives.
+    ``precision = successes / n_pred``, ``recall = successes / n_gt``.
+
+Conventions for empty sets (so that every scene has a value to average): precision is
+1.0 when ``n_pred == 0`` and ``n_gt == 0`` (nothing to find, nothing claimed) and 0.0 when
+``n_pred == 0 < n_gt``; recall is 1.0 when ``n_gt == 0``. F1 is ``2 P R / (P + R)``, 0.0
+when ``P + R == 0``. (PointCLM's code scores a scene without predictions 0/0; scenes
+without ground truth do not occur in its benchmarks.)
+
+Scalars per scene: ``n_gt``, ``n_pred``, and for each ``<mode>`` in ``o2o``, ``pointclm``,
+``o2o_strict``, ``pointclm_strict``: ``recall_<mode>``, ``precision_<mode>``, ``f1_<mode>``,
+``successes_<mode>``; ``recalled_pointclm`` / ``recalled_pointclm_strict`` (ground-truth
+instances hit by any prediction); ``mean_re_deg`` / ``mean_te_m`` over the one-to-one hits
+at the paper thresholds (NaN without hits).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from mrg_pipeline.artefacts import GroundTruth, Metrics, Registrations
+from mrg_pipeline.geometry import rotation_error_deg, translation_error
+from mrg_pipeline.registry import stage
+
+MODES = ("o2o", "pointclm", "o2o_strict", "pointclm_strict")
+
+
+@dataclass
+class EvaluateConfig:
+    # The paper's Welding-Station success thresholds (Section 4.1); Scan2CAD uses 0.1 m.
+    rotation_threshold_deg: float = 15.0
+    translation_threshold_m: float = 0.2
+    # What a robot cell needs to reuse a pose without re-teaching: 2 deg / 2 cm.
+    strict_rotation_threshold_deg: float = 2.0
+    strict_translation_threshold_m: float = 0.02
+
+
+@stage(
+    "evaluate",
+    version="1",
+    inputs={"registrations": Registrations, "ground_truth": GroundTruth},
+    outputs={"metrics": Metrics},
+    config=EvaluateConfig,
+)
+def evaluate(config: EvaluateConfig, registrations: Registrations, ground_truth: GroundTruth) -> dict:
+    """Score J predicted poses against G ground-truth poses of one scene.
+
+    Returns ``{"metrics": Metrics}``: the scalars of the module docstring;
+    ``matched_ground_truth`` (J,) int64, the one-to-one assignment at the paper thresholds
+    (-1 = false positive); ``rotation_error_deg`` / ``translation_error_m`` (J,) float64
+    against the assigned ground truth, or, for an unassigned prediction, against the
+    ground truth nearest by TE (NaN when G == 0). Without ground truth
+    (``ground_truth.known`` False) every field is empty.
+    """
+    for name in ("rotation_threshold_deg", "translation_threshold_m",
+                 "strict_rotation_threshold_deg", "strict_translation_threshold_m"):
+        if not getattr(config, name) >= 0:
+            raise ValueError(f"evaluate: {name} must be a non-negative number, got {getattr(config, name)}")
+    if not ground_truth.known:
+        empty = np.zeros(0)
+        return {"metrics": Metrics({}, empty, empty, np.zeros(0, np.int64))}
+
+    predicted, truth = registrations.transforms, ground_truth.transforms
+    n_pred, n_gt = len(predicted), len(truth)
+    # (J, G) error matrices, vectorised over every prediction/ground-truth pair.
+    re = rotation_error_deg(truth[None, :, :3, :3], predicted[:, None, :3, :3]).reshape(n_pred, n_gt)
+    te = translation_error(predicted[:, None, :3, 3], truth[None, :, :3, 3]).reshape(n_pred, n_gt)
+
+    scalars: dict[str, float] = {"n_gt": n_gt, "n_pred": n_pred}
+    matched = np.full(n_pred, -1, dtype=np.int64)
+    for suffix, rotation_threshold, translation_threshold in (
+        ("", config.rotation_threshold_deg, config.translation_threshold_m),
+        ("_strict", config.strict_rotation_threshold_deg, config.strict_translation_threshold_m),
+    ):
+        hits = (re <= rotation_threshold) & (te <= translation_threshold)
+        assignment = one_to_one(hits, te, translation_threshold)
+        if suffix == "":
+            matched = assignment
+        successes = int((assignment >= 0).sum())
+        scalars.update(_counts(f"o2o{suffix}", successes, successes, n_pred, n_gt))
+        scalars.update(_counts(f"pointclm{suffix}", int(hits.any(axis=1).sum()), int(hits.any(axis=0).sum()),
+                               n_pred, n_gt))
+        scalars[f"recalled_pointclm{suffix}"] = int(hits.any(axis=0).sum())
+
+    rows = np.arange(n_pred)
+    if n_gt:
+        reference = np.where(matched >= 0, matched, np.argmin(te, axis=1))
+        rotation_errors, translation_errors = re[rows, reference], te[rows, reference]
+    else:
+        rotation_errors = translation_errors = np.full(n_pred, np.nan)
+    hit = matched >= 0
+    scalars["mean_re_deg"] = float(rotation_errors[hit].mean()) if hit.any() else float("nan")
+    scalars["mean_te_m"] = float(translation_errors[hit].mean()) if hit.any() else float("nan")
+    return {"metrics": Metrics(scalars, rotation_errors, translation_errors, matched)}
+
+
+def one_to_one(hits: np.ndarray, te: np.ndarray, translation_threshold: float) -> np.ndarray:
+    """Optimal one-to-one matching of predictions to ground truth.
+
+    hits: (J, G) bool; te: (J, G) float64 metres. Returns (J,) int64 ground-truth index per
+    prediction, -1 when unmatched. Maximises the number of matched hits first, then
+    minimises their summed TE: a hit costs ``-1 + TE / (threshold (K + 1))`` with
+    ``K = min(J, G)``, so the TE terms of any assignment sum to less than one hit and can
+    only break ties between assignments with equally many hits; a non-hit costs 0.
+    """
+    n_pred, n_gt = hits.shape
+    matched = np.full(n_pred, -1, dtype=np.int64)
+    if n_pred == 0 or n_gt == 0 or not hits.any():
+        return matched
+    scale = max(translation_threshold, float(te[hits].max()), 1e-12) * (min(n_pred, n_gt) + 1)
+    cost = np.where(hits, -1.0 + te / scale, 0.0)
+    rows, cols = linear_sum_assignment(cost)
+    keep = hits[rows, cols]  # the solver pairs every row it can; only hits are matches
+    matched[rows[keep]] = cols[keep]
+    return matched
+
+
+def _counts(mode: str, successes: int, recalled: int, n_pred: int, n_gt: int) -> dict[str, float]:
+    """recall/precision/f1/successes of one counting mode, with the empty-set conventions."""
+    precision = successes / n_pred if n_pred else (1.0 if n_gt == 0 else 0.0)
+    recall = recalled / n_gt if n_gt else 1.0
+    return {
+        f"recall_{mode}": recall,
+        f"precision_{mode}": precision,
+        f"f1_{mode}": _harmonic(precision, recall),
+        f"successes_{mode}": successes,
+    }
+
+
+def _harmonic(a: float, b: float) -> float:
+    return 2.0 * a * b / (a + b) if a + b > 0 else 0.0
+
+
+def aggregate(per_scene: list[Metrics]) -> dict[str, float]:
+    """Benchmark means over scenes, as the paper defines them.
+
+    For each counting mode ``<mode>`` (``o2o``, ``pointclm``, ``o2o_strict``,
+    ``pointclm_strict``): ``MR_<mode>`` and ``MP_<mode>``, the means of the per-scene recall
+    and precision, and ``MF_<mode> = 2 MR MP / (MR + MP)`` computed from those two means
+    (not the mean of per-scene F1; 0.0 when MR + MP == 0). Also ``n_scenes`` (scenes with
+    ground truth), ``n_gt`` / ``n_pred`` (totals), and ``mean_re_deg`` / ``mean_te_m``
+    (mean over scenes that have one-to-one hits). Scenes whose ground truth is unknown
+    (empty scalars) are skipped; with none left every mean is NaN.
+    """
+    scenes = [m.scalars for m in per_scene if m.scalars]
+    result: dict[str, float] = {"n_scenes": len(scenes)}
+    for mode in MODES:
+        if scenes:
+            mean_recall = float(np.mean([s[f"recall_{mode}"] for s in scenes]))
+            mean_precision = float(np.mean([s[f"precision_{mode}"] for s in scenes]))
+            mean_f = _harmonic(mean_precision, mean_recall)
+        else:
+            mean_recall = mean_precision = mean_f = float("nan")
+        result[f"MR_{mode}"], result[f"MP_{mode}"], result[f"MF_{mode}"] = mean_recall, mean_precision, mean_f
+    result["n_gt"] = float(sum(s["n_gt"] for s in scenes))
+    result["n_pred"] = float(sum(s["n_pred"] for s in scenes))
+    for name in ("mean_re_deg", "mean_te_m"):
+        values = np.array([s[name] for s in scenes], dtype=np.float64)
+        values = values[np.isfinite(values)]
+        result[name] = float(values.mean()) if len(values) else float("nan")
+    return result
