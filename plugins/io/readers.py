@@ -76,8 +76,16 @@ def _read_open3d_cloud(file: Path) -> RawCloud:
 
     if file.suffix.lower() in (".txt", ".xyz", ".pts"):
         return _read_ascii_cloud(file)
+    if file.suffix.lower() == ".ply":
+        shortfall = _ply_shortfall(file)
+        if shortfall:
+            raise InputError(f"scene file '{file}' {shortfall}: it is truncated; export it again")
     cloud = o3d.io.read_point_cloud(str(file), remove_nan_points=False, remove_infinite_points=False)
     points = np.asarray(cloud.points, dtype=np.float64)
+    declared = _declared_point_count(file)
+    if declared is not None and declared != len(points):
+        raise InputError(f"scene file '{file}' declares {declared} points but holds {len(points)}: "
+                         "it is truncated or corrupt; export it again")
     colors = (np.asarray(cloud.colors) * 255).round().astype(np.uint8) if cloud.has_colors() else None
     normals = np.asarray(cloud.normals, dtype=np.float64) if cloud.has_normals() else None
     return RawCloud(points, colors, normals)
@@ -134,17 +142,79 @@ def _read_e57(file: Path) -> RawCloud:
     return RawCloud(points, np.concatenate(colors) if len(colors) == len(clouds) and colors else None)
 
 
-def _ply_has_faces(file: Path) -> bool:
+def _ply_elements(file: Path) -> dict[str, int]:
+    """Element counts declared in a PLY header ({"vertex": N, "face": F, ...})."""
     with open(file, "rb") as stream:
-        header = stream.read(4096)
+        header = stream.read(65536)
     if not header.startswith(b"ply"):
         raise InputError(f"file '{file}' has a .ply extension but is not a PLY file")
     end = header.find(b"end_header")
-    for line in header[: end if end >= 0 else len(header)].splitlines():
+    if end < 0:
+        raise InputError(f"PLY file '{file}' has no end_header line: it is truncated or not a PLY file")
+    counts = {}
+    for line in header[:end].splitlines():
         parts = line.split()
-        if len(parts) == 3 and parts[0] == b"element" and parts[1] == b"face":
-            return int(parts[2]) > 0
-    return False
+        if len(parts) == 3 and parts[0] == b"element":
+            counts[parts[1].decode(errors="replace")] = int(parts[2])
+    return counts
+
+
+_PLY_SIZES = {"char": 1, "uchar": 1, "int8": 1, "uint8": 1, "short": 2, "ushort": 2, "int16": 2, "uint16": 2,
+              "int": 4, "uint": 4, "int32": 4, "uint32": 4, "float": 4, "float32": 4, "double": 8, "float64": 8}
+
+
+def _ply_shortfall(file: Path) -> str | None:
+    """Why a PLY file's body is shorter than its header promises, or None if it is long enough.
+
+    Open3D returns zero-filled points for a truncated PLY with only a warning, so check the
+    size ourselves: binary bodies by their minimum byte count (list entries counted as at
+    least their length byte), ASCII bodies by their line count.
+    """
+    with open(file, "rb") as stream:
+        header = stream.read(65536)
+    end = header.find(b"end_header")
+    body_start = header.find(b"\n", end) + 1
+    lines = header[:end].decode(errors="replace").splitlines()
+    binary = any(line.startswith("format binary") for line in lines)
+    minimum, rows, current = 0, 0, None
+    for line in lines:
+        parts = line.split()
+        if parts[:1] == ["element"] and len(parts) == 3:
+            current = int(parts[2])
+            rows += current
+        elif parts[:1] == ["property"] and current is not None:
+            size_of = parts[2] if parts[1] == "list" else parts[1]
+            minimum += current * _PLY_SIZES.get(size_of, 4)
+    body = file.stat().st_size - body_start
+    if binary and body < minimum:
+        return f"holds {body} bytes of data where its header needs at least {minimum}"
+    if not binary:
+        with open(file, "rb") as stream:
+            stream.seek(body_start)
+            found = sum(1 for line in stream if line.strip())
+        if found < rows:
+            return f"holds {found} data lines where its header declares {rows}"
+    return None
+
+
+def _ply_has_faces(file: Path) -> bool:
+    return _ply_elements(file).get("face", 0) > 0
+
+
+def _declared_point_count(file: Path) -> int | None:
+    """The point count a PLY or PCD header promises, to catch truncated files that readers
+    silently return in part."""
+    suffix = file.suffix.lower()
+    if suffix == ".ply":
+        return _ply_elements(file).get("vertex")
+    if suffix == ".pcd":
+        with open(file, "rb") as stream:
+            for line in stream.read(65536).splitlines():
+                if line.startswith(b"POINTS"):
+                    return int(line.split()[1])
+                if line.startswith(b"DATA"):
+                    break
+    return None
 
 
 def read_model(path: str) -> RawMesh:
