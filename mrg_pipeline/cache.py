@@ -106,6 +106,13 @@ class Cache:
         write_atomic(path, lambda stream: write_artefacts(stream, outputs, metadata))
         return path
 
+    def remove_stale_temporaries(self, stage: str, key: str) -> None:
+        """Delete temporary files a killed writer of this key left behind (call holding the key's lock)."""
+        folder = self.path(stage, key).parent
+        for leftover in folder.glob(f".{key}.mcap.*.tmp"):
+            with contextlib.suppress(FileNotFoundError):
+                leftover.unlink()
+
     @contextlib.contextmanager
     def lock(self, stage: str, key: str) -> Iterator[None]:
         """Exclusive lock for computing one key (advisory; a no-op when the cache is off)."""

@@ -115,6 +115,7 @@ def run_pipeline(
                 if outputs is not None:
                     record.status = "cached"
                 else:
+                    cache.remove_stale_temporaries(node.spec.name, keys[name])
                     log.info("running %s (%s)", name, node.spec.qualified_name)
                     outputs = _call(node, inputs)
                     record.status = "ran"
