@@ -8,6 +8,8 @@ defaults:
   - filter: default
   - export: default
   - evaluate: default
+  - sim: default
+  - report: default
   - override hydra/launcher: joblib
   - _self_
 

@@ -17,13 +17,13 @@ import hydra
 import numpy as np
 from hydra.core.hydra_config import HydraConfig
 from hydra.utils import get_original_cwd
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 from .artefacts import FileBundle, Metrics, Registrations
 from .cache import Cache, write_bytes_atomic
 from .config import conf_dir, register_schemas
 from .dag import Pipeline, PipelineError, build_pipeline
-from .registry import RegistryError
+from .registry import RUN_FILE_FINALISERS, RegistryError
 from .runner import RunResult, StageError, run_pipeline
 
 log = logging.getLogger("mrg_pipeline")
@@ -69,6 +69,12 @@ def execute(cfg: DictConfig, output_dir: Path) -> RunResult:
         scalars = {k: (v if np.isfinite(v) else None) for k, v in metrics.scalars.items()}
         write_bytes_atomic(output_dir / "metrics.json", json.dumps(scalars, indent=2, allow_nan=False).encode())
     write_bytes_atomic(output_dir / "manifest.json", json.dumps(result.manifest(), indent=2).encode())
+    exported = {name for o in result.outputs.values() for v in o.values() if isinstance(v, FileBundle) for name in v.files}
+    for name in sorted(exported & set(RUN_FILE_FINALISERS)):
+        # Timings and cache hits exist only once the run is over; the plugin that wrote the file adds them.
+        path = output_dir / name
+        text = RUN_FILE_FINALISERS[name](path.read_text(), result.manifest(), OmegaConf.to_container(cfg, resolve=True))
+        write_bytes_atomic(path, text.encode())
     return result
 
 

@@ -157,6 +157,21 @@ def _version_sort_key(version: str) -> tuple:
 
 REGISTRY = Registry()
 
+# Run-file finalisers: file name -> f(text, manifest, resolved config) -> text. They let a plugin
+# complete a file it exported with what only exists after the run (timings, cache hits), without
+# the engine knowing the file's format.
+RUN_FILE_FINALISERS: dict[str, Callable[[str, dict, dict], str]] = {}
+
+
+def run_file_finaliser(file_name: str) -> Callable:
+    """Decorator: register ``f(text, manifest, config) -> text`` for an exported text file."""
+
+    def decorate(func: Callable[[str, dict, dict], str]) -> Callable[[str, dict, dict], str]:
+        RUN_FILE_FINALISERS[file_name] = func
+        return func
+
+    return decorate
+
 
 def stage(
     name: str,

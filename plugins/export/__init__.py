@@ -1,3 +1,7 @@
-"""Export stages: registered instances as files for users and downstream tools."""
+"""Export stages: registered instances as files for users, simulators, viewers and downstream tools.
 
-from . import scene  # noqa: F401  (registers export_scene)
+``export_scene`` (instances.json/csv, scene.glb, residual.ply), ``export_sim`` (scene.xml MJCF,
+model.stl, scene.mcap for Foxglove) and ``report`` (top.png, perspective.png, report.md).
+"""
+
+from . import report, scene, sim  # noqa: F401  (register the stages)

@@ -1,0 +1,440 @@
+"""The benchmark: the configured pipeline over every scene of a test split, scored per tier.
+
+``python -m mrg_pipeline +experiment=benchmark`` (through the CLI's hook) or, equivalently,
+``python -m mrg_pipeline.benchmark +experiment=benchmark`` composes the usual pipeline config
+plus a top-level ``benchmark:`` section (:class:`BenchmarkConfig`, defaults in
+``conf/experiment/benchmark.yaml``), then:
+
+1. finds the scenes: with ``input=dataset_scene`` (what the experiment selects) it generates or
+   reuses the synthetic split ``benchmark.split`` of ``benchmark.dataset`` (a
+   ``plugins.dataset.synthetic.generate.DatasetConfig``) under ``<cache dir>/dataset/<key>/``;
+   with ``input=scan2cad_pair`` it lists PointCLM's Scan2CAD pair files of that split in
+   ``benchmark.scan2cad.root``;
+2. runs the pipeline once per scene with the input node pointed at it, through the engine's
+   runner and cache, requesting only the nodes that produce Metrics (exports are not written),
+   so a second run or a sweep over a downstream parameter (``filter.theta``) reuses every
+   upstream stage of every scene;
+3. aggregates the per-scene Metrics per tier and overall with ``plugins.evaluate.metrics.aggregate``
+   (MR/MP/MF, one-to-one and PointCLM counting, paper and strict thresholds), adds seconds per
+   scene, prints a table and writes ``benchmark.json`` and ``benchmark.md`` into the run dir.
+
+Seconds per scene are the compute time of the pipeline's stages (every node the metrics depend
+on except the source node, which only reads the scene): a stage that comes from the cache counts
+with the seconds it took when it ran, recorded beside the cache in
+``<cache dir>/.timings/<stage>/<key>.json``, so a cached re-run reports the method's time, not
+the cache's. A stage cached by a run that was not a benchmark has no record: its scene's time is
+then null and ``seconds_unknown`` counts it.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import json
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, List
+
+import numpy as np
+from omegaconf import DictConfig, OmegaConf
+from omegaconf.errors import OmegaConfBaseException
+from tqdm.auto import tqdm
+
+from .artefacts import GroundTruth, Metrics, Registrations
+from .cache import Cache, write_bytes_atomic
+from .dag import Pipeline, PipelineError, build_pipeline
+from .runner import RunResult, StageError, run_pipeline
+
+log = logging.getLogger(__name__)
+
+SYNTHETIC_STAGE = "load_dataset_scene"
+SCAN2CAD_STAGE = "load_scan2cad_pair"
+TIMINGS_DIR = ".timings"  # not an identifier, so it cannot collide with a stage's cache folder
+
+
+@dataclass
+class Scan2CadBenchmarkConfig:
+    root: str = ""                   # folder of PointCLM's dataNNNNN.npz files
+    correspondences_file: str = ""   # optional correspondence_topk_score_5cm.npy
+    # PointCLM's split sizes (data/scan2cad.py): consecutive index ranges train, val, test.
+    train_size: int = 1528
+    val_size: int = 218
+    test_size: int = 438
+
+
+@dataclass
+class BenchmarkConfig:
+    split: str = "test"
+    max_scenes: int = 0               # 0: every scene of the split; else its first max_scenes (tier-stratified)
+    tiers: List[str] = field(default_factory=list)  # empty: every tier
+    input_node: str = "input"         # the pipeline's source node the scenes are fed to
+    # On a stage error: false stops the benchmark; true scores that scene as "no predictions"
+    # (every instance missed) and lists it under failed_scenes.
+    continue_on_error: bool = False
+    dataset: Any = None               # plugins.dataset.synthetic.generate.DatasetConfig fields (synthetic)
+    scan2cad: Scan2CadBenchmarkConfig = field(default_factory=Scan2CadBenchmarkConfig)
+
+
+@dataclass
+class BenchmarkScene:
+    scene_id: str
+    tier: str
+    fields: dict              # input-node config fields that select this scene
+    info: dict = field(default_factory=dict)
+
+
+def benchmark_config(value: Any) -> BenchmarkConfig:
+    """Validate the ``benchmark:`` section; a wrong key or type fails here with its name."""
+    base = OmegaConf.structured(BenchmarkConfig)
+    try:
+        merged = OmegaConf.merge(base, value if isinstance(value, DictConfig) else OmegaConf.create(value or {}))
+        return OmegaConf.to_object(merged)
+    except OmegaConfBaseException as error:
+        known = ", ".join(f.name for f in dataclasses.fields(BenchmarkConfig))
+        raise ValueError(f"benchmark: bad config: {str(error).splitlines()[0]} (its fields: {known})") from error
+
+
+# --- scenes -----------------------------------------------------------------------------------
+
+def synthetic_scenes(bench: BenchmarkConfig, cache_dir: Path, progress: bool) -> tuple[list[BenchmarkScene], dict]:
+    """Generate (or reuse) the split and list its scenes."""
+    from plugins.dataset.synthetic.format import read_index, scene_path
+    from plugins.dataset.synthetic.generate import as_dataset_config, generate_dataset
+
+    dataset = as_dataset_config(bench.dataset)
+    # Only the evaluated split is materialised: a benchmark has no use for the training scenes.
+    dataset = dataclasses.replace(dataset, splits=[bench.split], progress=progress and dataset.progress)
+    root = generate_dataset(dataset, cache_dir=cache_dir)
+    index = read_index(root)
+    scenes = []
+    for record in index["scenes"]:
+        if record["split"] != bench.split or (bench.tiers and record["tier"] not in bench.tiers):
+            continue
+        fields = {"root": str(root), "split": bench.split, "scene_id": record["scene_id"],
+                  "scene_file": str(scene_path(root, bench.split, record["scene_id"]))}
+        info = {k: record[k] for k in ("n_instances", "n_distractors", "n_stations", "n_points", "seed")}
+        scenes.append(BenchmarkScene(record["scene_id"], record["tier"], fields, info))
+    tier_order = list(dict.fromkeys(dataset.tier_cycle))
+    return scenes, {"source": "synthetic", "root": str(root), "key": index["key"], "split": bench.split,
+                    "tier_order": tier_order, "config": index["config"]}
+
+
+def scan2cad_tier(n_instances: int) -> str:
+    """Scan2CAD pairs have 2 to 5+ instances (the paper: 2-5, a few up to 12): tier by count."""
+    return f"{n_instances} instances" if n_instances < 5 else "5+ instances"
+
+
+def scan2cad_scenes(bench: BenchmarkConfig) -> tuple[list[BenchmarkScene], dict]:
+    from plugins.dataset.scan2cad.layout import instance_count, pair_file, split_range
+
+    config = bench.scan2cad
+    if not config.root:
+        raise ValueError("benchmark.scan2cad.root is empty; set it to the folder of PointCLM's dataNNNNN.npz files")
+    root = Path(config.root).expanduser()
+    if not root.is_dir():
+        raise ValueError(f"benchmark.scan2cad.root={config.root} is not a folder")
+    sizes = {"train": config.train_size, "val": config.val_size, "test": config.test_size}
+    scenes = []
+    for index in split_range(bench.split, sizes):
+        path = pair_file(root, index)
+        if not path.is_file():
+            continue
+        n_instances = instance_count(path)
+        tier = scan2cad_tier(n_instances)
+        if bench.tiers and tier not in bench.tiers:
+            continue
+        fields = {"pair_file": str(path), "correspondences_file": config.correspondences_file, "pair_index": index}
+        scenes.append(BenchmarkScene(path.stem, tier, fields, {"n_instances": n_instances}))
+    if not scenes:
+        raise ValueError(f"benchmark: no pair files data{split_range(bench.split, sizes).start:05d}.npz .. of split "
+                         f"'{bench.split}' in {root}; check benchmark.scan2cad.root and the split sizes")
+    order = [scan2cad_tier(k) for k in (2, 3, 4, 5)]
+    return scenes, {"source": "scan2cad", "root": str(root), "split": bench.split, "tier_order": order}
+
+
+# --- timings ----------------------------------------------------------------------------------
+
+def _timing_path(cache: Cache, stage: str, key: str) -> Path:
+    return cache.directory / TIMINGS_DIR / stage / f"{key}.json"
+
+
+def _method_seconds(pipeline: Pipeline, result: RunResult, cache: Cache, targets: list[str]) -> tuple[float | None, int, int]:
+    """Compute seconds of every non-source node the targets depend on; (seconds or None, ran, cached)."""
+    needed, stack = set(), list(targets)
+    while stack:
+        name = stack.pop()
+        if name not in needed:
+            needed.add(name)
+            stack.extend(source for source, _ in pipeline.nodes[name].wiring.values())
+    total, known, ran, cached = 0.0, True, 0, 0
+    for name in needed:
+        node, record = pipeline.nodes[name], result.records[name]
+        if not node.spec.inputs:
+            continue  # the source node only reads the scene
+        path = _timing_path(cache, node.spec.name, record.key)
+        if record.status == "ran":
+            ran += 1
+            total += record.seconds
+            if cache.enabled:
+                write_bytes_atomic(path, json.dumps({"node": name, "seconds": record.seconds}).encode())
+            continue
+        cached += 1
+        try:
+            total += float(json.loads(path.read_text())["seconds"])
+        except (OSError, ValueError, KeyError):
+            known = False
+    return (total if known else None), ran, cached
+
+
+# --- one scene --------------------------------------------------------------------------------
+
+def _scene_config(cfg: DictConfig, node: str, scene: BenchmarkScene) -> DictConfig:
+    scene_cfg = copy.deepcopy(cfg)  # DictConfig.copy() is shallow: it would share the input node
+    for name, value in scene.fields.items():
+        OmegaConf.update(scene_cfg, f"{node}.{name}", value, merge=False)
+    return scene_cfg
+
+
+def _metrics_nodes(pipeline: Pipeline) -> list[str]:
+    names = [n for n, node in pipeline.nodes.items() if Metrics in node.spec.outputs.values()]
+    if not names:
+        raise PipelineError("benchmark: the pipeline has no node producing Metrics; keep the evaluate node "
+                            "(evaluate=default)")
+    return names
+
+
+def _metrics_of(result: RunResult, name: str) -> Metrics:
+    return next(v for v in result.outputs[name].values() if isinstance(v, Metrics))
+
+
+def _score_as_empty(pipeline: Pipeline, cache: Cache, node: str, metrics_node: str) -> Metrics:
+    """A failed scene counts as no predictions: its ground truth is read and every instance missed."""
+    source = run_pipeline(pipeline, cache, requested=[node], progress=False).outputs[node]
+    truth = next(v for v in source.values() if isinstance(v, GroundTruth))
+    spec = pipeline.nodes[metrics_node]
+    return spec.spec.func(spec.config, registrations=Registrations.empty(), ground_truth=truth)["metrics"]
+
+
+def _run_scene(cfg: DictConfig, bench: BenchmarkConfig, cache: Cache, scene: BenchmarkScene) -> dict:
+    tick = time.perf_counter()
+    pipeline = build_pipeline(_scene_config(cfg, bench.input_node, scene))
+    targets = _metrics_nodes(pipeline)
+    entry: dict[str, Any] = {"scene_id": scene.scene_id, "tier": scene.tier, **scene.info,
+                             "metrics_node": targets[-1]}
+    try:
+        result = run_pipeline(pipeline, cache, requested=targets, progress=False)
+        metrics = _metrics_of(result, targets[-1])
+        seconds, ran, cached = _method_seconds(pipeline, result, cache, targets)
+        entry.update(status="ok", seconds=seconds, stages_ran=ran, stages_cached=cached)
+    except (StageError, ValueError, OSError) as error:
+        if not bench.continue_on_error:
+            raise
+        log.warning("scene %s failed (%s); scored as no predictions", scene.scene_id, error)
+        metrics = _score_as_empty(pipeline, cache, bench.input_node, targets[-1])
+        entry.update(status="failed", error=str(error), seconds=None)
+    entry["wall_seconds"] = time.perf_counter() - tick
+    entry["metrics"] = metrics
+    return entry
+
+
+# --- aggregation and reports ------------------------------------------------------------------
+
+def summarise(entries: list[dict]) -> dict:
+    """aggregate() of the scenes' Metrics plus seconds per scene (mean over scenes whose time is known)."""
+    from plugins.evaluate.metrics import aggregate
+
+    summary = aggregate([e["metrics"] for e in entries])
+    known = [e["seconds"] for e in entries if e.get("seconds") is not None]
+    summary["seconds_per_scene"] = float(np.mean(known)) if known else float("nan")
+    summary["seconds_unknown"] = len(entries) - len(known)
+    summary["n_failed"] = sum(e["status"] == "failed" for e in entries)
+    return summary
+
+
+def _strict(value: Any) -> Any:
+    """Strict JSON: NaN and infinities become null, numpy scalars plain numbers."""
+    if isinstance(value, dict):
+        return {k: _strict(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_strict(v) for v in value]
+    if isinstance(value, (np.floating, float)):
+        return float(value) if math.isfinite(value) else None
+    if isinstance(value, np.integer):
+        return int(value)
+    return value
+
+
+COLUMNS = (
+    ("MR", "MR_o2o"), ("MP", "MP_o2o"), ("MF", "MF_o2o"),
+    ("MR", "MR_pointclm"), ("MP", "MP_pointclm"), ("MF", "MF_pointclm"),
+    ("MR", "MR_o2o_strict"), ("MP", "MP_o2o_strict"), ("MF", "MF_o2o_strict"),
+)
+
+
+def markdown_table(rows: dict[str, dict]) -> str:
+    """One row per tier (and 'all'): MR/MP/MF in % for one-to-one and PointCLM counting at the
+    paper's thresholds, one-to-one at the strict ones; mean RE/TE of the hits; seconds per scene."""
+    def pct(value):
+        return "-" if value is None or not math.isfinite(value) else f"{100 * value:.1f}"
+
+    def num(value, scale=1.0, digits=2):
+        return "-" if value is None or not math.isfinite(value) else f"{scale * value:.{digits}f}"
+
+    header = ("| tier | scenes | GT | pred | " + " | ".join(f"{label} {'o2o' if i < 3 else 'PointCLM' if i < 6 else 'strict'}"
+                                                      for i, (label, _) in enumerate(COLUMNS))
+              + " | RE deg | TE cm | s/scene |")
+    lines = [header, "|" + "---|" * (header.count("|") - 1)]
+    for tier, row in rows.items():
+        cells = [tier, str(int(row["n_scenes"])), str(int(row["n_gt"])), str(int(row["n_pred"]))]
+        cells += [pct(row[key]) for _, key in COLUMNS]
+        cells += [num(row["mean_re_deg"]), num(row["mean_te_m"], 100.0), num(row["seconds_per_scene"], digits=1)]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def _overrides() -> list[str]:
+    try:
+        from hydra.core.hydra_config import HydraConfig
+
+        return list(HydraConfig.get().overrides.task)
+    except Exception:  # not inside a Hydra app (tests compose configs directly)
+        return []
+
+
+def _pipeline_description(cfg: DictConfig, node: str, targets: list[str]) -> dict:
+    """The config of every node the metrics depend on (what was benchmarked), less the source node."""
+    from .dag import node_entries
+
+    entries = node_entries(OmegaConf.to_container(cfg, resolve=False))
+    needed, stack = set(), list(targets)
+    while stack:
+        name = stack.pop()
+        if name in entries and name not in needed:
+            needed.add(name)
+            stack.extend(str(source).partition(".")[0] for source in (entries[name].get("inputs") or {}).values()
+                         if source)
+    return {name: entry for name, entry in entries.items() if name in needed and name != node}
+
+
+# --- entry point ------------------------------------------------------------------------------
+
+def run_benchmark(cfg: DictConfig, output_dir: str | Path) -> dict:
+    """Run the configured pipeline over the benchmark split and write benchmark.json/benchmark.md.
+
+    cfg: the composed Hydra config (pipeline nodes, ``cache``, ``progress`` and ``benchmark``).
+    Returns the benchmark.json document (``tiers``: per-tier summaries, ``overall``, ``scenes``).
+    """
+    from .cli import resolve_cache_dir
+
+    started = time.perf_counter()
+    bench = benchmark_config(cfg.get("benchmark"))
+    output_dir = Path(output_dir)
+    progress = bool(cfg.get("progress", True))
+    cache_cfg = cfg.cache
+    cache = Cache(resolve_cache_dir(cache_cfg.dir), enabled=cache_cfg.enabled, refresh=cache_cfg.refresh)
+
+    node = bench.input_node
+    if node not in cfg or not isinstance(cfg[node], DictConfig) or "stage" not in cfg[node]:
+        raise PipelineError(f"benchmark.input_node={node} is not a pipeline node of this config")
+    stage_name = str(cfg[node].stage).partition("@")[0]
+    if stage_name == SYNTHETIC_STAGE:
+        # The dataset is data the benchmark reads, so it lives under the cache dir even with
+        # cache.enabled=false (which then only stops the stage results from being stored).
+        scenes, dataset = synthetic_scenes(bench, cache.directory, progress)
+    elif stage_name == SCAN2CAD_STAGE:
+        scenes, dataset = scan2cad_scenes(bench)
+    else:
+        raise PipelineError(
+            f"benchmark: node '{node}' runs stage '{stage_name}', which reads one fixed input; feed it the "
+            f"benchmark's scenes with input=dataset_scene (synthetic, what +experiment=benchmark selects) or "
+            f"input=scan2cad_pair (with benchmark.scan2cad.root=...)")
+    if bench.max_scenes > 0:
+        scenes = scenes[: bench.max_scenes]
+    if not scenes:
+        raise ValueError(f"benchmark: no scenes in split '{bench.split}'"
+                         f"{' of tiers ' + str(bench.tiers) if bench.tiers else ''}")
+
+    entries: list[dict] = []
+    bar = tqdm(scenes, desc="benchmark", unit="scene", disable=not progress)
+    for scene in bar:
+        entries.append(_run_scene(cfg, bench, cache, scene))
+        bar.set_postfix_str(f"MF o2o {100 * summarise(entries)['MF_o2o']:.1f}%")
+    bar.close()
+
+    order = [t for t in dataset["tier_order"] if any(e["tier"] == t for e in entries)]
+    order += sorted({e["tier"] for e in entries} - set(order))
+    tiers = {tier: summarise([e for e in entries if e["tier"] == tier]) for tier in order}
+    overall = summarise(entries)
+    rows = {**tiers, "all": overall}
+    table = markdown_table(rows)
+
+    scenes_out = []
+    for entry in entries:
+        metrics: Metrics = entry["metrics"]
+        plain = {k: v for k, v in entry.items() if k not in ("metrics", "metrics_node")}
+        plain.update(metrics.scalars)
+        plain["rotation_error_deg"] = metrics.rotation_error_deg.tolist()
+        plain["translation_error_m"] = metrics.translation_error_m.tolist()
+        plain["matched_ground_truth"] = metrics.matched_ground_truth.tolist()
+        scenes_out.append(plain)
+    failed = [e["scene_id"] for e in entries if e["status"] == "failed"]
+    document = _strict({
+        "dataset": dataset,
+        "split": bench.split,
+        "overrides": _overrides(),
+        "pipeline": _pipeline_description(cfg, node, [e["metrics_node"] for e in entries[:1]]),
+        "tiers": tiers,
+        "overall": overall,
+        "failed_scenes": failed,
+        "total_seconds": time.perf_counter() - started,
+        "scenes": scenes_out,
+    })
+    output_dir.mkdir(parents=True, exist_ok=True)
+    write_bytes_atomic(output_dir / "benchmark.json", json.dumps(document, indent=1, allow_nan=False).encode())
+    command = "python -m mrg_pipeline " + " ".join(document["overrides"])
+    title = f"{dataset['source']} {bench.split} split, {len(entries)} scene(s)"
+    markdown = (f"# Benchmark: {title}\n\n`{command.strip()}`\n\ndataset: `{dataset['root']}`\n\n{table}\n\n"
+                "MR/MP/MF in %: o2o = one-to-one, PointCLM = a prediction is right if it hits any instance "
+                "(paper thresholds RE <= 15 deg, TE <= 0.2 m unless overridden); strict = one-to-one at "
+                "RE <= 2 deg, TE <= 2 cm. RE/TE: mean over one-to-one hits. s/scene: stage compute time "
+                "without reading the scene.\n")
+    if failed:
+        markdown += f"\nfailed (scored as no predictions): {', '.join(failed)}\n"
+    write_bytes_atomic(output_dir / "benchmark.md", markdown.encode())
+    print(f"benchmark: {title} in {document['total_seconds']:.0f} s")
+    print(table)
+    if failed:
+        print(f"failed (scored as no predictions): {', '.join(failed)}")
+    print(f"outputs in {output_dir}")
+    return document
+
+
+def main() -> None:
+    """``python -m mrg_pipeline.benchmark +experiment=benchmark ...``: the benchmark without the CLI hook."""
+    import sys
+
+    import hydra
+    from hydra.core.hydra_config import HydraConfig
+
+    from .config import conf_dir, register_schemas
+    from .registry import RegistryError
+
+    @hydra.main(config_path=str(conf_dir()), config_name="config", version_base="1.3")
+    def _app(cfg: DictConfig) -> float:
+        try:
+            document = run_benchmark(cfg, Path(HydraConfig.get().runtime.output_dir))
+        except (PipelineError, RegistryError, StageError, OSError, ValueError) as error:
+            log.debug("benchmark failed", exc_info=True)
+            print(f"error: {error}", file=sys.stderr)
+            sys.exit(2)
+        return float(document["overall"].get("MF_o2o") or 0.0)
+
+    register_schemas()
+    _app()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,115 @@
+"""Helpers shared by the export stages: instance names, colours, the model mesh as exported.
+
+Every export names instance ``j`` (0-based) ``<model name>_<j + 1:02d>`` (``ur10_01``) and
+gives it colour ``instance_colors(J)[j]``, so a robot has the same name and colour in
+instances.json, scene.glb, scene.xml, scene.mcap and the pictures.
+"""
+
+from __future__ import annotations
+
+import struct
+
+import numpy as np
+
+from mrg_pipeline.artefacts import TriangleMesh
+
+# matplotlib's "tab10" qualitative palette without its grey (the scan is drawn in grey) and
+# without its red (red marks misses and false positives in the pictures): distinct hues
+# that read on white paper and on Foxglove's dark background alike.
+PALETTE = np.array([
+    (0.122, 0.467, 0.706), (1.000, 0.498, 0.055), (0.173, 0.627, 0.173), (0.580, 0.404, 0.741),
+    (0.549, 0.337, 0.294), (0.890, 0.467, 0.761), (0.737, 0.741, 0.133), (0.090, 0.745, 0.812),
+])
+ERROR_COLOR = (0.839, 0.153, 0.157)  # tab10 red: misses and false positives
+
+
+def instance_names(model: TriangleMesh, count: int) -> list[str]:
+    """``<model name>_01`` ... (the names of export_scene's instances.json)."""
+    prefix = model.name or "model"
+    return [f"{prefix}_{index + 1:02d}" for index in range(count)]
+
+
+def instance_colors(count: int) -> np.ndarray:
+    """(count, 3) float64 RGB in [0, 1]; the palette repeats after 8 instances."""
+    return PALETTE[np.arange(count) % len(PALETTE)]
+
+
+def check_transforms(stage_name: str, transforms: np.ndarray, what: str = "registrations") -> None:
+    """Raise a ValueError naming the rows of (J, 4, 4) ``transforms`` that are not finite."""
+    if len(transforms) and not np.isfinite(transforms).all():
+        bad = np.flatnonzero(~np.isfinite(transforms).reshape(len(transforms), -1).all(axis=1))
+        raise ValueError(f"{stage_name}: {what} {bad.tolist()} have non-finite transforms; "
+                         "the estimator or filter upstream produced invalid poses")
+
+
+def export_mesh(model: TriangleMesh, max_faces: int) -> tuple[np.ndarray, np.ndarray]:
+    """The model as a triangle mesh in model coordinates (origin folded in), at most ``max_faces``.
+
+    Returns vertices (V, 3) float64 metres and faces (F, 3) int64. A model given as points
+    (no faces) becomes its convex hull: simulators and viewers need a surface, and the hull
+    is the conservative collision shape. A mesh above ``max_faces`` is simplified by quadric
+    error decimation (open3d; deterministic), which keeps the silhouette that viewers and
+    collision checks need.
+    """
+    if max_faces < 4:
+        raise ValueError(f"export: max faces ({max_faces}) must be at least 4 (a tetrahedron)")
+    vertices = model.vertices.astype(np.float64) + model.origin
+    faces = model.faces.astype(np.int64)
+    if len(faces) == 0:
+        if len(vertices) < 4:
+            raise ValueError(f"export: model '{model.name}' has no faces and only {len(vertices)} points; "
+                             "it has no surface to export")
+        import trimesh  # local: only the point-model path needs it
+
+        hull = trimesh.PointCloud(vertices).convex_hull
+        vertices, faces = np.asarray(hull.vertices, np.float64), np.asarray(hull.faces, np.int64)
+    if len(faces) > max_faces:
+        import open3d as o3d  # local: heavy import, needed only for big meshes
+
+        mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(vertices),
+                                         o3d.utility.Vector3iVector(faces.astype(np.int32)))
+        mesh = mesh.simplify_quadric_decimation(target_number_of_triangles=int(max_faces))
+        vertices = np.asarray(mesh.vertices, np.float64)
+        faces = np.asarray(mesh.triangles, np.int64)
+    return vertices, faces
+
+
+def stl_bytes(vertices: np.ndarray, faces: np.ndarray, header: str = "") -> bytes:
+    """Binary STL of a triangle mesh: (V, 3) vertices in metres, (F, 3) faces.
+
+    Facet normals are the unit cross products (zero for degenerate faces); coordinates are
+    float32, the format's only type.
+    """
+    triangles = np.asarray(vertices, np.float64)[np.asarray(faces, np.int64)]  # (F, 3, 3)
+    normals = np.cross(triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0])
+    lengths = np.linalg.norm(normals, axis=1, keepdims=True)
+    normals = np.divide(normals, lengths, out=np.zeros_like(normals), where=lengths > 0)
+    record = np.dtype([("normal", "<f4", 3), ("vertices", "<f4", (3, 3)), ("attribute", "<u2")])
+    packed = np.zeros(len(triangles), dtype=record)
+    packed["normal"] = normals
+    packed["vertices"] = triangles
+    # The 80-byte header must not start with "solid": readers would take the file for ASCII STL.
+    text = ("binary STL " + header).encode("ascii", "replace")[:80].ljust(80, b" ")
+    return text + struct.pack("<I", len(triangles)) + packed.tobytes()
+
+
+def sample_surface(vertices: np.ndarray, faces: np.ndarray, count: int, rng: np.random.Generator) -> np.ndarray:
+    """``count`` area-weighted random points on a mesh, (count, 3) float64 in the vertices' frame.
+
+    Without faces (a point model) or without area: a random subset of the vertices (all of
+    them when there are fewer than ``count``).
+    """
+    vertices = np.asarray(vertices, np.float64)
+    if len(faces):
+        triangles = vertices[np.asarray(faces, np.int64)]
+        edge_a, edge_b = triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0]
+        areas = 0.5 * np.linalg.norm(np.cross(edge_a, edge_b), axis=1)
+        if areas.sum() > 0 and count > 0:
+            face = rng.choice(len(areas), size=count, p=areas / areas.sum())
+            u, v = rng.random(count), rng.random(count)
+            outside = u + v > 1.0  # fold into the triangle: uniform barycentric samples
+            u[outside], v[outside] = 1.0 - u[outside], 1.0 - v[outside]
+            return triangles[face, 0] + u[:, None] * edge_a[face] + v[:, None] * edge_b[face]
+    if len(vertices) <= count:
+        return vertices.copy()
+    return vertices[np.sort(rng.choice(len(vertices), size=count, replace=False))]

@@ -1,0 +1,189 @@
+"""``scene.xml``: the registered scene as a MuJoCo (MJCF) world.
+
+Layout of the world (scan's world frame, metres, Z up)::
+
+    <mujoco model="mrg_scene">
+      <asset>
+        <mesh name="<model>" file="model.stl"/>      the CAD model, shared by every instance
+        <hfield name="residual_scan" .../>           the residual scan as a height field
+      </asset>
+      <worldbody>
+        <geom name="floor" type="plane"/>            at the height field's floor level
+        <geom name="residual_scan" type="hfield"/>
+        <body name="ur10_01" pos="x y z" quat="w x y z">   one per instance, pose = T
+          <geom name="ur10_01" type="mesh" mesh="<model>"/>
+        </body> ...
+
+Instance bodies have no joints: they are welded to the world, as bolted robots are (a user
+swaps in the robot's articulated MJCF at the same pose to simulate it). ``pos`` is T's
+translation and ``quat`` its rotation in MuJoCo's (w, x, y, z) order, both at full double
+precision, so ``MjModel.body_pos`` / ``body_quat`` reproduce instances.json. Georeferenced
+scans keep their world coordinates (MuJoCo computes in double; only its OpenGL viewer,
+single precision, may jitter that far from the origin).
+
+Why a height field for the residual scan: MuJoCo collides a mesh geom as its convex hull,
+so the scan as one mesh would fill the whole cell; a height field is MuJoCo's non-convex
+static terrain, cheap and robust in collision. It is 2.5-D: each grid vertex holds a high
+quantile (95 %) of the heights of the residual points nearest to it, so overhangs (cable
+trays, tables) become solid down to the floor, and stray points do not stand as spikes.
+Points higher than ``max_height`` above the floor are left out so that a scanned hall
+ceiling does not turn the cell into a block.
+"""
+
+from __future__ import annotations
+
+import math
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+
+import numpy as np
+
+from mrg_pipeline.geometry import rotation_to_quaternion
+
+MODEL_FILE = "model.stl"
+RESIDUAL_NAME = "residual_scan"
+# Depth of the solid box MuJoCo puts under a height field (hfield size[3]); only needs to be
+# positive and thick enough that nothing tunnels through the terrain.
+HFIELD_BASE = 0.1
+FLOOR_OFFSET = 0.001
+
+
+@dataclass(frozen=True)
+class HeightField:
+    """A regular grid of heights over the scan's XY plane.
+
+    heights: (nrow, ncol) float64 metres above ``floor_z``, >= 0; row 0 is the lowest y,
+             column 0 the lowest x.
+    origin:  (2,) float64 world x, y of grid vertex (row 0, column 0).
+    cell:    metres between neighbouring grid vertices.
+    floor_z: world z of height 0.
+    """
+
+    heights: np.ndarray
+    origin: np.ndarray
+    cell: float
+    floor_z: float
+
+    @property
+    def center(self) -> np.ndarray:
+        """(2,) world x, y of the grid's centre (the MuJoCo geom's position)."""
+        nrow, ncol = self.heights.shape
+        return self.origin + 0.5 * self.cell * np.array([ncol - 1, nrow - 1])
+
+
+def residual_heightfield(points: np.ndarray, cell: float, max_cells: int, max_height: float,
+                         floor_z: float | None = None, min_points: int = 3,
+                         quantile: float = 0.95) -> HeightField | None:
+    """Height field of world points (N, 3) float64 metres; None when no point is usable.
+
+    The floor is ``floor_z`` or, when None, the 1st percentile of the points' z (robust to a
+    few noise points below the floor). The grid covers the XY bounding box of the points at
+    most ``max_height`` above the floor with vertices ``cell`` apart; the spacing grows when
+    the grid would exceed ``max_cells`` vertices (MJCF text grows with it). Each vertex gets
+    the ``quantile`` of the heights of the points nearest to it, or 0 with fewer than
+    ``min_points`` of them: a scan's stray points (mixed pixels at edges, dust) would
+    otherwise stand as thin spikes, while a wall or a robot base is many points.
+    """
+    if cell <= 0 or max_cells < 4 or max_height <= 0 or min_points < 1 or not 0 <= quantile <= 1:
+        raise ValueError(f"export_sim: hfield_cell ({cell}) and hfield_max_height ({max_height}) must be "
+                         f"positive, hfield_max_cells ({max_cells}) at least 4, hfield_min_points "
+                         f"({min_points}) at least 1 and hfield_quantile ({quantile}) in [0, 1]")
+    points = np.asarray(points, np.float64)
+    points = points[np.isfinite(points).all(axis=1)]
+    if len(points) == 0:
+        return None
+    floor = float(np.percentile(points[:, 2], 1.0)) if floor_z is None else float(floor_z)
+    points = points[points[:, 2] <= floor + max_height]
+    if len(points) == 0:
+        return None
+    low, high = points[:, :2].min(axis=0), points[:, :2].max(axis=0)
+    width = high - low
+    # Smallest spacing >= cell whose grid fits max_cells: the count (w/c + 1)(h/c + 1) falls
+    # as c grows; the closed-form start (area / max_cells) is refined by a few grow steps.
+    spacing = max(float(cell), math.sqrt(float(width[0] * width[1]) / max_cells))
+    while (math.ceil(width[0] / spacing) + 1) * (math.ceil(width[1] / spacing) + 1) > max_cells:
+        spacing *= 1.05
+    ncol, nrow = (max(2, math.ceil(w / spacing) + 1) for w in width)
+    # Centre the grid on the bounding box so the margin is equal on both sides.
+    origin = low - 0.5 * (np.array([ncol - 1, nrow - 1]) * spacing - width)
+    column = np.clip(np.rint((points[:, 0] - origin[0]) / spacing).astype(np.int64), 0, ncol - 1)
+    row = np.clip(np.rint((points[:, 1] - origin[1]) / spacing).astype(np.int64), 0, nrow - 1)
+    # Per-vertex quantile without a loop: sort by (vertex, height); each vertex's points are
+    # then one run of the sorted order, and its quantile sits at a fixed rank inside the run.
+    vertex = row * ncol + column
+    height = np.maximum(points[:, 2] - floor, 0.0)
+    order = np.lexsort((height, vertex))
+    vertex, height = vertex[order], height[order]
+    starts = np.flatnonzero(np.r_[True, vertex[1:] != vertex[:-1]])
+    counts = np.diff(np.r_[starts, len(vertex)])
+    dense = counts >= min_points
+    picked = starts[dense] + np.floor(quantile * (counts[dense] - 1)).astype(np.int64)
+    heights = np.zeros(nrow * ncol)
+    heights[vertex[picked]] = height[picked]
+    return HeightField(heights.reshape(nrow, ncol), origin, spacing, floor)
+
+
+def _numbers(values) -> str:
+    """Space-separated shortest round-trip floats (full double precision)."""
+    return " ".join(repr(float(v)) for v in values)
+
+
+def scene_mjcf(names: list[str], transforms: np.ndarray, colors: np.ndarray, mesh_name: str,
+               heightfield: HeightField | None, floor_z: float | None) -> bytes:
+    """The MJCF document (module docstring) as UTF-8 bytes.
+
+    names: J body names; transforms: (J, 4, 4) world poses; colors: (J, 3) RGB in [0, 1];
+    mesh_name: the mesh asset's name (its file is ``model.stl`` beside scene.xml);
+    heightfield: the residual scan, or None for none; floor_z: world z of an infinite floor
+    plane, or None for no floor.
+    """
+    root = ET.Element("mujoco", model="mrg_scene")
+    root.append(ET.Comment(
+        " mrg-pipeline registered scene: one fixed body per instance (pose = instances.json T), "
+        "the residual scan as a height field; metres, scan world frame, Z up "))
+    ET.SubElement(root, "compiler", angle="radian")
+    visual = ET.SubElement(root, "visual")
+    # Full-HD offscreen buffer: mujoco.Renderer refuses images larger than it (default 640x480).
+    ET.SubElement(visual, "global", offwidth="1920", offheight="1080")
+    ET.SubElement(visual, "headlight", ambient="0.4 0.4 0.4", diffuse="0.6 0.6 0.6")
+
+    asset = ET.SubElement(root, "asset")
+    # inertia="shell": CAD exports are often not watertight, and MuJoCo's default volume
+    # inertia rejects such meshes; the bodies are static, so the inertia itself is unused.
+    ET.SubElement(asset, "mesh", name=mesh_name, file=MODEL_FILE, inertia="shell")
+    ET.SubElement(asset, "texture", name="floor_grid", type="2d", builtin="checker", width="512",
+                  height="512", rgb1="0.82 0.84 0.86", rgb2="0.72 0.74 0.76")
+    ET.SubElement(asset, "material", name="floor_grid", texture="floor_grid", texrepeat="0.5 0.5",
+                  texuniform="true")
+    if heightfield is not None:
+        nrow, ncol = heightfield.heights.shape
+        top = float(heightfield.heights.max())
+        scale = top if top > 0 else 1.0  # an all-flat field: any positive elevation scale
+        # MJCF elevation is image-ordered (first row = highest y) and MuJoCo rescales it to
+        # [0, 1]; writing it normalised with size[2] = top makes that rescaling a no-op.
+        elevation = np.char.mod("%.5g", (heightfield.heights[::-1] / scale).ravel())
+        half = 0.5 * heightfield.cell * np.array([ncol - 1, nrow - 1])
+        ET.SubElement(asset, "hfield", name=RESIDUAL_NAME, nrow=str(nrow), ncol=str(ncol),
+                      size=_numbers([half[0], half[1], scale, HFIELD_BASE]), elevation=" ".join(elevation))
+
+    world = ET.SubElement(root, "worldbody")
+    ET.SubElement(world, "light", name="sun", directional="true", pos="0 0 10", dir="0.3 0.2 -1",
+                  diffuse="0.5 0.5 0.5")
+    if floor_z is not None:
+        center = heightfield.center if heightfield is not None else np.zeros(2)
+        # A millimetre below the floor level: the height field's flat parts lie exactly at
+        # floor_z, and two coplanar surfaces flicker in a viewer (z-fighting).
+        ET.SubElement(world, "geom", name="floor", type="plane", size="0 0 1", material="floor_grid",
+                      pos=_numbers([center[0], center[1], floor_z - FLOOR_OFFSET]))
+    if heightfield is not None:
+        center = heightfield.center
+        ET.SubElement(world, "geom", name=RESIDUAL_NAME, type="hfield", hfield=RESIDUAL_NAME,
+                      rgba="0.55 0.55 0.55 1", pos=_numbers([center[0], center[1], heightfield.floor_z]))
+    for name, transform, color in zip(names, transforms, colors):
+        qx, qy, qz, qw = rotation_to_quaternion(transform[:3, :3])
+        body = ET.SubElement(world, "body", name=name, pos=_numbers(transform[:3, 3]),
+                             quat=_numbers([qw, qx, qy, qz]))
+        ET.SubElement(body, "geom", name=name, type="mesh", mesh=mesh_name,
+                      rgba=_numbers([*np.round(color, 3), 1.0]))
+    ET.indent(root)
+    return ET.tostring(root, encoding="utf-8", xml_declaration=True) + b"\n"

@@ -1,0 +1,219 @@
+"""export_sim's scene.mcap: every message valid against Foxglove's official JSON schemas, read back
+by our reader (the Python ``mcap`` package) and by the official TypeScript one (``@mcap/core``).
+
+The schemas in ``foxglove_schemas/`` are copied from the npm package ``@foxglove/schemas`` (see
+the README there). The TypeScript check needs ``node`` and ``npm`` on PATH; it installs the
+pinned ``mcap_js/package-lock.json`` once into a user cache directory (the npm registry is
+reachable on CI) and is skipped where it cannot.
+"""
+
+from __future__ import annotations
+
+import base64
+import hashlib
+import io
+import json
+import os
+import shutil
+import subprocess
+from pathlib import Path
+
+import jsonschema
+import numpy as np
+import pytest
+import trimesh
+from mcap.reader import make_reader
+
+from mrg_pipeline.artefacts import PointCloud, Registrations, TriangleMesh
+from mrg_pipeline.codecs import codec_for
+from mrg_pipeline.geometry import quaternion_to_rotation
+from plugins.export.common import instance_colors
+from plugins.export.foxglove_scene import METADATA_NAME
+from plugins.export.sim import ExportSimConfig, export_sim
+
+HERE = Path(__file__).resolve().parent
+SCHEMAS = {path.stem: json.loads(path.read_text()) for path in (HERE / "foxglove_schemas").glob("*.json")}
+TOPICS = {"/scan": "foxglove.PointCloud", "/tf": "foxglove.FrameTransform", "/models": "foxglove.SceneUpdate"}
+
+
+def scene_mcap(registrations, scene, model, **config) -> bytes:
+    return export_sim(ExportSimConfig(**config), registrations=registrations, scene=scene, model=model)[
+        "files"].files["scene.mcap"]
+
+
+def read_ours(data: bytes) -> dict:
+    """Schemas, channels, messages (decoded JSON) and metadata, by the Python mcap reader with CRC checks."""
+    reader = make_reader(io.BytesIO(data), validate_crcs=True)
+    summary = reader.get_summary()
+    messages = [{"topic": channel.topic, "schema": schema.name, "encoding": channel.message_encoding,
+                 "schema_encoding": schema.encoding, "schema_data": json.loads(schema.data),
+                 "log_time": message.log_time, "payload": json.loads(message.data)}
+                for schema, channel, message in reader.iter_messages(log_time_order=False)]
+    metadata = {record.name: dict(record.metadata) for record in reader.iter_metadata()}
+    return {"summary": summary, "messages": messages, "metadata": metadata, "header": reader.get_header()}
+
+
+def official_validator(schema_name: str) -> jsonschema.protocols.Validator:
+    schema = SCHEMAS[schema_name.removeprefix("foxglove.")]
+    cls = jsonschema.validators.validator_for(schema)
+    cls.check_schema(schema)
+    return cls(schema, format_checker=cls.FORMAT_CHECKER)
+
+
+def test_vendored_schemas_are_the_official_ones():
+    assert set(SCHEMAS) >= {"PointCloud", "FrameTransform", "SceneUpdate"}
+    for name, schema in SCHEMAS.items():
+        assert schema["title"] == f"foxglove.{name}" and "foxglove-sdk" in schema["$comment"]
+
+
+def test_every_message_is_valid_against_the_official_schemas(scenes):
+    document = read_ours(scene_mcap(scenes.make_registrations(), scenes.make_scene(colors=True), scenes.box_model()))
+    assert document["header"].profile == ""
+    counts = {}
+    for message in document["messages"]:
+        assert TOPICS[message["topic"]] == message["schema"]
+        assert message["encoding"] == "json" and message["schema_encoding"] == "jsonschema"
+        official_validator(message["schema"]).validate(message["payload"])
+        # The schema embedded in the file (what Foxglove reads) also accepts the message.
+        assert message["schema_data"]["title"] == message["schema"]
+        jsonschema.validate(message["payload"], message["schema_data"])
+        counts[message["topic"]] = counts.get(message["topic"], 0) + 1
+    assert counts == {"/scan": 1, "/tf": 2, "/models": 1}
+    assert document["metadata"][METADATA_NAME] == {"units": "m", "frame": "scene", "model": "ur10", "instances": "2"}
+
+
+def test_scan_message_is_the_scan(scenes):
+    origin = np.array([500_000.0, 5_400_000.0, 300.0])
+    scene = scenes.make_scene(origin=origin, colors=True)
+    document = read_ours(scene_mcap(scenes.make_registrations(origin=origin), scene, scenes.box_model()))
+    (scan,) = [m["payload"] for m in document["messages"] if m["topic"] == "/scan"]
+    assert scan["frame_id"] == "scene"
+    assert scan["pose"]["position"] == {"x": origin[0], "y": origin[1], "z": origin[2]}
+    assert {f["name"] for f in scan["fields"]} == {"x", "y", "z", "red", "green", "blue"}
+    decoded = codec_for(PointCloud).decode("scan", {"/scan": [scan]}, {})
+    np.testing.assert_array_equal(decoded.points, scene.points)
+    np.testing.assert_array_equal(decoded.colors, scene.colors)
+    np.testing.assert_array_equal(decoded.origin, origin)
+
+
+def test_scan_is_subsampled_to_the_cap(scenes):
+    scene = scenes.make_scene()
+    document = read_ours(scene_mcap(scenes.make_registrations(), scene, scenes.box_model(), max_scan_points=500))
+    (scan,) = [m["payload"] for m in document["messages"] if m["topic"] == "/scan"]
+    points = codec_for(PointCloud).decode("scan", {"/scan": [scan]}, {}).points
+    assert len(points) == 500
+    # A subset of the scan's points, not new ones.
+    keys = {row.tobytes() for row in scene.points}
+    assert all(row.tobytes() in keys for row in points)
+
+
+def test_frame_transforms_are_the_instance_poses(scenes):
+    registrations = scenes.make_registrations()
+    document = read_ours(scene_mcap(registrations, scenes.make_scene(), scenes.box_model()))
+    transforms = [m["payload"] for m in document["messages"] if m["topic"] == "/tf"]
+    assert [t["child_frame_id"] for t in transforms] == ["ur10_01", "ur10_02"]
+    for transform, expected in zip(transforms, registrations.transforms):
+        assert transform["parent_frame_id"] == "scene"
+        t = transform["translation"]
+        np.testing.assert_array_equal([t["x"], t["y"], t["z"]], expected[:3, 3])
+        q = transform["rotation"]
+        np.testing.assert_allclose(quaternion_to_rotation([q["x"], q["y"], q["z"], q["w"]]), expected[:3, :3],
+                                   atol=1e-12)
+
+
+def test_models_are_triangle_lists_in_the_instance_frames(scenes):
+    registrations, model = scenes.make_registrations(), scenes.box_model()
+    document = read_ours(scene_mcap(registrations, scenes.make_scene(), model))
+    (update,) = [m["payload"] for m in document["messages"] if m["topic"] == "/models"]
+    entities = update["entities"]
+    assert [(e["id"], e["frame_id"]) for e in entities] == [("ur10_01", "ur10_01"), ("ur10_02", "ur10_02")]
+    for index, entity in enumerate(entities):
+        assert entity["frame_locked"] and entity["lifetime"] == {"sec": 0, "nsec": 0}
+        (triangles,) = entity["triangles"]
+        points = np.array([[p["x"], p["y"], p["z"]] for p in triangles["points"]])
+        faces = np.array(triangles["indices"]).reshape(-1, 3)
+        assert len(faces) == 12 and faces.max() < len(points)
+        # The mesh in model coordinates (the frame carries the pose), to the micrometre.
+        np.testing.assert_allclose(points[faces], model.vertices[model.faces], atol=1e-6)
+        color = triangles["color"]
+        np.testing.assert_allclose([color["r"], color["g"], color["b"]], instance_colors(2)[index])
+        (text,) = entity["texts"]
+        assert text["text"] == f"ur10_{index + 1:02d}" and text["billboard"]
+        assert text["pose"]["position"]["z"] > 0.6  # above the model's top
+        metadata = {item["key"]: item["value"] for item in entity["metadata"]}
+        assert float(metadata["score"]) == registrations.scores[index]
+        assert int(metadata["inlier_count"]) == registrations.inlier_counts[index]
+
+
+def test_triangle_lists_are_decimated_for_the_viewer(scenes):
+    sphere = trimesh.creation.icosphere(subdivisions=4, radius=0.3)  # 5 120 faces
+    document = read_ours(scene_mcap(scenes.make_registrations(), scenes.make_scene(),
+                                    TriangleMesh(sphere.vertices, sphere.faces, name="ball"), max_view_faces=400))
+    (update,) = [m["payload"] for m in document["messages"] if m["topic"] == "/models"]
+    assert all(360 <= len(e["triangles"][0]["indices"]) // 3 <= 400 for e in update["entities"])
+
+
+def test_empty_registrations_give_a_valid_file(scenes):
+    document = read_ours(scene_mcap(Registrations.empty(), PointCloud(np.zeros((0, 3))), scenes.box_model()))
+    topics = [m["topic"] for m in document["messages"]]
+    assert topics == ["/scan", "/models"]
+    for message in document["messages"]:
+        official_validator(message["schema"]).validate(message["payload"])
+    assert document["messages"][1]["payload"] == {"deletions": [], "entities": []}
+
+
+# --- the official TypeScript reader -------------------------------------------------------------
+
+JS_DIR = HERE / "mcap_js"
+
+
+@pytest.fixture(scope="session")
+def mcap_js_modules() -> Path:
+    """node_modules of mcap_js/ (pinned by its package-lock.json), installed once per lockfile."""
+    if shutil.which("node") is None or shutil.which("npm") is None:
+        pytest.skip("node and npm are not on PATH: no independent MCAP reader")
+    lock = (JS_DIR / "package-lock.json").read_bytes()
+    cache = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "mrg-pipeline"
+    target = cache / f"mcap-js-{hashlib.sha256(lock).hexdigest()[:16]}"
+    if not (target / "node_modules" / "@mcap" / "core").is_dir():
+        staging = cache / f"{target.name}.{os.getpid()}"
+        shutil.rmtree(staging, ignore_errors=True)
+        staging.mkdir(parents=True)
+        for name in ("package.json", "package-lock.json"):
+            shutil.copy(JS_DIR / name, staging / name)
+        try:
+            subprocess.run(["npm", "ci", "--no-audit", "--no-fund", "--loglevel=error"], cwd=staging, check=True,
+                           capture_output=True, timeout=300)
+        except (subprocess.SubprocessError, OSError) as error:
+            shutil.rmtree(staging, ignore_errors=True)
+            pytest.skip(f"cannot install @mcap/core from the npm registry: {error}")
+        try:
+            staging.rename(target)  # atomic: a parallel session sees all or nothing
+        except OSError:
+            shutil.rmtree(staging, ignore_errors=True)  # another process got there first
+    return target / "node_modules"
+
+
+def read_typescript(path: Path, modules: Path) -> dict:
+    completed = subprocess.run(["node", str(JS_DIR / "read_mcap.js"), str(path)], capture_output=True, text=True,
+                               timeout=120, env={**os.environ, "NODE_PATH": str(modules)})
+    assert completed.returncode == 0, completed.stderr
+    return json.loads(completed.stdout)
+
+
+def test_official_typescript_reader_reads_the_same_file(scenes, tmp_path, mcap_js_modules):
+    data = scene_mcap(scenes.make_registrations(), scenes.make_scene(colors=True), scenes.box_model())
+    path = tmp_path / "scene.mcap"
+    path.write_bytes(data)
+    theirs = read_typescript(path, mcap_js_modules)
+    ours = read_ours(data)
+    assert theirs["library"] == "mrg_pipeline export_sim"
+    assert theirs["schemas"] == {name: "jsonschema" for name in TOPICS.values()}
+    assert theirs["channels"] == {topic: {"schema": name, "encoding": "json"} for topic, name in TOPICS.items()}
+    assert [(m["topic"], m["logTime"], m["payload"]) for m in theirs["messages"]] == [
+        (m["topic"], m["log_time"], m["payload"]) for m in ours["messages"]]
+    assert theirs["metadata"] == ours["metadata"]
+    # The streaming reader saw every record, chunks decompressed and CRC-checked.
+    assert theirs["streamRecords"]["Message"] == len(ours["messages"]) == 4
+    assert theirs["streamRecords"]["Header"] == theirs["streamRecords"]["Footer"] == 1
+    assert base64.b64decode(theirs["messages"][0]["payload"]["data"])  # the scan's packed points survive
