@@ -1,7 +1,8 @@
 """The benchmark: the configured pipeline over every scene of a test split, scored per tier.
 
-``python -m mrg_pipeline +experiment=benchmark`` (through the CLI's hook) or, equivalently,
-``python -m mrg_pipeline.benchmark +experiment=benchmark`` composes the usual pipeline config
+``python -m mrg_pipeline +experiment=benchmark`` (the CLI calls :func:`run_benchmark_cli` when the
+config has a ``benchmark:`` section) or, equivalently, ``python -m mrg_pipeline.benchmark
++experiment=benchmark`` composes the usual pipeline config
 plus a top-level ``benchmark:`` section (:class:`BenchmarkConfig`, defaults in
 ``conf/experiment/benchmark.yaml``), then:
 
@@ -20,10 +21,9 @@ plus a top-level ``benchmark:`` section (:class:`BenchmarkConfig`, defaults in
 
 Seconds per scene are the compute time of the pipeline's stages (every node the metrics depend
 on except the source node, which only reads the scene): a stage that comes from the cache counts
-with the seconds it took when it ran, recorded beside the cache in
-``<cache dir>/.timings/<stage>/<key>.json``, so a cached re-run reports the method's time, not
-the cache's. A stage cached by a run that was not a benchmark has no record: its scene's time is
-then null and ``seconds_unknown`` counts it.
+with the seconds it took when it ran, which the runner records in the entry's metadata, so a
+cached re-run reports the method's time, not the cache's. With the cache off, or for an entry
+without that record, the scene's time is null and ``seconds_unknown`` counts it.
 """
 
 from __future__ import annotations
@@ -46,13 +46,13 @@ from tqdm.auto import tqdm
 from .artefacts import GroundTruth, Metrics, Registrations
 from .cache import Cache, write_bytes_atomic
 from .dag import Pipeline, PipelineError, build_pipeline
+from .registry import load_plugins
 from .runner import RunResult, StageError, run_pipeline
 
 log = logging.getLogger(__name__)
 
 SYNTHETIC_STAGE = "load_dataset_scene"
 SCAN2CAD_STAGE = "load_scan2cad_pair"
-TIMINGS_DIR = ".timings"  # not an identifier, so it cannot collide with a stage's cache folder
 
 
 @dataclass
@@ -157,12 +157,12 @@ def scan2cad_scenes(bench: BenchmarkConfig) -> tuple[list[BenchmarkScene], dict]
 
 # --- timings ----------------------------------------------------------------------------------
 
-def _timing_path(cache: Cache, stage: str, key: str) -> Path:
-    return cache.directory / TIMINGS_DIR / stage / f"{key}.json"
+def _method_seconds(pipeline: Pipeline, result: RunResult, targets: list[str]) -> tuple[float | None, int, int]:
+    """Compute seconds of every non-source node the targets depend on; (seconds or None, ran, cached).
 
-
-def _method_seconds(pipeline: Pipeline, result: RunResult, cache: Cache, targets: list[str]) -> tuple[float | None, int, int]:
-    """Compute seconds of every non-source node the targets depend on; (seconds or None, ran, cached)."""
+    A cached stage counts with the time it took when it ran (recorded in its cache entry), so a
+    cached re-run reports the method's time, not the cache's.
+    """
     needed, stack = set(), list(targets)
     while stack:
         name = stack.pop()
@@ -174,18 +174,12 @@ def _method_seconds(pipeline: Pipeline, result: RunResult, cache: Cache, targets
         node, record = pipeline.nodes[name], result.records[name]
         if not node.spec.inputs:
             continue  # the source node only reads the scene
-        path = _timing_path(cache, node.spec.name, record.key)
-        if record.status == "ran":
-            ran += 1
-            total += record.seconds
-            if cache.enabled:
-                write_bytes_atomic(path, json.dumps({"node": name, "seconds": record.seconds}).encode())
-            continue
-        cached += 1
-        try:
-            total += float(json.loads(path.read_text())["seconds"])
-        except (OSError, ValueError, KeyError):
+        ran += record.status == "ran"
+        cached += record.status == "cached"
+        if record.compute_seconds is None:
             known = False
+        else:
+            total += record.compute_seconds
     return (total if known else None), ran, cached
 
 
@@ -198,12 +192,32 @@ def _scene_config(cfg: DictConfig, node: str, scene: BenchmarkScene) -> DictConf
     return scene_cfg
 
 
-def _metrics_nodes(pipeline: Pipeline) -> list[str]:
-    names = [n for n, node in pipeline.nodes.items() if Metrics in node.spec.outputs.values()]
-    if not names:
+def metrics_subgraph(cfg: DictConfig) -> tuple[dict[str, dict], list[str]]:
+    """The nodes that produce Metrics and every node they depend on, resolved; and the Metrics nodes.
+
+    Only these are resolved and built: exports, pictures and simulator files are not part of a
+    benchmark, and a node the metrics do not need cannot break it (an interpolation such as
+    ``export.model_path: ${input.model}`` that a dataset input node does not define).
+    """
+    raw = {name: value for name, value in OmegaConf.to_container(cfg, resolve=False).items()
+           if isinstance(value, dict) and "stage" in value}
+    registry = load_plugins()
+    targets = []
+    for name, entry in raw.items():
+        stage_name = str(entry["stage"])
+        if stage_name in registry and Metrics in registry.get(stage_name).outputs.values():
+            targets.append(name)
+    if not targets:
         raise PipelineError("benchmark: the pipeline has no node producing Metrics; keep the evaluate node "
                             "(evaluate=default)")
-    return names
+    needed, stack = set(), list(targets)
+    while stack:
+        name = stack.pop()
+        if name in raw and name not in needed:
+            needed.add(name)
+            stack.extend(str(source).partition(".")[0] for source in (raw[name].get("inputs") or {}).values() if source)
+    entries = {name: OmegaConf.to_container(cfg[name], resolve=True) for name in raw if name in needed}
+    return entries, targets
 
 
 def _metrics_of(result: RunResult, name: str) -> Metrics:
@@ -220,14 +234,13 @@ def _score_as_empty(pipeline: Pipeline, cache: Cache, node: str, metrics_node: s
 
 def _run_scene(cfg: DictConfig, bench: BenchmarkConfig, cache: Cache, scene: BenchmarkScene) -> dict:
     tick = time.perf_counter()
-    pipeline = build_pipeline(_scene_config(cfg, bench.input_node, scene))
-    targets = _metrics_nodes(pipeline)
-    entry: dict[str, Any] = {"scene_id": scene.scene_id, "tier": scene.tier, **scene.info,
-                             "metrics_node": targets[-1]}
+    entries, targets = metrics_subgraph(_scene_config(cfg, bench.input_node, scene))
+    pipeline = build_pipeline(entries)
+    entry: dict[str, Any] = {"scene_id": scene.scene_id, "tier": scene.tier, **scene.info}
     try:
         result = run_pipeline(pipeline, cache, requested=targets, progress=False)
         metrics = _metrics_of(result, targets[-1])
-        seconds, ran, cached = _method_seconds(pipeline, result, cache, targets)
+        seconds, ran, cached = _method_seconds(pipeline, result, targets)
         entry.update(status="ok", seconds=seconds, stages_ran=ran, stages_cached=cached)
     except (StageError, ValueError, OSError) as error:
         if not bench.continue_on_error:
@@ -304,19 +317,10 @@ def _overrides() -> list[str]:
         return []
 
 
-def _pipeline_description(cfg: DictConfig, node: str, targets: list[str]) -> dict:
-    """The config of every node the metrics depend on (what was benchmarked), less the source node."""
-    from .dag import node_entries
-
-    entries = node_entries(OmegaConf.to_container(cfg, resolve=False))
-    needed, stack = set(), list(targets)
-    while stack:
-        name = stack.pop()
-        if name in entries and name not in needed:
-            needed.add(name)
-            stack.extend(str(source).partition(".")[0] for source in (entries[name].get("inputs") or {}).values()
-                         if source)
-    return {name: entry for name, entry in entries.items() if name in needed and name != node}
+def _pipeline_description(cfg: DictConfig, node: str) -> dict:
+    """The resolved config of every node the metrics depend on (what was benchmarked), less the source node."""
+    entries, _ = metrics_subgraph(cfg)
+    return {name: entry for name, entry in entries.items() if name != node}
 
 
 # --- entry point ------------------------------------------------------------------------------
@@ -374,7 +378,7 @@ def run_benchmark(cfg: DictConfig, output_dir: str | Path) -> dict:
     scenes_out = []
     for entry in entries:
         metrics: Metrics = entry["metrics"]
-        plain = {k: v for k, v in entry.items() if k not in ("metrics", "metrics_node")}
+        plain = {k: v for k, v in entry.items() if k != "metrics"}
         plain.update(metrics.scalars)
         plain["rotation_error_deg"] = metrics.rotation_error_deg.tolist()
         plain["translation_error_m"] = metrics.translation_error_m.tolist()
@@ -385,7 +389,7 @@ def run_benchmark(cfg: DictConfig, output_dir: str | Path) -> dict:
         "dataset": dataset,
         "split": bench.split,
         "overrides": _overrides(),
-        "pipeline": _pipeline_description(cfg, node, [e["metrics_node"] for e in entries[:1]]),
+        "pipeline": _pipeline_description(_scene_config(cfg, node, scenes[0]), node),
         "tiers": tiers,
         "overall": overall,
         "failed_scenes": failed,
@@ -412,6 +416,13 @@ def run_benchmark(cfg: DictConfig, output_dir: str | Path) -> dict:
     return document
 
 
+def run_benchmark_cli(cfg: DictConfig, output_dir: str | Path) -> float:
+    """What ``python -m mrg_pipeline`` returns for a config with a ``benchmark:`` section: the
+    overall one-to-one MF (0.0 when undefined), the objective a Hydra sweeper maximises."""
+    value = run_benchmark(cfg, output_dir)["overall"].get("MF_o2o")
+    return float(value) if value is not None else 0.0
+
+
 def main() -> None:
     """``python -m mrg_pipeline.benchmark +experiment=benchmark ...``: the benchmark without the CLI hook."""
     import sys
@@ -425,12 +436,11 @@ def main() -> None:
     @hydra.main(config_path=str(conf_dir()), config_name="config", version_base="1.3")
     def _app(cfg: DictConfig) -> float:
         try:
-            document = run_benchmark(cfg, Path(HydraConfig.get().runtime.output_dir))
+            return run_benchmark_cli(cfg, Path(HydraConfig.get().runtime.output_dir))
         except (PipelineError, RegistryError, StageError, OSError, ValueError) as error:
             log.debug("benchmark failed", exc_info=True)
             print(f"error: {error}", file=sys.stderr)
             sys.exit(2)
-        return float(document["overall"].get("MF_o2o") or 0.0)
 
     register_schemas()
     _app()

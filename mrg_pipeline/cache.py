@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Any, Iterator
 
 from .artefacts import Artefact
-from .codecs import CorruptEntryError, has_footer, read_artefacts, write_artefacts
+from .codecs import CorruptEntryError, has_footer, read_artefacts, read_metadata, write_artefacts
 
 log = logging.getLogger(__name__)
 
@@ -105,6 +105,14 @@ class Cache:
         path = self.path(stage, key)
         write_atomic(path, lambda stream: write_artefacts(stream, outputs, metadata))
         return path
+
+    def compute_seconds(self, stage: str, key: str) -> float | None:
+        """How long the stage took when it computed this entry (recorded in its metadata)."""
+        try:
+            value = read_metadata(self.path(stage, key)).get("compute_seconds")
+        except (CorruptEntryError, OSError):
+            return None
+        return None if value is None else float(value)
 
     def remove_stale_temporaries(self, stage: str, key: str) -> None:
         """Delete temporary files a killed writer of this key left behind (call holding the key's lock)."""

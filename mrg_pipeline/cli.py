@@ -20,6 +20,7 @@ from hydra.utils import get_original_cwd
 from omegaconf import DictConfig, OmegaConf
 
 from .artefacts import FileBundle, Metrics, Registrations
+from .benchmark import run_benchmark_cli
 from .cache import Cache, write_bytes_atomic
 from .config import conf_dir, register_schemas
 from .dag import Pipeline, PipelineError, build_pipeline
@@ -125,6 +126,8 @@ def summary(result: RunResult, model_name: str = "instance") -> str:
 def _hydra_main(cfg: DictConfig) -> float:
     output_dir = Path(HydraConfig.get().runtime.output_dir)
     try:
+        if cfg.get("benchmark") is not None:  # +experiment=benchmark: a whole split (mrg_pipeline/benchmark.py)
+            return run_benchmark_cli(cfg, output_dir)
         result = execute(cfg, output_dir)
     except (PipelineError, RegistryError, StageError, UserError, OSError, ValueError) as error:
         # One line a user can act on; the traceback is in the job log for developers.

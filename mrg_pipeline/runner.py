@@ -36,7 +36,8 @@ class StageRecord:
     stage: str
     key: str
     status: str = "skipped"  # "ran" | "cached" | "skipped" (not needed and not cached)
-    seconds: float = 0.0
+    seconds: float = 0.0     # wall time in this run (computing, or loading from the cache)
+    compute_seconds: float | None = None  # time the stage took when it ran (from the entry if cached)
 
 
 @dataclass
@@ -51,7 +52,8 @@ class RunResult:
         return {
             "cache_dir": self.cache_dir,
             "stages": [
-                {"name": r.name, "stage": r.stage, "key": r.key, "status": r.status, "seconds": round(r.seconds, 4)}
+                {"name": r.name, "stage": r.stage, "key": r.key, "status": r.status, "seconds": round(r.seconds, 4),
+                 "compute_seconds": None if r.compute_seconds is None else round(r.compute_seconds, 4)}
                 for r in self.records.values()
             ],
             "total_seconds": round(self.total_seconds, 4),
@@ -119,7 +121,9 @@ def run_pipeline(
                     log.info("running %s (%s)", name, node.spec.qualified_name)
                     outputs = _call(node, inputs)
                     record.status = "ran"
-                    cache.store(node.spec.name, keys[name], outputs, _metadata(node, keys[name]))
+                    record.compute_seconds = time.perf_counter() - tick
+                    cache.store(node.spec.name, keys[name], outputs,
+                                {**_metadata(node, keys[name]), "compute_seconds": record.compute_seconds})
         record.seconds = time.perf_counter() - tick
         values[name] = outputs
         bar.update(1)
@@ -128,8 +132,11 @@ def run_pipeline(
     for name in wanted:
         materialise(name)
     for name, record in records.items():
-        if record.status == "skipped" and cache.has(pipeline.nodes[name].spec.name, keys[name]):
+        stage_name = pipeline.nodes[name].spec.name
+        if record.status == "skipped" and cache.has(stage_name, keys[name]):
             record.status = "cached"
+        if record.status == "cached":
+            record.compute_seconds = cache.compute_seconds(stage_name, keys[name])
     bar.update(len(pipeline.nodes) - bar.n)
     bar.close()
     return RunResult(values, records, time.perf_counter() - started, keys,

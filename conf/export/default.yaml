@@ -6,4 +6,4 @@ inputs:
   registrations: filter.registrations
   scene: input.scene
   model: input.model
-model_path: ${input.model}   # written into instances.json ("" for the demo)
+model_path: ${oc.select:input.model,null}   # written into instances.json ("" for the demo)
