@@ -12,9 +12,11 @@ STAGE_MODULES = (
     "plugins.preprocess",
     "plugins.features",
     "plugins.estimators",
+    "plugins.mrg",
     "plugins.filter",
     "plugins.export",
     "plugins.evaluate",
+    "plugins.dataset",
 )
 
 for _module in STAGE_MODULES:

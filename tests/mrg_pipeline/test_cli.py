@@ -72,7 +72,8 @@ def test_changing_theta_reruns_only_filter_and_downstream(warm, tmp_path):
     shutil.copytree(root / "cache", cache)
     execute(_compose(cache, ["filter.theta=0.7"]), tmp_path / "run")
     statuses = _statuses(tmp_path / "run")
-    assert {name for name, status in statuses.items() if status == "ran"} == {"filter", "export", "evaluate"}
+    assert {name for name, status in statuses.items() if status == "ran"} == {
+        "filter", "export", "evaluate", "sim", "report"}
     assert {name for name, status in statuses.items() if status == "cached"} == {
         "input", "preprocess", "correspondences", "estimator"}
 

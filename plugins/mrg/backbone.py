@@ -1,0 +1,306 @@
+"""KPConv-style feature pyramid (Thomas et al. 2019) in pure PyTorch, plus its KD-tree precomputation.
+
+Neighbourhoods are computed once per sample on the CPU (scipy cKDTree) and padded to a fixed
+``neighbour_limit`` with a *shadow* index (= number of support points): the shadow row of the
+padded support arrays sits far away with zero features, so it has zero kernel influence and
+gathers need no masks.
+
+Rigid KPConv: 15 fixed kernel points (centre, 6 on the axes, 8 on the cube diagonals, at 2/3 of
+the conv radius), linear influence max(0, 1 - |y - x_k| / sigma), output divided by the number of
+real neighbours so sparse and dense regions give comparable responses.
+
+Source and target are processed as one stacked batch (GeoTransformer's practice): the group
+normalisation then uses statistics shared by both clouds, so the same geometry gives the same
+feature in the CAD model and in the scan.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+from scipy.spatial import cKDTree
+from torch import nn
+
+SHADOW_DISTANCE = 1e6
+
+
+# ---------------------------------------------------------------------------------------------
+# KD-tree precomputation (numpy)
+# ---------------------------------------------------------------------------------------------
+
+def grid_subsample(points: np.ndarray, voxel: float, labels: np.ndarray | None = None):
+    """Barycentre of the points in each voxel (KPConv grid subsampling).
+
+    points: (N, 3) float; labels: (N,) int or None (majority vote per voxel, ties to the smaller).
+    Returns (M, 3) float32 barycentres in a deterministic order (sorted voxel keys), (M,) labels or
+    None, and (N,) int64 voxel index of every input point.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    if voxel <= 0:
+        raise ValueError(f"grid_subsample voxel must be > 0, got {voxel}")
+    if len(points) == 0:
+        return np.zeros((0, 3), np.float32), None if labels is None else np.zeros(0, np.int64), np.zeros(0, np.int64)
+    cells = np.floor(points / voxel).astype(np.int64)
+    cells -= cells.min(axis=0)
+    extent = cells.max(axis=0) + 1
+    keys = (cells[:, 0] * extent[1] + cells[:, 1]) * extent[2] + cells[:, 2]
+    _, inverse, counts = np.unique(keys, return_inverse=True, return_counts=True)
+    inverse = inverse.reshape(-1)
+    voxels = len(counts)
+    centres = np.stack([np.bincount(inverse, points[:, d], voxels) for d in range(3)], axis=1) / counts[:, None]
+    out_labels = None
+    if labels is not None:
+        values, label_index = np.unique(np.asarray(labels).reshape(-1), return_inverse=True)
+        table = np.zeros((voxels, len(values)), np.int64)
+        np.add.at(table, (inverse, label_index.reshape(-1)), 1)
+        out_labels = values[table.argmax(axis=1)].astype(np.int64)  # argmax takes the first (smaller) on ties
+    return centres.astype(np.float32), out_labels, inverse.astype(np.int64)
+
+
+def radius_neighbours(queries: np.ndarray, supports: np.ndarray, radius: float, limit: int,
+                      workers: int = 1) -> np.ndarray:
+    """(M, limit) int64: the up-to-``limit`` nearest supports within ``radius`` of each query,
+    nearest first, padded with the shadow index ``len(supports)``."""
+    if len(supports) == 0:
+        return np.zeros((len(queries), limit), np.int64)
+    k = min(limit, len(supports))
+    _, index = cKDTree(supports).query(queries, k=k, distance_upper_bound=radius, workers=workers)
+    index = np.asarray(index, np.int64).reshape(len(queries), k)
+    if k < limit:
+        index = np.concatenate([index, np.full((len(queries), limit - k), len(supports), np.int64)], axis=1)
+    return index
+
+
+def build_pyramid(points: np.ndarray, voxel_size: float, num_levels: int, radius_factor: float,
+                  neighbour_limit: int, labels: np.ndarray | None = None, workers: int = 1) -> dict:
+    """Grid-subsampled pyramid of one cloud with its KPConv neighbourhoods.
+
+    points: (N, 3) input cloud (local frame, metres). Level l has voxel ``voxel_size * 2**l``;
+    level 0 is the input itself re-gridded at ``voxel_size``.
+    Returns a dict of lists (numpy):
+      points[l]      (N_l, 3) float32
+      neighbours[l]  (N_l, K) int64 radius neighbours within level l (shadow N_l)
+      subsampling[l] (N_{l+1}, K) int64 neighbours in level l of the level-(l+1) points (shadow N_l)
+      upsampling[l]  (N_l,) int64 nearest level-(l+1) point of each level-l point
+      labels0        (N_0,) int64 majority input label per level-0 voxel, or None
+      input_index0   (N_0,) int64 input row nearest to each level-0 point (to report correspondences)
+    """
+    pyramid = {"points": [], "neighbours": [], "subsampling": [], "upsampling": []}
+    current, labels0, _ = grid_subsample(points, voxel_size, labels)
+    _, input_index0 = cKDTree(np.asarray(points, np.float64)).query(current, k=1, workers=workers)
+    levels = [current]
+    for level in range(1, num_levels):
+        coarser, _, _ = grid_subsample(levels[-1], voxel_size * 2**level)
+        levels.append(coarser)
+    for level, level_points in enumerate(levels):
+        radius = radius_factor * voxel_size * 2**level
+        pyramid["points"].append(level_points)
+        pyramid["neighbours"].append(radius_neighbours(level_points, level_points, radius, neighbour_limit, workers))
+        if level + 1 < num_levels:
+            pyramid["subsampling"].append(radius_neighbours(levels[level + 1], level_points, radius, neighbour_limit,
+                                                            workers))
+            _, nearest = cKDTree(levels[level + 1]).query(level_points, k=1, workers=workers)
+            pyramid["upsampling"].append(np.asarray(nearest, np.int64))
+    pyramid["labels0"] = labels0
+    pyramid["input_index0"] = np.asarray(input_index0, np.int64)
+    return pyramid
+
+
+def stack_pyramids(source: dict, target: dict) -> dict:
+    """Stack two pyramids (source rows first) into one batch for the backbone (torch tensors).
+
+    Indices are offset so both clouds share one index space per level; each shadow index becomes
+    the stacked count. Adds ``lengths`` (L, 2) int64 = [N_source_l, N_target_l].
+    """
+    levels = len(source["points"])
+    out = {"points": [], "neighbours": [], "subsampling": [], "upsampling": []}
+    lengths = np.array([[len(source["points"][l]), len(target["points"][l])] for l in range(levels)], np.int64)
+    for level in range(levels):
+        n_s, n_t = lengths[level]
+        out["points"].append(torch.from_numpy(np.concatenate([source["points"][level], target["points"][level]])))
+        s_nb = np.where(source["neighbours"][level] == n_s, n_s + n_t, source["neighbours"][level])
+        out["neighbours"].append(torch.from_numpy(np.concatenate([s_nb, target["neighbours"][level] + n_s])))
+        if level + 1 < levels:
+            s_sub = np.where(source["subsampling"][level] == n_s, n_s + n_t, source["subsampling"][level])
+            out["subsampling"].append(torch.from_numpy(np.concatenate([s_sub, target["subsampling"][level] + n_s])))
+            up_offset = lengths[level + 1][0]
+            out["upsampling"].append(torch.from_numpy(np.concatenate(
+                [source["upsampling"][level], target["upsampling"][level] + up_offset])))
+    out["lengths"] = torch.from_numpy(lengths)
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# Modules
+# ---------------------------------------------------------------------------------------------
+
+def kernel_points(radius: float) -> torch.Tensor:
+    """(15, 3) float32 rigid kernel: centre, 6 axis points and 8 cube diagonals at 2/3 radius.
+
+    A fixed symmetric layout covers the ball evenly (like KPConv's optimised dispositions) and is
+    identical on every machine, so no random kernel initialisation enters a checkpoint.
+    """
+    axes = np.concatenate([np.eye(3), -np.eye(3)])
+    corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], np.float64) / math.sqrt(3)
+    layout = np.concatenate([np.zeros((1, 3)), axes, corners]) * (2.0 / 3.0) * radius
+    return torch.tensor(layout, dtype=torch.float32)
+
+
+def kernel_influence(queries: torch.Tensor, supports: torch.Tensor, neighbours: torch.Tensor,
+                     kernel: torch.Tensor, sigma: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Linear kernel influence of every neighbour on every kernel point.
+
+    queries (M, 3), supports (N, 3), neighbours (M, K) int64 (shadow N), kernel (Kp, 3).
+    Returns influence (M, K, Kp) float32 and (M,) float32 number of real neighbours (>= 1).
+    """
+    padded = torch.cat([supports, supports.new_full((1, 3), SHADOW_DISTANCE)])
+    relative = padded[neighbours] - queries[:, None, :]                          # (M, K, 3)
+    # |y - x|^2 = |y|^2 + |x|^2 - 2 y.x keeps the largest temporary at (M, K, Kp).
+    squared = (relative.square().sum(-1, keepdim=True) + kernel.square().sum(-1)
+               - 2.0 * relative @ kernel.T).clamp_min(0.0)
+    influence = torch.relu(1.0 - squared.sqrt() / sigma)
+    counts = (neighbours < len(supports)).sum(dim=1).clamp_min(1).to(influence.dtype)
+    return influence, counts
+
+
+class KPConv(nn.Module):
+    """Rigid kernel point convolution on precomputed influences."""
+
+    def __init__(self, in_channels: int, out_channels: int, num_kernel_points: int = 15) -> None:
+        super().__init__()
+        self.weight = nn.Parameter(torch.empty(num_kernel_points, in_channels, out_channels))
+        nn.init.kaiming_uniform_(self.weight.view(num_kernel_points * in_channels, out_channels).T, a=math.sqrt(5))
+
+    def forward(self, support_feats: torch.Tensor, neighbours: torch.Tensor, influence: torch.Tensor,
+                counts: torch.Tensor) -> torch.Tensor:
+        """support_feats (N, C), neighbours (M, K), influence (M, K, Kp), counts (M,) -> (M, C_out)."""
+        padded = torch.cat([support_feats, support_feats.new_zeros((1, support_feats.shape[1]))])
+        gathered = torch.index_select(padded, 0, neighbours.reshape(-1)).view(*neighbours.shape, -1)  # (M, K, C)
+        weighted = influence.transpose(1, 2) @ gathered                            # (M, Kp, C)
+        out = weighted.reshape(len(weighted), -1) @ self.weight.reshape(-1, self.weight.shape[-1])
+        return out / counts[:, None]
+
+
+def _group_norm(channels: int) -> nn.GroupNorm:
+    return nn.GroupNorm(math.gcd(8, channels), channels)
+
+
+class _Norm(nn.Module):
+    """GroupNorm over all points of the batch: (N, C) -> (N, C)."""
+
+    def __init__(self, channels: int) -> None:
+        super().__init__()
+        self.norm = _group_norm(channels)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.norm(x.T.unsqueeze(0)).squeeze(0).T
+
+
+class UnaryBlock(nn.Module):
+    def __init__(self, in_channels: int, out_channels: int, activation: bool = True) -> None:
+        super().__init__()
+        self.linear = nn.Linear(in_channels, out_channels)
+        self.norm = _Norm(out_channels)
+        self.activation = nn.LeakyReLU(0.1) if activation else nn.Identity()
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.activation(self.norm(self.linear(x)))
+
+
+class ConvBlock(nn.Module):
+    def __init__(self, in_channels: int, out_channels: int) -> None:
+        super().__init__()
+        self.conv = KPConv(in_channels, out_channels)
+        self.norm = _Norm(out_channels)
+        self.activation = nn.LeakyReLU(0.1)
+
+    def forward(self, feats, neighbours, influence, counts):
+        return self.activation(self.norm(self.conv(feats, neighbours, influence, counts)))
+
+
+class ResidualBlock(nn.Module):
+    """Bottleneck KPConv residual block; ``strided`` max-pools the shortcut onto the coarser level."""
+
+    def __init__(self, in_channels: int, out_channels: int, strided: bool = False) -> None:
+        super().__init__()
+        middle = max(out_channels // 4, 1)
+        self.strided = strided
+        self.reduce = UnaryBlock(in_channels, middle) if in_channels != middle else nn.Identity()
+        self.conv = ConvBlock(middle, middle)
+        self.expand = UnaryBlock(middle, out_channels, activation=False)
+        self.shortcut = UnaryBlock(in_channels, out_channels, activation=False) if in_channels != out_channels \
+            else nn.Identity()
+        self.activation = nn.LeakyReLU(0.1)
+
+    def forward(self, feats, neighbours, influence, counts):
+        x = self.expand(self.conv(self.reduce(feats), neighbours, influence, counts))
+        shortcut = feats
+        if self.strided:
+            padded = torch.cat([feats, feats.new_full((1, feats.shape[1]), -1e9)])
+            shortcut = torch.index_select(padded, 0, neighbours.reshape(-1)).view(*neighbours.shape, -1).max(dim=1).values
+        return self.activation(x + self.shortcut(shortcut))
+
+
+class KPConvFPN(nn.Module):
+    """Encoder (num_levels, channels init_dim * 2**l) and a nearest-upsampling decoder.
+
+    Outputs the decoder features at ``coarse_level`` (superpoints, 2 * channels of that level, or
+    the encoder's last width when it is the coarsest) and at level 0 (dense points, 2 * init_dim).
+    """
+
+    def __init__(self, num_levels: int, coarse_level: int, init_dim: int, voxel_size: float,
+                 radius_factor: float, sigma_factor: float) -> None:
+        super().__init__()
+        self.num_levels = num_levels
+        self.coarse_level = coarse_level
+        self.radii = [radius_factor * voxel_size * 2**l for l in range(num_levels)]
+        self.sigmas = [sigma_factor * voxel_size * 2**l for l in range(num_levels)]
+        for level, radius in enumerate(self.radii):
+            self.register_buffer(f"kernel_{level}", kernel_points(radius), persistent=False)
+        widths = [init_dim * 2**l for l in range(num_levels)]
+        self.stem = ConvBlock(1, widths[0])
+        self.encoders = nn.ModuleList()
+        for level in range(num_levels):
+            blocks = nn.ModuleList()
+            if level == 0:
+                blocks.append(ResidualBlock(widths[0], widths[0]))
+            else:
+                blocks.append(ResidualBlock(widths[level - 1], widths[level - 1], strided=True))
+                blocks.append(ResidualBlock(widths[level - 1], widths[level]))
+            self.encoders.append(blocks)
+        # decoder[l] fuses the upsampled level l+1 with the encoder skip of level l
+        self.decoders = nn.ModuleDict()
+        above = widths[-1]
+        for level in range(num_levels - 2, -1, -1):
+            out = 2 * widths[level]
+            self.decoders[str(level)] = UnaryBlock(above + widths[level], out)
+            above = out
+        self.coarse_dim = widths[-1] if coarse_level == num_levels - 1 else 2 * widths[coarse_level]
+        self.fine_dim = 2 * widths[0]
+
+    def forward(self, batch: dict) -> tuple[torch.Tensor, torch.Tensor]:
+        """batch: stacked pyramid (``stack_pyramids``). Returns coarse (N_c, coarse_dim) and fine (N_0, fine_dim)."""
+        points, neighbours, subsampling = batch["points"], batch["neighbours"], batch["subsampling"]
+        with torch.no_grad():  # geometry only: influences need no gradient and are shared by all convs of a level
+            same = [kernel_influence(points[l], points[l], neighbours[l], getattr(self, f"kernel_{l}"), self.sigmas[l])
+                    for l in range(self.num_levels)]
+            down = [kernel_influence(points[l + 1], points[l], subsampling[l], getattr(self, f"kernel_{l}"),
+                                     self.sigmas[l]) for l in range(self.num_levels - 1)]
+        feats = torch.ones((len(points[0]), 1), dtype=points[0].dtype)
+        feats = self.stem(feats, neighbours[0], *same[0])
+        skips = []
+        for level, blocks in enumerate(self.encoders):
+            for index, block in enumerate(blocks):
+                if block.strided:
+                    feats = block(feats, subsampling[level - 1], *down[level - 1])
+                else:
+                    feats = block(feats, neighbours[level], *same[level])
+            skips.append(feats)
+        decoded = {self.num_levels - 1: feats}
+        for level in range(self.num_levels - 2, -1, -1):
+            up = torch.index_select(feats, 0, batch["upsampling"][level])
+            feats = self.decoders[str(level)](torch.cat([up, skips[level]], dim=1))
+            decoded[level] = feats
+        return decoded[self.coarse_level], decoded[0]

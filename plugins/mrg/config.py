@@ -1,0 +1,155 @@
+"""Configuration of the MRG network: one flat dataclass of primitives (a Hydra structured config).
+
+The same object drives the input builder (``data.py``: voxel sizes, neighbourhoods, ground truth),
+the network (``model.py``: widths, switches) and the losses (``loss.py``), and it is saved inside
+every checkpoint, so a checkpoint always rebuilds the exact network that wrote it.
+
+Default: sized for a 2-core CPU (about an hour of training to useful accuracy; see
+``plugins/mrg/README.md`` for the larger GPU configuration).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+EMBEDDINGS = ("none", "geo", "gde", "age")
+
+
+@dataclass
+class MRGConfig:
+    # ---- input pyramid (data.py / backbone.py) -------------------------------------------------
+    # Level-0 grid (the paper downsamples every cloud to 0.05 m); level l uses voxel_size * 2**l.
+    voxel_size: float = 0.05
+    num_levels: int = 3
+    # Superpoints (P-hat, Q-hat) are the points of this level; dense points are level 0. Level 1
+    # (0.1 m) keeps ~70 superpoints on a UR10 model: the coarsest level (0.2 m) leaves ~20, too few
+    # for a k = 32 neighbour mask to separate an arm from its surroundings.
+    coarse_level: int = 1
+    # KPConv radius (in voxels of each level) and neighbour limit (padded with a shadow index).
+    radius_factor: float = 2.5
+    sigma_factor: float = 2.0
+    neighbour_limit: int = 24
+    # Superpoint k-NN of the instance-focused transformer, the neighbour mask and IHG. The paper
+    # uses 32 (the GPU configuration); 16 halves the transformer's cost on a CPU, and at 0.1 m
+    # superpoints a 32-NN ball (~0.35 m) already reaches past an arm's links into its surroundings.
+    k: int = 16
+    # Point-to-node partition: at most this many dense points per superpoint patch.
+    patch_size: int = 16
+    # Geodesic distance between superpoints: shortest path on the graph linking superpoints closer
+    # than geodesic_edge_factor coarse voxels; paths longer than geodesic_limit (metres), or none
+    # (another object across a gap), read as geodesic_limit. 0.5 m is twice the k-NN radius: enough
+    # to tell "same surface" (geodesic ~ Euclidean) from "detour or gap", at a third of the
+    # Dijkstra time of 1 m.
+    geodesic_edge_factor: float = 1.5
+    geodesic_limit: float = 0.5
+    # ---- ground truth (data.py) ------------------------------------------------------------------
+    # Dense points closer than this under a GT pose correspond (1.5 level-0 voxels).
+    matching_radius: float = 0.075
+    # The neighbour mask marks "same robot instance"; background (-1) and distractor robots (-2)
+    # are no instance of the model, so they are never "same instance", not even with each other.
+    background_is_instance: bool = False
+    # ---- backbone --------------------------------------------------------------------------------
+    init_dim: int = 32          # channels at level 0; doubled per level (32-64-128)
+    # ---- instance-focused transformer ------------------------------------------------------------
+    use_ift: bool = True        # False: backbone features straight to matching (paper Table 4)
+    use_ram: bool = True        # False: plain k-NN self-attention instead of the RAM (Table 3)
+    use_nmm: bool = True        # False: no neighbour mask (no m_ij, no mask loss, IHG = top-k)
+    embedding_ram: str = "geo"  # geometric term g_ij of the RAM (Table 5: GEO & AGE is best)
+    embedding_nmm: str = "age"  # aggregated embedding of the neighbour mask module
+    hidden_dim: int = 128       # d
+    num_heads: int = 4
+    num_blocks: int = 2         # RAM -> cross-attention -> NMM, repeated; block b+1 uses b's mask
+    embedding_dim: int = 32     # width of the pair embeddings g_ij / o_ij before W^R
+    sigma_d: float = 0.2        # metres: distance scale of the sinusoidal embeddings
+    sigma_a: float = 15.0       # degrees: angle scale
+    sigma_c: float = 0.02       # surface variation scale of the curvature embedding
+    angle_k: int = 3            # reference neighbours of GeoTransformer's angular embedding
+    tau: float = 0.5            # confidence threshold of the neighbour mask (paper: 0.5)
+    # ---- hypothesis generation -------------------------------------------------------------------
+    use_ihg: bool = True        # False: plain top-N_l superpoint correspondences (Table 7)
+    num_correspondences: int = 128  # N_l
+    # Region growing admits a superpoint when at least this fraction of its k mask entries say
+    # "same instance"; 1.0 is Algorithm 1 as written (sum(M[d]) == K). Measured on a UR10 demo cell
+    # with the GT mask at k = 16: 1.0 admits 8 % of the instance superpoints (growth stalls and IHG
+    # falls back to top-k), 0.75 admits 79 % and grows over ~80 % of every instance, never onto
+    # background.
+    grow_fraction: float = 0.75
+    # ---- fine matching ---------------------------------------------------------------------------
+    # Eq. 11: a candidate instance gathers the patches of the first expand_k neighbours of each
+    # superpoint of a coarse correspondence (mask-filtered on Q); 1 = the plain patch pair.
+    expand_k: int = 16
+    max_candidate_points: int = 64
+    sinkhorn_iterations: int = 100
+    # Dense correspondences: mutual best entries of the assignment with probability above this.
+    correspondence_threshold: float = 0.05
+    # Weighted SVD per candidate, then refits on the correspondences (of all candidates) within
+    # inlier_threshold metres of the pose: GeoTransformer's local-to-global refinement.
+    inlier_threshold: float = 0.1
+    refine_iterations: int = 2
+    min_correspondences: int = 3
+    # ---- losses ----------------------------------------------------------------------------------
+    positive_overlap: float = 0.1   # patches overlapping >= 10 % are positives (paper)
+    circle_pos_margin: float = 0.1  # Delta_p
+    circle_neg_margin: float = 1.4  # Delta_n
+    circle_log_scale: float = 24.0  # gamma
+    num_fine_samples: int = 16      # N_g GT superpoint correspondences per step for the NLL
+    # Fine matching in training uses the GT neighbour mask to expand candidates (teacher forcing),
+    # so the optimal transport learns on clean instance sets before the mask is learnt.
+    train_with_gt_mask: bool = True
+    weight_circle: float = 1.0
+    weight_nll: float = 1.0
+    weight_mask: float = 1.0
+
+
+# Fields that change the network's parameters or what they mean: a checkpoint fixes them.
+ARCHITECTURE_FIELDS = (
+    "voxel_size", "num_levels", "coarse_level", "radius_factor", "sigma_factor", "init_dim",
+    "use_ift", "use_ram", "use_nmm", "embedding_ram", "embedding_nmm", "hidden_dim", "num_heads",
+    "num_blocks", "embedding_dim", "angle_k",
+)
+
+
+def check_config(cfg: MRGConfig, owner: str = "mrg") -> None:
+    """Raise ValueError naming the first invalid field."""
+    positive = ("voxel_size", "radius_factor", "sigma_factor", "geodesic_edge_factor", "geodesic_limit",
+                "matching_radius", "sigma_d", "sigma_a", "sigma_c", "inlier_threshold")
+    for name in positive:
+        if getattr(cfg, name) <= 0:
+            raise ValueError(f"{owner}.{name} must be > 0, got {getattr(cfg, name)}")
+    at_least_one = ("num_levels", "neighbour_limit", "k", "patch_size", "init_dim", "hidden_dim", "num_heads",
+                    "num_blocks", "embedding_dim", "angle_k", "num_correspondences", "expand_k",
+                    "max_candidate_points", "sinkhorn_iterations", "num_fine_samples")
+    for name in at_least_one:
+        if getattr(cfg, name) < 1:
+            raise ValueError(f"{owner}.{name} must be >= 1, got {getattr(cfg, name)}")
+    if not 0 <= cfg.coarse_level < cfg.num_levels:
+        raise ValueError(f"{owner}.coarse_level must be in [0, num_levels={cfg.num_levels}), got {cfg.coarse_level}")
+    if cfg.num_levels < 2:
+        raise ValueError(f"{owner}.num_levels must be >= 2 (an encoder needs one downsampling), got {cfg.num_levels}")
+    for name in ("embedding_ram", "embedding_nmm"):
+        if getattr(cfg, name) not in EMBEDDINGS:
+            raise ValueError(f"{owner}.{name} must be one of {EMBEDDINGS}, got {getattr(cfg, name)!r}")
+    if cfg.hidden_dim % cfg.num_heads:
+        raise ValueError(f"{owner}.hidden_dim ({cfg.hidden_dim}) must be divisible by num_heads ({cfg.num_heads})")
+    if not 0 < cfg.tau < 1:
+        raise ValueError(f"{owner}.tau must be in (0, 1), got {cfg.tau}")
+    if not 0 < cfg.grow_fraction <= 1:
+        raise ValueError(f"{owner}.grow_fraction must be in (0, 1], got {cfg.grow_fraction}")
+    if cfg.min_correspondences < 3:
+        raise ValueError(f"{owner}.min_correspondences must be >= 3 (a rigid fit needs 3), got {cfg.min_correspondences}")
+    if cfg.refine_iterations < 0:
+        raise ValueError(f"{owner}.refine_iterations must be >= 0, got {cfg.refine_iterations}")
+
+
+def config_to_dict(cfg: MRGConfig) -> dict:
+    return dataclasses.asdict(cfg)
+
+
+def config_from_dict(values: dict) -> MRGConfig:
+    """Rebuild a config saved by :func:`config_to_dict`; unknown keys (older checkpoints) raise."""
+    known = {f.name for f in dataclasses.fields(MRGConfig)}
+    unknown = sorted(set(values) - known)
+    if unknown:
+        raise ValueError(f"checkpoint config has unknown MRG fields {unknown}; it was written by another version")
+    return MRGConfig(**values)

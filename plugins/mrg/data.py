@@ -1,0 +1,276 @@
+"""Turn a scene, a model and (for training) ground truth into the network's input dict.
+
+Everything geometric that does not need a gradient is computed here once per sample, on the CPU
+with KD-trees: the KPConv pyramid, the superpoint k-NN graph, the point-to-node partition into
+patches, superpoint normals and curvature (local PCA), geodesic distances along the superpoint
+graph, and, given labels and poses, the ground truth (superpoint overlaps, GT neighbour masks).
+
+Frames: ``source_points`` and ``target_points`` are in whatever local frames the caller uses;
+``gt_transforms`` map source to target in those frames (x_t = R x_s + t).
+
+Batch layout (all torch tensors; nested dicts):
+  backbone: stacked pyramid (backbone.stack_pyramids)
+  src / tgt:
+    coarse_points (N_c, 3) float32, knn (N_c, k') int64 (self first; k' = min(k, N_c)),
+    normals (N_c, 3) float32 unit (sign-free PCA), curvature (N_c,) float32 surface variation,
+    geodesic (N_c, k') float32 metres (clamped at geodesic_limit),
+    fine_points (N_0, 3) float32, patches (N_c, patch_size) int64 into fine points (shadow N_0),
+    node_of_fine (N_0,) int64, input_index (N_0,) int64 row of the caller's cloud nearest each fine point
+  tgt only, with labels: fine_labels (N_0,), coarse_labels (N_c,), gt_mask (N_c, k') bool
+  gt (with poses): transforms (J, 4, 4) float32, overlap (N_c^Q, N_c^P) float32,
+    instance (N_c^Q, N_c^P) int8 (GT instance of the best overlap, -1 none; at most 128 instances)
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from scipy.sparse.csgraph import dijkstra
+from scipy.spatial import cKDTree
+
+from .backbone import build_pyramid, radius_neighbours, stack_pyramids
+from .config import MRGConfig, check_config
+
+# PCA needs a handful of points to give a normal; fewer leaves the default (0, 0, 1), curvature 0.
+_MIN_PCA_POINTS = 3
+_PCA_NEIGHBOURS = 32
+
+
+def _knn(points: np.ndarray, k: int, workers: int) -> tuple[np.ndarray, np.ndarray]:
+    k = min(k, len(points))
+    distance, index = cKDTree(points).query(points, k=k, workers=workers)
+    return np.asarray(distance, np.float64).reshape(len(points), k), np.asarray(index, np.int64).reshape(len(points), k)
+
+
+def partition(fine: np.ndarray, coarse: np.ndarray, patch_size: int, workers: int = 1):
+    """Point-to-node partition: every fine point joins its nearest superpoint.
+
+    Returns node_of_fine (N_0,) int64, patches (N_c, patch_size) int64 (the patch's points nearest
+    first, shadow N_0) and (N_c,) int64 full patch sizes (before the cap).
+    """
+    distance, node = cKDTree(coarse).query(fine, k=1, workers=workers)
+    node = np.asarray(node, np.int64)
+    order = np.lexsort((distance, node))
+    sorted_nodes = node[order]
+    starts = np.searchsorted(sorted_nodes, np.arange(len(coarse)))
+    rank = np.arange(len(fine)) - starts[sorted_nodes]
+    keep = rank < patch_size
+    patches = np.full((len(coarse), patch_size), len(fine), np.int64)
+    patches[sorted_nodes[keep], rank[keep]] = order[keep]
+    sizes = np.bincount(node, minlength=len(coarse)).astype(np.int64)
+    return node, patches, sizes
+
+
+def local_shape(coarse: np.ndarray, fine: np.ndarray, radius: float, workers: int = 1):
+    """PCA of the fine points around each superpoint: (N_c, 3) unit normals, (N_c,) surface variation
+    lambda_min / sum(lambda) in [0, 1/3] (0 flat, 1/3 isotropic)."""
+    neighbours = radius_neighbours(coarse, fine, radius, _PCA_NEIGHBOURS, workers)
+    valid = neighbours < len(fine)
+    padded = np.concatenate([fine, np.zeros((1, 3), fine.dtype)]).astype(np.float64)
+    gathered = padded[neighbours]                                        # (N_c, K, 3)
+    counts = valid.sum(axis=1)
+    mean = (gathered * valid[..., None]).sum(axis=1) / np.maximum(counts, 1)[:, None]
+    centred = (gathered - mean[:, None]) * valid[..., None]
+    covariance = np.einsum("nki,nkj->nij", centred, centred) / np.maximum(counts, 1)[:, None, None]
+    eigenvalues, eigenvectors = np.linalg.eigh(covariance)              # ascending
+    normals = eigenvectors[:, :, 0]
+    total = eigenvalues.sum(axis=1)
+    curvature = np.where(total > 1e-12, eigenvalues[:, 0] / np.maximum(total, 1e-12), 0.0)
+    few = counts < _MIN_PCA_POINTS
+    normals[few] = (0.0, 0.0, 1.0)
+    curvature[few] = 0.0
+    return normals.astype(np.float32), np.clip(curvature, 0.0, 1.0 / 3.0).astype(np.float32)
+
+
+def geodesic_knn(coarse: np.ndarray, knn: np.ndarray, edge_radius: float, limit: float,
+                 max_entries: int = 4_000_000) -> np.ndarray:
+    """(N_c, k) float32 shortest-path length along the superpoint graph (edges between superpoints
+    closer than ``edge_radius``, weighted by length) from each superpoint to its k-NN; pairs with no
+    path shorter than ``limit`` read ``limit`` (another object across a gap).
+
+    Exact, and local: a path no longer than ``limit`` never leaves the ball of radius ``limit``
+    around its start, so the sources of each (2 limit)^2 tile of the floor plan search only the
+    subgraph of the tile grown by ``limit`` (dense Dijkstra output per tile, not per scene).
+    """
+    out = np.full(knn.shape, limit, np.float32)
+    if len(coarse) == 0:
+        return out
+    tree = cKDTree(coarse)
+    graph = tree.sparse_distance_matrix(tree, edge_radius, output_type="coo_matrix").tocsr()
+    tile = 2.0 * limit
+    cells = np.floor(coarse[:, :2] / tile).astype(np.int64)
+    _, cell_of, = np.unique(cells, axis=0, return_inverse=True)
+    cell_of = cell_of.reshape(-1)
+    order = np.argsort(cell_of, kind="stable")
+    bounds = np.searchsorted(cell_of[order], np.arange(cell_of.max() + 2))
+    position = np.full(len(coarse), -1, np.int64)
+    for cell in range(cell_of.max() + 1):
+        sources = order[bounds[cell]:bounds[cell + 1]]
+        if len(sources) == 0:
+            continue
+        low = cells[sources[0]] * tile - limit
+        high = low + tile + 2 * limit
+        region = np.flatnonzero(np.all((coarse[:, :2] >= low) & (coarse[:, :2] <= high), axis=1))
+        position[region] = np.arange(len(region))
+        subgraph = graph[region][:, region]
+        chunk = max(1, max_entries // len(region))
+        for start in range(0, len(sources), chunk):
+            rows = sources[start:start + chunk]
+            distances = dijkstra(subgraph, directed=False, indices=position[rows], limit=limit)
+            targets = position[knn[rows]]
+            found = targets >= 0
+            values = distances[np.arange(len(rows))[:, None], np.maximum(targets, 0)]
+            out[rows] = np.where(found, np.minimum(values, limit), limit)
+        position[region] = -1
+    return out
+
+
+def cloud_inputs(points: np.ndarray, cfg: MRGConfig, labels: np.ndarray | None = None, workers: int = 1):
+    """Pyramid and superpoint geometry of one cloud (numpy; see the module docstring)."""
+    points = np.asarray(points, np.float64)
+    if len(points) < 3 or not np.isfinite(points).all():
+        raise ValueError(f"mrg input cloud needs >= 3 finite points, got {len(points)} "
+                         f"({int((~np.isfinite(points).all(axis=1)).sum())} non-finite)")
+    pyramid = build_pyramid(points, cfg.voxel_size, cfg.num_levels, cfg.radius_factor, cfg.neighbour_limit,
+                            labels, workers)
+    coarse = pyramid["points"][cfg.coarse_level]
+    fine = pyramid["points"][0]
+    coarse_voxel = cfg.voxel_size * 2**cfg.coarse_level
+    _, knn = _knn(coarse, cfg.k, workers)
+    node, patches, sizes = partition(fine, coarse, cfg.patch_size, workers)
+    normals, curvature = local_shape(coarse, fine, cfg.radius_factor * coarse_voxel, workers)
+    geodesic = geodesic_knn(coarse, knn, cfg.geodesic_edge_factor * coarse_voxel, cfg.geodesic_limit)
+    cloud = {
+        "coarse_points": coarse, "knn": knn, "normals": normals, "curvature": curvature, "geodesic": geodesic,
+        "fine_points": fine, "patches": patches, "node_of_fine": node, "patch_sizes": sizes,
+        "input_index": pyramid["input_index0"],
+    }
+    if labels is not None:
+        fine_labels = pyramid["labels0"]
+        values, index = np.unique(fine_labels, return_inverse=True)
+        table = np.zeros((len(coarse), len(values)), np.int64)
+        np.add.at(table, (node, index.reshape(-1)), 1)
+        coarse_labels = values[table.argmax(axis=1)]
+        same = coarse_labels[:, None] == coarse_labels[knn]
+        if not cfg.background_is_instance:
+            same &= coarse_labels[:, None] >= 0
+        cloud.update(fine_labels=fine_labels, coarse_labels=coarse_labels, gt_mask=same)
+    return pyramid, cloud
+
+
+def superpoint_overlap(src: dict, tgt: dict, transforms: np.ndarray, radius: float, workers: int = 1):
+    """GT overlap ratio of every (target patch, source patch) pair, best over instances.
+
+    For instance j (pose T_j, target points labelled j): a source point is matched when a target
+    point of j lies within ``radius`` of T_j x, and vice versa; overlap_j(a, b) is the mean of the
+    matched fractions of patch a (target) and patch b (source). Returns (N_c^Q, N_c^P) float32
+    overlap and int64 instance (-1 where no overlap).
+    """
+    n_q, n_p = len(tgt["coarse_points"]), len(src["coarse_points"])
+    best = np.zeros((n_q, n_p), np.float32)
+    instance = np.full((n_q, n_p), -1, np.int64)
+    size_p = np.maximum(src["patch_sizes"], 1).astype(np.float64)
+    size_q = np.maximum(tgt["patch_sizes"], 1).astype(np.float64)
+    for j, transform in enumerate(np.asarray(transforms, np.float64)):
+        on_instance = np.flatnonzero(tgt["fine_labels"] == j)
+        if len(on_instance) == 0:
+            continue
+        moved = src["fine_points"].astype(np.float64) @ transform[:3, :3].T + transform[:3, 3]
+        target = tgt["fine_points"][on_instance].astype(np.float64)
+        counts_p = np.zeros((n_q, n_p))
+        distance, nearest = cKDTree(target).query(moved, k=1, distance_upper_bound=radius, workers=workers)
+        hit = np.isfinite(distance)
+        np.add.at(counts_p, (tgt["node_of_fine"][on_instance[nearest[hit]]], src["node_of_fine"][hit]), 1.0)
+        counts_q = np.zeros((n_q, n_p))
+        distance, nearest = cKDTree(moved).query(target, k=1, distance_upper_bound=radius, workers=workers)
+        hit = np.isfinite(distance)
+        np.add.at(counts_q, (tgt["node_of_fine"][on_instance[hit]], src["node_of_fine"][nearest[hit]]), 1.0)
+        overlap = (counts_p / size_p[None, :] + counts_q / size_q[:, None]) / 2.0
+        better = overlap > best
+        best[better] = overlap[better]
+        instance[better] = j
+    return best, instance
+
+
+def _to_torch(values: dict) -> dict:
+    out = {}
+    for name, value in values.items():
+        if isinstance(value, np.ndarray):
+            if value.dtype == np.float64:
+                value = value.astype(np.float32)
+            out[name] = torch.from_numpy(np.ascontiguousarray(value))
+        else:
+            out[name] = value
+    return out
+
+
+def build_inputs(source_points: np.ndarray, target_points: np.ndarray, cfg: MRGConfig,
+                 target_labels: np.ndarray | None = None, gt_transforms: np.ndarray | None = None,
+                 workers: int = 1) -> dict:
+    """The network's input dict for one (model, scene) pair (see the module docstring).
+
+    source_points (N, 3), target_points (M, 3): float, local frames, metres.
+    target_labels (M,) int: j >= 0 instance j, -1 background, -2 distractors (training only).
+    gt_transforms (J, 4, 4): source -> target poses of the labelled instances (training only).
+    """
+    check_config(cfg)
+    if gt_transforms is not None and len(gt_transforms) > 128:
+        raise ValueError(f"build_inputs: gt_transforms holds {len(gt_transforms)} instances; at most 128 are supported")
+    if gt_transforms is not None and target_labels is None:
+        raise ValueError("build_inputs: gt_transforms need target_labels (which points belong to which instance)")
+    src_pyramid, src = cloud_inputs(source_points, cfg, None, workers)
+    tgt_pyramid, tgt = cloud_inputs(target_points, cfg, target_labels, workers)
+    batch = {"backbone": stack_pyramids(src_pyramid, tgt_pyramid), "src": _to_torch(src), "tgt": _to_torch(tgt)}
+    if gt_transforms is not None:
+        transforms = np.asarray(gt_transforms, np.float64).reshape(-1, 4, 4)
+        overlap, instance = superpoint_overlap(src, tgt, transforms, cfg.matching_radius, workers)
+        # int8 instance ids: the dense (N_Q, N_P) table dominates a sample's size on disk
+        batch["gt"] = _to_torch({"transforms": transforms, "overlap": overlap,
+                                 "instance": np.clip(instance, -1, 127).astype(np.int8)})
+    return batch
+
+
+def to_device(batch, device):
+    """Move every tensor of a (nested) batch to ``device``."""
+    if isinstance(batch, torch.Tensor):
+        return batch.to(device)
+    if isinstance(batch, dict):
+        return {name: to_device(value, device) for name, value in batch.items()}
+    if isinstance(batch, (list, tuple)):
+        return type(batch)(to_device(value, device) for value in batch)
+    return batch
+
+
+# ---------------------------------------------------------------------------------------------
+# Training-time augmentation (numpy, before build_inputs)
+# ---------------------------------------------------------------------------------------------
+
+def _yaw(angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def augment(source: np.ndarray, target: np.ndarray, labels: np.ndarray, transforms: np.ndarray,
+            rng: np.random.Generator, crop_radius: float = 0.0, noise_sigma: float = 0.0):
+    """Random yaw of both clouds (robots stand upright: z stays up), optional crop of the scene to a
+    vertical cylinder of ``crop_radius`` metres around a random instance, Gaussian jitter.
+
+    Returns source (N, 3), target (M', 3), labels (M',), transforms (J, 4, 4) source -> target.
+    """
+    transforms = np.asarray(transforms, np.float64).reshape(-1, 4, 4)
+    src_rotation, tgt_rotation = _yaw(rng.uniform(0, 2 * np.pi)), _yaw(rng.uniform(0, 2 * np.pi))
+    centre = target.mean(axis=0)
+    source = np.asarray(source, np.float64) @ src_rotation.T
+    target = (np.asarray(target, np.float64) - centre) @ tgt_rotation.T + centre
+    moved = transforms.copy()
+    moved[:, :3, :3] = tgt_rotation @ transforms[:, :3, :3] @ src_rotation.T
+    moved[:, :3, 3] = (transforms[:, :3, 3] - centre) @ tgt_rotation.T + centre
+    if crop_radius > 0 and len(moved):
+        anchor = moved[rng.integers(len(moved)), :3, 3] + rng.normal(0.0, crop_radius / 4, 3)
+        keep = np.linalg.norm((target - anchor)[:, :2], axis=1) <= crop_radius
+        if keep.sum() >= 3:
+            target, labels = target[keep], labels[keep]
+    if noise_sigma > 0:
+        source = source + rng.normal(0.0, noise_sigma, source.shape)
+        target = target + rng.normal(0.0, noise_sigma, target.shape)
+    return source, target, labels, moved

@@ -1,0 +1,234 @@
+"""Fine matching (paper Section 3.3, Eq. 11 + optimal transport) and per-candidate pose estimation.
+
+Candidate instance point sets (Eq. 11): for a superpoint correspondence (p_a, q_b), the source
+set is the union of the patches of the first ``expand_k`` neighbours of p_a (the source is one
+instance), the target set the union of the patches of those of the first ``expand_k`` neighbours
+of q_b that the neighbour mask M^Q keeps (same instance as q_b). Patches come from the
+point-to-node partition, so the dense points of a kept patch share its superpoint's instance.
+With expand_k = 1 this is GeoTransformer's plain patch pair.
+
+Each candidate pair goes through a log-domain Sinkhorn with a learnable slack row and column
+(SuperGlue), dense correspondences are the mutual best entries, and a weighted SVD per
+candidate gives a pose, refined on the correspondences of all candidates that agree with it
+(GeoTransformer's local-to-global registration).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+NEG = -1e9
+
+
+def candidate_sets(coarse: torch.Tensor, cloud: dict, expand_k: int, max_points: int,
+                   keep: torch.Tensor | None = None) -> torch.Tensor:
+    """Dense point indices of the candidate sets around superpoints ``coarse`` (C,).
+
+    cloud: a side of the batch (knn (N_c, k), patches (N_c, K_p) with shadow N_0).
+    keep (N_c, k) bool or None: which neighbours the mask keeps (None keeps all).
+    Returns (C, max_points) int64 indices into the cloud's fine points, real entries first (nearest
+    neighbours' patches first), padded with the shadow N_0.
+    """
+    knn, patches = cloud["knn"], cloud["patches"]
+    shadow = len(cloud["fine_points"])
+    e = min(expand_k, knn.shape[1])
+    neighbours = knn[coarse, :e]                                                      # (C, e)
+    index = patches[neighbours]                                                       # (C, e, K_p)
+    if keep is not None:
+        kept = keep[coarse, :e].clone()
+        kept[:, 0] = True  # the superpoint's own patch always belongs to its candidate
+        index = torch.where(kept[..., None], index, torch.full_like(index, shadow))
+    index = index.reshape(len(coarse), -1)
+    invalid = (index >= shadow).to(torch.int8)
+    order = torch.sort(invalid, dim=1, stable=True).indices                          # real entries first
+    index = torch.gather(index, 1, order)[:, :max_points]
+    if index.shape[1] < max_points:
+        index = torch.cat([index, index.new_full((len(coarse), max_points - index.shape[1]), shadow)], dim=1)
+    return index
+
+
+def gather_padded(values: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """values (N, C) gathered at index (...,) with the shadow N -> zeros: (..., C)."""
+    padded = torch.cat([values, values.new_zeros((1,) + values.shape[1:])])
+    return torch.index_select(padded, 0, index.reshape(-1)).view(*index.shape, *values.shape[1:])
+
+
+def _logsumexp(x: torch.Tensor, dim: int) -> torch.Tensor:
+    """logsumexp with a detached max: mathematically exact, ~4x faster than torch.logsumexp on CPU
+    (no inf handling; the inputs here are finite by construction)."""
+    peak = x.detach().amax(dim, keepdim=True)
+    return (x - peak).exp().sum(dim).log() + peak.squeeze(dim)
+
+
+def log_optimal_transport(scores: torch.Tensor, slack: torch.Tensor, iterations: int,
+                          row_valid: torch.Tensor, col_valid: torch.Tensor) -> torch.Tensor:
+    """Log-domain Sinkhorn with a slack row and column (SuperGlue's dustbins).
+
+    scores (B, n, m); slack scalar tensor (the dustbin score); row_valid (B, n), col_valid (B, m).
+    Marginals: 1 for every valid row/column, m_valid for the slack row, n_valid for the slack
+    column, 0 for padding. Returns (B, n + 1, m + 1) log assignment: after convergence the real
+    valid rows and columns each sum to 1; padded rows/columns are ~NEG.
+    """
+    b, n, m = scores.shape
+    couplings = torch.cat([
+        torch.cat([scores, slack.expand(b, n, 1)], dim=2),
+        slack.expand(b, 1, m + 1),
+    ], dim=1)
+    valid = torch.cat([row_valid, row_valid.new_ones((b, 1))], 1)[:, :, None] \
+        & torch.cat([col_valid, col_valid.new_ones((b, 1))], 1)[:, None, :]
+    couplings = torch.where(valid, couplings, couplings.new_full((), NEG))
+    n_valid = row_valid.sum(1).clamp_min(1).to(scores.dtype)
+    m_valid = col_valid.sum(1).clamp_min(1).to(scores.dtype)
+    norm = -torch.log(n_valid + m_valid)                                                 # (B,)
+    zero, neg = scores.new_zeros(()), scores.new_full((), NEG)
+    log_mu = torch.cat([torch.where(row_valid, zero, neg), torch.log(m_valid)[:, None]], 1) + norm[:, None]
+    log_nu = torch.cat([torch.where(col_valid, zero, neg), torch.log(n_valid)[:, None]], 1) + norm[:, None]
+    u, v = torch.zeros_like(log_mu), torch.zeros_like(log_nu)
+    for _ in range(iterations):
+        u = log_mu - _logsumexp(couplings + v[:, None, :], dim=2)
+        v = log_nu - _logsumexp(couplings + u[:, :, None], dim=1)
+    return couplings + u[:, :, None] + v[:, None, :] - norm[:, None, None]
+
+
+class OptimalTransportMatching(nn.Module):
+    """Scores <f_x, f_y> / sqrt(c) of the candidate points -> log assignment with slack."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.slack = nn.Parameter(torch.tensor(1.0))
+
+    def forward(self, feats_src: torch.Tensor, feats_tgt: torch.Tensor, row_valid: torch.Tensor,
+                col_valid: torch.Tensor, iterations: int) -> torch.Tensor:
+        """feats (B, n, c), (B, m, c); valid (B, n), (B, m) -> (B, n + 1, m + 1) log assignment."""
+        scores = feats_src @ feats_tgt.transpose(1, 2) / math.sqrt(feats_src.shape[-1])
+        return log_optimal_transport(scores, self.slack, iterations, row_valid, col_valid)
+
+
+def mutual_correspondences(log_assignment: torch.Tensor, row_valid: torch.Tensor, col_valid: torch.Tensor,
+                           threshold: float):
+    """Mutual best real entries of (B, n + 1, m + 1) above ``threshold`` probability.
+
+    Returns target column (B, n) int64 per source row, and (B, n) float weight (0 = no match).
+    """
+    probability = log_assignment[:, :-1, :-1].exp()
+    probability = probability * row_valid[:, :, None] * col_valid[:, None, :]
+    row_best, column = probability.max(dim=2)                                            # (B, n)
+    col_best = probability.max(dim=1).values                                             # (B, m)
+    mutual = row_best >= torch.gather(col_best, 1, column)
+    weight = torch.where(mutual & (row_best > threshold) & row_valid, row_best, torch.zeros_like(row_best))
+    return column, weight
+
+
+def weighted_svd(src: torch.Tensor, tgt: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+    """Batched weighted Kabsch: (B, n, 3) source, (B, n, 3) target, (B, n) weights -> (B, 4, 4)
+    rigid transforms taking src onto tgt (reflections corrected). All-zero weights give identity."""
+    weight = weight.to(src.dtype)
+    total = weight.sum(1, keepdim=True)
+    w = weight / total.clamp_min(1e-12)
+    src_centre = (w[..., None] * src).sum(1)
+    tgt_centre = (w[..., None] * tgt).sum(1)
+    covariance = ((src - src_centre[:, None]) * w[..., None]).transpose(1, 2) @ (tgt - tgt_centre[:, None])
+    u, _, vt = torch.linalg.svd(covariance)
+    sign = torch.sign(torch.det(vt.transpose(1, 2) @ u.transpose(1, 2)))
+    sign = torch.where(sign == 0, torch.ones_like(sign), sign)
+    correction = torch.diag_embed(torch.stack([torch.ones_like(sign), torch.ones_like(sign), sign], -1))
+    rotation = vt.transpose(1, 2) @ correction @ u.transpose(1, 2)
+    translation = tgt_centre - (rotation @ src_centre[..., None]).squeeze(-1)
+    out = torch.eye(4, dtype=src.dtype, device=src.device).repeat(len(src), 1, 1)
+    degenerate = total.squeeze(1) <= 0
+    out[:, :3, :3] = torch.where(degenerate[:, None, None], out[:, :3, :3], rotation)
+    out[:, :3, 3] = torch.where(degenerate[:, None], out[:, :3, 3], translation)
+    return out
+
+
+def apply_transform(transform: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+    """(B, 4, 4) transforms applied to (B, n, 3) or (n, 3) points -> (B, n, 3)."""
+    return points @ transform[:, :3, :3].transpose(1, 2) + transform[:, None, :3, 3]
+
+
+def estimate_poses(src_points: torch.Tensor, tgt_points: torch.Tensor, weight: torch.Tensor,
+                   inlier_threshold: float, refine_iterations: int, min_correspondences: int) -> dict:
+    """One pose per candidate from its dense correspondences, then local-to-global refinement.
+
+    src_points, tgt_points (B, n, 3): corresponding points per candidate (weight 0 = none).
+    Returns transforms (H, 4, 4), scores (H,) (sum of confidences of the correspondences of all
+    candidates within inlier_threshold), inlier_counts (H,), candidate (H,) index of the source
+    candidate; candidates with fewer than min_correspondences correspondences are dropped.
+    """
+    count = (weight > 0).sum(1)
+    usable = count >= min_correspondences
+    transforms = weighted_svd(src_points[usable], tgt_points[usable], weight[usable])
+    real = weight > 0
+    all_src, all_tgt, all_w = src_points[real], tgt_points[real], weight[real]          # (C, 3), (C,)
+    inliers = torch.zeros((len(transforms), len(all_w)), dtype=torch.bool, device=weight.device)
+    for step in range(refine_iterations + 1):
+        if len(transforms) == 0 or len(all_w) == 0:
+            break
+        residual = (apply_transform(transforms, all_src) - all_tgt).norm(dim=-1)         # (H, C)
+        inliers = residual < inlier_threshold
+        if step == refine_iterations:
+            break
+        enough = inliers.sum(1) >= min_correspondences
+        refit = weighted_svd(all_src.expand(len(transforms), -1, -1), all_tgt.expand(len(transforms), -1, -1),
+                             all_w * inliers)
+        transforms = torch.where(enough[:, None, None], refit, transforms)
+    scores = (inliers * all_w).sum(1)
+    return {"transforms": transforms, "scores": scores, "inlier_counts": inliers.sum(1),
+            "candidate": usable.nonzero().squeeze(1)}
+
+
+class FineMatching(nn.Module):
+    """Candidate sets -> optimal transport -> (inference) dense correspondences and hypotheses."""
+
+    def __init__(self, cfg) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.transport = OptimalTransportMatching()
+
+    def match(self, coarse_src: torch.Tensor, coarse_tgt: torch.Tensor, fine_p: torch.Tensor, fine_q: torch.Tensor,
+              src: dict, tgt: dict, keep_q: torch.Tensor | None, cfg=None) -> dict:
+        """Candidate sets of the superpoint correspondences (C,), (C,) and their log assignments.
+
+        fine_p (N_0^P, c), fine_q (N_0^Q, c) dense features. Returns src_index (C, n), tgt_index
+        (C, m) (shadow-padded), row_valid, col_valid and log_assignment (C, n + 1, m + 1).
+        """
+        cfg = cfg or self.cfg
+        src_index = candidate_sets(coarse_src, src, cfg.expand_k, cfg.max_candidate_points, None)
+        tgt_index = candidate_sets(coarse_tgt, tgt, cfg.expand_k, cfg.max_candidate_points, keep_q)
+        row_valid = src_index < len(src["fine_points"])
+        col_valid = tgt_index < len(tgt["fine_points"])
+        log_assignment = self.transport(gather_padded(fine_p, src_index), gather_padded(fine_q, tgt_index),
+                                        row_valid, col_valid, cfg.sinkhorn_iterations)
+        return {"src_index": src_index, "tgt_index": tgt_index, "row_valid": row_valid, "col_valid": col_valid,
+                "log_assignment": log_assignment}
+
+    def hypotheses(self, matched: dict, src: dict, tgt: dict, cfg=None) -> dict:
+        """Dense correspondences and one pose per candidate (inference).
+
+        Returns transforms (H, 4, 4) (source -> target, the batch's local frames), scores (H,),
+        inlier_counts (H,), and correspondences: src (C,), tgt (C,) fine point indices, score (C,)
+        (union over candidates, duplicates merged with their best confidence).
+        """
+        cfg = cfg or self.cfg
+        column, weight = mutual_correspondences(matched["log_assignment"], matched["row_valid"], matched["col_valid"],
+                                                cfg.correspondence_threshold)
+        src_fine = matched["src_index"]                                                    # (B, n)
+        tgt_fine = torch.gather(matched["tgt_index"], 1, column)                           # (B, n)
+        src_xyz = gather_padded(src["fine_points"], src_fine)
+        tgt_xyz = gather_padded(tgt["fine_points"], tgt_fine)
+        poses = estimate_poses(src_xyz, tgt_xyz, weight, cfg.inlier_threshold, cfg.refine_iterations,
+                               cfg.min_correspondences)
+        real = weight > 0
+        pair_src, pair_tgt, pair_w = src_fine[real], tgt_fine[real], weight[real]
+        key = pair_src * (len(tgt["fine_points"]) + 1) + pair_tgt
+        unique, inverse = torch.unique(key, return_inverse=True)
+        best = torch.zeros(len(unique), dtype=pair_w.dtype, device=pair_w.device).scatter_reduce(
+            0, inverse, pair_w, reduce="amax", include_self=False)
+        poses["correspondences"] = {
+            "src": unique // (len(tgt["fine_points"]) + 1), "tgt": unique % (len(tgt["fine_points"]) + 1),
+            "score": best,
+        }
+        return poses

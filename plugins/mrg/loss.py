@@ -1,0 +1,113 @@
+"""Losses of MRG (paper Section 3.5): L = L_circle + L_nll + L_mask (weights in the config, 1 each).
+
+* Overlap-aware circle loss on the superpoint features (GeoTransformer): positives share >= 10 %
+  overlap, negatives none; positives are weighted by sqrt(overlap). The per-pair weights
+  beta = gamma * [.]_+ are clamped at zero and detached, as in the circle loss, and the loss is
+  divided by gamma (GeoTransformer's scale), which keeps it commensurate with the other two terms.
+* Negative log-likelihood on the optimal-transport assignment of each sampled GT superpoint
+  correspondence: GT point pairs (within matching_radius under the instance with the best patch
+  overlap), unmatched rows to the slack column, unmatched columns to the slack row. Averaged over
+  the terms of a pair, then over pairs, so candidates of different sizes weigh the same.
+* Neighbour mask loss: BCE + Dice with Laplace smoothing, 1 - (2 m.g + 1) / (|m| + |g| + 1) (the
+  smoothed Dice of V-Net; it is 0 for a perfect mask, also for an all-empty one), per superpoint,
+  averaged over superpoints and over the IFT blocks (every block's mask feeds the next block).
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from .config import MRGConfig
+from .fine_matching import NEG, apply_transform, gather_padded
+
+
+def circle_loss(feats_q: torch.Tensor, feats_p: torch.Tensor, overlap: torch.Tensor, positive_overlap: float,
+                pos_margin: float, neg_margin: float, log_scale: float) -> torch.Tensor:
+    """feats_q (N_Q, d), feats_p (N_P, d) normalised; overlap (N_Q, N_P) in [0, 1] -> scalar."""
+    distance = torch.cdist(feats_q, feats_p)
+    positive = overlap > positive_overlap
+    negative = overlap == 0
+    with torch.no_grad():
+        beta_p = log_scale * torch.relu(distance - pos_margin) * overlap.clamp_min(0).sqrt()
+        beta_n = log_scale * torch.relu(neg_margin - distance)
+    pos_logits = torch.where(positive, beta_p * (distance - pos_margin), distance.new_full((), NEG))
+    neg_logits = torch.where(negative, beta_n * (neg_margin - distance), distance.new_full((), NEG))
+
+    def side(dim: int) -> torch.Tensor:
+        valid = positive.any(dim) & negative.any(dim)
+        if not bool(valid.any()):
+            return distance.sum() * 0.0
+        loss = F.softplus(torch.logsumexp(pos_logits, dim) + torch.logsumexp(neg_logits, dim)) / log_scale
+        return loss[valid].mean()
+
+    return (side(1) + side(0)) / 2.0
+
+
+def fine_ground_truth(matched: dict, instance: torch.Tensor, transforms: torch.Tensor, src: dict, tgt: dict,
+                      radius: float) -> torch.Tensor:
+    """(C, n + 1, m + 1) bool labels of the assignment of each candidate pair.
+
+    instance (C,) GT instance of each superpoint correspondence; transforms (J, 4, 4) local frames.
+    A (source, target) point pair is positive when the target point carries that instance's label
+    and lies within ``radius`` of the source point moved by the instance's pose.
+    """
+    src_xyz = gather_padded(src["fine_points"], matched["src_index"])                   # (C, n, 3)
+    tgt_xyz = gather_padded(tgt["fine_points"], matched["tgt_index"])
+    tgt_label = gather_padded(tgt["fine_labels"][:, None], matched["tgt_index"]).squeeze(-1)
+    moved = apply_transform(transforms[instance], src_xyz)
+    close = torch.cdist(moved, tgt_xyz) < radius
+    row_valid, col_valid = matched["row_valid"], matched["col_valid"]
+    on_instance = tgt_label == instance[:, None]
+    positive = close & row_valid[:, :, None] & (col_valid & on_instance)[:, None, :]
+    c, n, m = positive.shape
+    labels = torch.zeros((c, n + 1, m + 1), dtype=torch.bool, device=positive.device)
+    labels[:, :n, :m] = positive
+    labels[:, :n, m] = row_valid & ~positive.any(2)
+    labels[:, n, :m] = col_valid & ~positive.any(1)
+    return labels
+
+
+def nll_loss(log_assignment: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
+    """Mean over pairs of the mean -log assignment over each pair's label entries."""
+    counts = labels.flatten(1).sum(1)
+    per_pair = -(log_assignment * labels).flatten(1).sum(1) / counts.clamp_min(1)
+    used = counts > 0
+    return per_pair[used].mean() if bool(used.any()) else log_assignment.sum() * 0.0
+
+
+def mask_loss(logits: list[torch.Tensor], gt_mask: torch.Tensor) -> torch.Tensor:
+    """BCE + smoothed Dice per superpoint row, averaged over rows and over blocks."""
+    target = gt_mask.to(torch.float32)
+    losses = []
+    for block_logits in logits:
+        bce = F.binary_cross_entropy_with_logits(block_logits, target, reduction="none").mean(1)
+        probability = torch.sigmoid(block_logits)
+        dice = 1.0 - (2.0 * (probability * target).sum(1) + 1.0) / (probability.sum(1) + target.sum(1) + 1.0)
+        losses.append((bce + dice).mean())
+    return torch.stack(losses).mean()
+
+
+class MRGLoss(nn.Module):
+    """Total loss from the model's training outputs and the batch's ground truth."""
+
+    def __init__(self, cfg: MRGConfig) -> None:
+        super().__init__()
+        self.cfg = cfg
+
+    def forward(self, output: dict, batch: dict) -> dict:
+        cfg = self.cfg
+        gt = batch["gt"]
+        zero = output["feats_q"].sum() * 0.0
+        circle = circle_loss(output["feats_q"], output["feats_p"], gt["overlap"], cfg.positive_overlap,
+                             cfg.circle_pos_margin, cfg.circle_neg_margin, cfg.circle_log_scale)
+        nll = zero
+        if output.get("fine") is not None:
+            with torch.no_grad():
+                labels = fine_ground_truth(output["fine"], output["fine_instance"], gt["transforms"],
+                                           batch["src"], batch["tgt"], cfg.matching_radius)
+            nll = nll_loss(output["fine"]["log_assignment"], labels)
+        mask = mask_loss(output["mask_logits"], batch["tgt"]["gt_mask"]) if output["mask_logits"] else zero
+        total = cfg.weight_circle * circle + cfg.weight_nll * nll + cfg.weight_mask * mask
+        return {"circle": circle, "nll": nll, "mask": mask, "total": total}

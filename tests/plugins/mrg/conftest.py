@@ -1,0 +1,57 @@
+"""Tiny MRG fixtures: a small network config and input batches from the shared toy scene
+(tests/plugins/conftest.py: three instances of a robot-like arm at known poses, floor, clutter)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from mrg_pipeline.geometry import world_to_local
+from plugins.mrg.config import MRGConfig
+from plugins.mrg.data import augment, build_inputs
+
+
+def tiny_config(**overrides) -> MRGConfig:
+    """A network small enough for a forward+backward in a fraction of a second."""
+    values = dict(k=8, init_dim=8, hidden_dim=16, num_heads=2, embedding_dim=8, num_blocks=2, expand_k=4,
+                  max_candidate_points=32, sinkhorn_iterations=20, num_fine_samples=8, num_correspondences=16)
+    values.update(overrides)
+    return MRGConfig(**values)
+
+
+@pytest.fixture(scope="session")
+def toy_local(toy_preprocessed, toy_poses):
+    """(model points, scene points, scene labels, GT poses) in the clouds' local frames."""
+    scene, model = toy_preprocessed["scene_coarse"], toy_preprocessed["model_coarse"]
+    return (model.points, scene.points, scene.labels, world_to_local(toy_poses, model.origin, scene.origin))
+
+
+@pytest.fixture(scope="session")
+def toy_batch(toy_local):
+    model, scene, labels, poses = toy_local
+    return build_inputs(model, scene, tiny_config(), labels, poses)
+
+
+@pytest.fixture(scope="session")
+def toy_sample_files(toy_local, tmp_path_factory):
+    """Three augmented toy samples saved as training sample files."""
+    model, scene, labels, poses = toy_local
+    folder = tmp_path_factory.mktemp("mrg_samples")
+    paths = []
+    for index in range(3):
+        rng = np.random.default_rng(index)
+        src, tgt, lab, transforms = augment(model, scene, labels, poses, rng, crop_radius=2.0)
+        path = folder / f"sample_{index:04d}.pt"
+        torch.save(build_inputs(src, tgt, tiny_config(), lab, transforms), path)
+        paths.append(path)
+    return paths
+
+
+@pytest.fixture(autouse=True)
+def _one_torch_thread():
+    # Tiny tensors: a second OpenMP thread only adds synchronisation (and spins against other jobs).
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)

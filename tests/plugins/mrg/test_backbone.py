@@ -1,0 +1,72 @@
+"""KPConv pyramid: grid subsampling, padded radius neighbourhoods, kernel influence, stacked batches, shapes."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from plugins.mrg.backbone import (
+    KPConvFPN, build_pyramid, grid_subsample, kernel_influence, kernel_points, radius_neighbours, stack_pyramids,
+)
+
+
+def test_grid_subsample_barycentres_and_majority_labels():
+    points = np.array([[0.01, 0.01, 0.01], [0.03, 0.03, 0.03], [0.04, 0.01, 0.02], [0.26, 0.0, 0.0]])
+    labels = np.array([2, 1, 1, -1])
+    centres, out_labels, inverse = grid_subsample(points, 0.05, labels)
+    assert centres.shape == (2, 3) and centres.dtype == np.float32
+    assert np.allclose(centres[0], points[:3].mean(0), atol=1e-6)
+    assert np.allclose(centres[1], points[3], atol=1e-6)
+    assert out_labels.tolist() == [1, -1]
+    assert inverse.tolist() == [0, 0, 0, 1]
+
+
+def test_radius_neighbours_pad_with_the_shadow_index_nearest_first():
+    supports = np.array([[0.0, 0, 0], [0.1, 0, 0], [0.25, 0, 0], [2.0, 0, 0]])
+    index = radius_neighbours(supports[:1], supports, radius=0.3, limit=5)
+    assert index.tolist() == [[0, 1, 2, 4, 4]]  # 3 is out of the radius; 4 = len(supports) is the shadow
+
+
+def test_shadow_neighbours_have_no_influence():
+    supports = torch.tensor([[0.0, 0, 0], [0.05, 0, 0]])
+    neighbours = torch.tensor([[0, 1, 2, 2]])  # two real, two shadow
+    influence, counts = kernel_influence(supports[:1], supports, neighbours, kernel_points(0.125), sigma=0.1)
+    assert influence.shape == (1, 4, 15)
+    assert influence[0, 2:].abs().max() == 0
+    assert influence[0, 0, 0] == 1.0  # the centre kernel point sits on the query itself
+    assert counts.tolist() == [2.0]
+
+
+def test_stacked_pyramid_offsets_and_backbone_shapes():
+    rng = np.random.default_rng(0)
+    source = rng.random((300, 3)) * [1.0, 1.0, 0.3]
+    target = rng.random((500, 3)) * [2.0, 1.0, 0.3]
+    levels, voxel = 3, 0.05
+    ps = build_pyramid(source, voxel, levels, 2.5, 12)
+    pt = build_pyramid(target, voxel, levels, 2.5, 12)
+    batch = stack_pyramids(ps, pt)
+    for level in range(levels):
+        n_s, n_t = batch["lengths"][level].tolist()
+        assert n_s == len(ps["points"][level]) and n_t == len(pt["points"][level])
+        neighbours = batch["neighbours"][level]
+        assert neighbours.shape == (n_s + n_t, 12)
+        # source rows only point at source rows (or the shadow), target rows at target rows
+        src_nb, tgt_nb = neighbours[:n_s], neighbours[n_s:]
+        assert bool(((src_nb < n_s) | (src_nb == n_s + n_t)).all())
+        assert bool(((tgt_nb >= n_s) & (tgt_nb <= n_s + n_t)).all())
+    fpn = KPConvFPN(levels, coarse_level=1, init_dim=8, voxel_size=voxel, radius_factor=2.5, sigma_factor=2.0)
+    coarse, fine = fpn(batch)
+    assert coarse.shape == (int(batch["lengths"][1].sum()), fpn.coarse_dim) and fpn.coarse_dim == 32
+    assert fine.shape == (int(batch["lengths"][0].sum()), fpn.fine_dim) and fpn.fine_dim == 16
+    assert torch.isfinite(coarse).all() and torch.isfinite(fine).all()
+
+
+def test_source_features_do_not_depend_on_target_geometry_through_convolutions():
+    # Convolutions never mix the two clouds (only the shared group norm statistics do): moving the
+    # target far away leaves every neighbourhood, hence every influence, unchanged.
+    rng = np.random.default_rng(1)
+    source, target = rng.random((200, 3)) * 0.6, rng.random((200, 3)) * 0.6
+    a = stack_pyramids(build_pyramid(source, 0.05, 2, 2.5, 10), build_pyramid(target, 0.05, 2, 2.5, 10))
+    b = stack_pyramids(build_pyramid(source, 0.05, 2, 2.5, 10), build_pyramid(target + 0.05 * 400, 0.05, 2, 2.5, 10))
+    for level in range(2):
+        assert torch.equal(a["neighbours"][level], b["neighbours"][level])

@@ -1,0 +1,93 @@
+"""Input builder: patches, geodesics, GT neighbour masks and superpoint overlaps, augmentation."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from mrg_pipeline.geometry import make_transform, yaw_rotation
+from plugins.mrg.data import augment, build_inputs, geodesic_knn, partition
+
+from .conftest import tiny_config
+
+
+def test_partition_caps_patches_nearest_first():
+    coarse = np.array([[0.0, 0, 0], [1.0, 0, 0]])
+    fine = np.array([[0.3, 0, 0], [0.1, 0, 0], [0.9, 0, 0], [0.2, 0, 0]])
+    node, patches, sizes = partition(fine, coarse, patch_size=2)
+    assert node.tolist() == [0, 0, 1, 0]
+    assert sizes.tolist() == [3, 1]
+    assert patches.tolist() == [[1, 3], [2, 4]]  # nearest two of node 0; node 1 padded with the shadow 4
+
+
+def test_geodesic_follows_the_surface_and_saturates_across_gaps():
+    line = np.column_stack([np.arange(6) * 0.1, np.zeros(6), np.zeros(6)])
+    island = np.array([[0.0, 0.5, 0.0]])  # 0.5 m from the line's start, no edge to it
+    points = np.concatenate([line, island])
+    knn = np.array([[0, 5, 6]] + [[i, 0, 6] for i in range(1, 7)])
+    geodesic = geodesic_knn(points, knn, edge_radius=0.15, limit=1.0)
+    assert np.isclose(geodesic[0, 1], 0.5, atol=1e-6)     # along the line
+    assert np.isclose(geodesic[0, 2], 1.0)                  # unreachable -> the limit
+    assert geodesic[0, 0] == 0.0
+
+
+def test_ground_truth_overlap_and_masks(toy_batch):
+    gt, tgt = toy_batch["gt"], toy_batch["tgt"]
+    n_q, n_p = len(tgt["coarse_points"]), len(toy_batch["src"]["coarse_points"])
+    assert gt["overlap"].shape == (n_q, n_p) and gt["instance"].shape == (n_q, n_p)
+    labels = tgt["coarse_labels"]
+    positive = gt["overlap"] > 0.1
+    rows = positive.any(1)
+    # every target superpoint with a positive patch lies on an instance, and its best instance is its label
+    assert bool((labels[rows] >= 0).all())
+    q, p = positive.nonzero(as_tuple=True)
+    assert (gt["instance"][q, p] == labels[q]).float().mean() > 0.9
+    # every instance has superpoint correspondences
+    assert set(gt["instance"][q, p].tolist()) == {0, 1, 2}
+    # background superpoints are never "same instance", not even with each other
+    mask = tgt["gt_mask"]
+    assert not bool(mask[labels < 0].any())
+    same = labels[:, None] == labels[tgt["knn"]]
+    assert torch.equal(mask, same & (labels[:, None] >= 0))
+
+
+def test_overlap_of_an_exact_copy_is_high_on_the_matching_patches():
+    rng = np.random.default_rng(0)
+    source = rng.random((3000, 3)) * [0.8, 0.8, 0.02]  # a thin slab: every patch sees its copy
+    pose = make_transform(yaw_rotation(0.7), [3.0, -1.0, 0.5])
+    target = source @ pose[:3, :3].T + pose[:3, 3]
+    batch = build_inputs(source, target, tiny_config(), np.zeros(len(target), np.int64), pose[None])
+    src_xyz = batch["src"]["coarse_points"].double()
+    tgt_xyz = batch["tgt"]["coarse_points"].double()
+    moved = src_xyz @ torch.from_numpy(pose[:3, :3]).T + torch.from_numpy(pose[:3, 3])
+    nearest = torch.cdist(tgt_xyz, moved).argmin(1)
+    best = batch["gt"]["overlap"].argmax(1)
+    # the best-overlapping source patch of (almost) every target patch is its geometric twin
+    assert (best == nearest).float().mean() > 0.8
+    assert batch["gt"]["overlap"].max(1).values.median() > 0.5
+
+
+def test_augment_keeps_ground_truth_consistent():
+    rng = np.random.default_rng(3)
+    source = rng.random((200, 3))
+    pose = make_transform(yaw_rotation(0.4), [1.0, 2.0, 0.0])
+    target = source @ pose[:3, :3].T + pose[:3, 3]
+    src, tgt, labels, transforms = augment(source, target, np.zeros(200, np.int64), pose[None], rng)
+    moved = src @ transforms[0, :3, :3].T + transforms[0, :3, 3]
+    assert np.allclose(moved, tgt, atol=1e-9)
+    assert np.allclose(transforms[0, 2, :3], [0, 0, 1])  # yaw only: z stays up
+
+
+def test_tiled_geodesics_equal_a_global_dijkstra():
+    from scipy.sparse.csgraph import dijkstra
+    from scipy.spatial import cKDTree
+
+    rng = np.random.default_rng(4)
+    points = rng.random((400, 3)) * [6.0, 4.0, 0.5]
+    _, knn = cKDTree(points).query(points, k=6)
+    tiled = geodesic_knn(points, knn, edge_radius=0.45, limit=0.8)
+    tree = cKDTree(points)
+    graph = tree.sparse_distance_matrix(tree, 0.45, output_type="coo_matrix").tocsr()
+    full = np.minimum(dijkstra(graph, directed=False, limit=0.8), 0.8)
+    assert np.allclose(tiled, full[np.arange(400)[:, None], knn], atol=1e-6)
+    assert 0 < (tiled == np.float32(0.8)).mean() < 1  # both reachable and saturated pairs occur

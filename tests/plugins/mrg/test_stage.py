@@ -1,0 +1,98 @@
+"""The mrg_matching stage: registration, checkpoint handling, output types and world-frame semantics."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from mrg_pipeline.artefacts import Correspondences, InstanceHypotheses, PointCloud
+from mrg_pipeline.geometry import world_to_local
+from mrg_pipeline.registry import REGISTRY, key_fields, load_plugins
+from plugins.mrg import stage as mrg_stage
+from plugins.mrg.config import config_to_dict
+from plugins.mrg.model import MRGNet
+from plugins.mrg.stage import MRGMatchingConfig, mrg_matching
+
+from .conftest import tiny_config
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    torch.manual_seed(0)
+    cfg = tiny_config()
+    path = tmp_path_factory.mktemp("mrg_ckpt") / "tiny.pt"
+    torch.save({"model": MRGNet(cfg).state_dict(), "config": config_to_dict(cfg)}, path)
+    return str(path)
+
+
+def _config(checkpoint, **overrides) -> MRGMatchingConfig:
+    return MRGMatchingConfig(checkpoint=checkpoint, k=8, num_correspondences=16, max_candidate_points=32,
+                             sinkhorn_iterations=20, threads=1, **overrides)
+
+
+def test_stage_is_registered_with_its_ports():
+    load_plugins()
+    spec = REGISTRY.get("mrg_matching")
+    assert spec.inputs == {"source": PointCloud, "target": PointCloud}
+    assert spec.outputs == {"hypotheses": InstanceHypotheses, "correspondences": Correspondences}
+    assert spec.source_files == ("checkpoint",)
+    keys = key_fields(MRGMatchingConfig)
+    assert "device" not in keys and "threads" not in keys and {"k", "tau", "num_hypotheses"} <= set(keys)
+
+
+def test_outputs_index_the_input_clouds(checkpoint, toy_preprocessed):
+    model, scene = toy_preprocessed["model_coarse"], toy_preprocessed["scene_coarse"]
+    out = mrg_matching(_config(checkpoint, num_hypotheses=5), source=model, target=scene)
+    hypotheses, corr = out["hypotheses"], out["correspondences"]
+    assert isinstance(hypotheses, InstanceHypotheses) and isinstance(corr, Correspondences)
+    assert len(hypotheses) <= 5
+    assert np.all(np.diff(hypotheses.scores) <= 0)  # best first
+    if len(corr):
+        assert corr.source_index.max() < len(model) and corr.target_index.max() < len(scene)
+        assert corr.score.min() >= 0 and corr.score.max() <= 1
+        pairs = corr.source_index * len(scene) + corr.target_index
+        assert len(np.unique(pairs)) == len(pairs)
+
+
+def test_hypotheses_are_world_frame(checkpoint, toy_preprocessed, toy_poses, monkeypatch):
+    """A network that returned the GT local poses must yield the GT world poses (origins applied)."""
+    model, scene = toy_preprocessed["model_coarse"], toy_preprocessed["scene_coarse"]
+    shifted_model = PointCloud(model.points - np.float32([1.0, 2.0, 3.0]), origin=model.origin + [1.0, 2.0, 3.0])
+    local = world_to_local(toy_poses, shifted_model.origin, scene.origin)
+    assert np.abs(scene.origin).max() > 1e5  # the toy scene is georeferenced: origins matter
+
+    def fake_forward(self, batch, cfg=None):
+        j = len(local)
+        return {"transforms": torch.tensor(local, dtype=torch.float32), "scores": torch.arange(j, 0, -1).float(),
+                "inlier_counts": torch.full((j,), 7), "correspondences": {
+                    "src": torch.zeros(0, dtype=torch.long), "tgt": torch.zeros(0, dtype=torch.long),
+                    "score": torch.zeros(0)}}
+
+    monkeypatch.setattr(MRGNet, "forward", fake_forward)
+    out = mrg_matching(_config(checkpoint), source=shifted_model, target=scene)["hypotheses"]
+    assert np.allclose(out.transforms, toy_poses, atol=1e-3)
+    assert out.inlier_counts.tolist() == [7, 7, 7]
+
+
+def test_checkpoint_errors_name_the_field(checkpoint, toy_preprocessed, tmp_path):
+    model, scene = toy_preprocessed["model_coarse"], toy_preprocessed["scene_coarse"]
+    with pytest.raises(FileNotFoundError, match="mrg_matching.checkpoint"):
+        mrg_matching(_config(str(tmp_path / "missing.pt")), source=model, target=scene)
+    with pytest.raises(ValueError, match="mrg_matching.use_ram"):
+        mrg_matching(_config(checkpoint, use_ram=False), source=model, target=scene)
+    with pytest.raises(ValueError, match="mrg_matching.tau"):
+        mrg_matching(_config(checkpoint, tau=2.0), source=model, target=scene)
+
+
+def test_model_is_loaded_once(checkpoint):
+    first, _ = mrg_stage.load_model(checkpoint)
+    second, _ = mrg_stage.load_model(checkpoint)
+    assert first is second
+
+
+def test_inference_fields_exist_in_the_network_config():
+    names = {f.name for f in dataclasses.fields(tiny_config())}
+    assert set(mrg_stage.INFERENCE_FIELDS) <= names and set(mrg_stage.SWITCH_FIELDS) <= names

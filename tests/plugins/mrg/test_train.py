@@ -1,0 +1,103 @@
+"""Training loop: determinism, resumption after a kill, logs, config errors."""
+
+from __future__ import annotations
+
+import csv
+
+import pytest
+import torch
+
+from plugins.mrg.train import TrainConfig, epoch_order, main, train
+
+from .conftest import tiny_config
+
+
+def _config(out_dir, **overrides) -> TrainConfig:
+    values = dict(model=tiny_config(), out_dir=str(out_dir), epochs=2, checkpoint_every=2, progress=False, lr=1e-3,
+                  seed=5)
+    values.update(overrides)
+    return TrainConfig(**values)
+
+
+def _totals(result):
+    return [row["total"] for row in result["losses"]]
+
+
+def test_same_seed_same_losses_other_seed_other_losses(toy_sample_files, tmp_path):
+    a = train(_config(tmp_path / "a", max_steps=3), toy_sample_files)
+    b = train(_config(tmp_path / "b", max_steps=3), toy_sample_files)
+    c = train(_config(tmp_path / "c", max_steps=3, seed=6), toy_sample_files)
+    assert _totals(a) == _totals(b)
+    assert _totals(a) != _totals(c)
+    assert a["step"] == 3
+
+
+def test_resume_after_a_kill_continues_exactly(toy_sample_files, tmp_path):
+    # Uninterrupted: 5 steps (epochs of 3 samples: crosses an epoch boundary and an lr decay).
+    full = train(_config(tmp_path / "full", max_steps=5), toy_sample_files)
+    # Killed during step 5: steps 1-4 ran, the last checkpoint is the end of epoch 0 (step 3), so
+    # step 4 is lost and must be replayed identically (model, optimiser, scheduler, RNG restored).
+    killed_dir = tmp_path / "killed"
+    first = train(_config(killed_dir, max_steps=5, checkpoint_every=10), toy_sample_files, stop_after=4)
+    assert first["step"] == 4
+    assert torch.load(killed_dir / "checkpoint.pt", weights_only=False)["step"] == 3
+    resumed = train(_config(killed_dir, max_steps=5, checkpoint_every=10), toy_sample_files)
+    assert _totals(first) == _totals(full)[:4]
+    assert _totals(resumed) == _totals(full)[3:]
+    with (killed_dir / "loss.csv").open() as stream:
+        rows = list(csv.DictReader(stream))
+    assert [int(r["step"]) for r in rows] == [1, 2, 3, 4, 5]
+    assert float(rows[3]["lr"]) == pytest.approx(1e-3 * 0.95)  # decayed after epoch 0
+    assert (killed_dir / "loss.png").stat().st_size > 0
+    state = torch.load(killed_dir / "model.pt", weights_only=False)
+    assert set(state) == {"model", "config", "step"} and state["step"] == 5
+
+
+def test_resume_discards_log_rows_after_the_checkpoint(toy_sample_files, tmp_path):
+    out = tmp_path / "run"
+    train(_config(out, max_steps=2), toy_sample_files)             # checkpoint at step 2
+    with (out / "loss.csv").open("a") as stream:                    # a row from after the checkpoint
+        stream.write("3,1,0.001,9,9,9,9,0.1\n")
+    resumed = train(_config(out, max_steps=4), toy_sample_files)
+    with (out / "loss.csv").open() as stream:
+        rows = list(csv.DictReader(stream))
+    assert [int(r["step"]) for r in rows] == [1, 2, 3, 4]
+    assert float(rows[2]["total"]) == pytest.approx(resumed["losses"][0]["total"])
+
+
+def test_epoch_order_is_a_pure_permutation():
+    assert sorted(epoch_order(0, 3, 10).tolist()) == list(range(10))
+    assert epoch_order(0, 3, 10).tolist() == epoch_order(0, 3, 10).tolist()
+    assert epoch_order(0, 3, 10).tolist() != epoch_order(0, 4, 10).tolist()
+
+
+def test_config_errors_name_the_field(tmp_path, capsys):
+    with pytest.raises(ValueError, match="train.epochs"):
+        train(_config(tmp_path, epochs=0), [])
+    with pytest.raises(ValueError, match="train.model.tau"):
+        train(_config(tmp_path, model=tiny_config(tau=1.5)), [])
+    assert main(["--help"]) == 0
+    assert "checkpoint_every" in capsys.readouterr().out
+
+
+def test_evaluation_counts_recalled_instances(toy_sample_files):
+    from plugins.mrg.model import MRGNet
+    from plugins.mrg.train import evaluate_samples
+
+    class Oracle(MRGNet):
+        """Returns the GT poses (one slightly off in rotation) as its hypotheses."""
+
+        def forward(self, batch, cfg=None):
+            truth = batch["gt"]["transforms"].clone()
+            tilt = torch.tensor([[1.0, 0, 0], [0, 0.9, -0.4359], [0, 0.4359, 0.9]])  # ~25.8 deg about x
+            truth[0, :3, :3] = truth[0, :3, :3] @ tilt
+            n_q, n_p = batch["gt"]["overlap"].shape
+            return {"transforms": truth, "coarse": {"src": torch.zeros(4, dtype=torch.long),
+                                                    "tgt": torch.zeros(4, dtype=torch.long), "grown": True}}
+
+    metrics = evaluate_samples(Oracle(tiny_config()), toy_sample_files[:1], _config("unused"), "cpu")
+    present = torch.unique(torch.load(toy_sample_files[0], weights_only=False)["tgt"]["fine_labels"])
+    present = present[present >= 0]
+    expected = (len(present) - int(0 in present.tolist())) / len(present)   # instance 0 is 25 deg off
+    assert metrics["recall"] == pytest.approx(expected)
+    assert metrics["grown"] == 1.0 and metrics["hypotheses"] == 3
