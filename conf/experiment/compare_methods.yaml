@@ -1,0 +1,43 @@
+# @package _global_
+# The method comparison (paper Tables 1/2, Fig. 11, Fig. 12, Table 10): the benchmark of
+# +experiment=benchmark once per estimator, on the same cached correspondences; writes compare.md,
+# compare.json and PNG plots into the run dir (mrg_pipeline/compare.py).
+#
+#   python -m mrg_pipeline.compare +experiment=compare_methods                       # 20 test scenes
+#   python -m mrg_pipeline.compare +experiment=compare_methods benchmark.max_scenes=6 compare.trials=0
+#   python -m mrg_pipeline.compare +experiment=compare_methods benchmark.split=val 'compare.methods=[ecc,ppf]'
+#   python -m mrg_pipeline.compare +experiment=compare_methods compare.trials=15 compare.trial_scenes=100 \
+#       benchmark.dataset.n_scenes=500                                                 # the paper's Fig. 12
+#
+# (`python -m mrg_pipeline +experiment=compare_methods` once the CLI dispatches `compare:` configs.)
+defaults:
+  - benchmark
+  - _self_
+
+compare:
+  methods: [sequential_ransac, tlinkage, ransacov, ecc, pointclm, ppf]
+  # filtered: estimator + filter_optimize (the pipeline); alone: the estimator's own output, as the
+  # paper scores its baselines (direct_registrations stands in for the filter).
+  variants: [filtered, alone]
+  overrides: {}            # per method, e.g. {ecc: {min_degree: 10}}
+  nodes: {}                # replaced for every method, e.g. Table 8: {correspondences: <MRG matching node>}
+  not_implemented:
+    consac: "needs a learned sampler (Kluger et al. 2020); not implemented"
+  notes:
+    pointclm: "learning-free: spatial compatibility instead of the contrastive embedding"
+    ecc: "deterministic (no seed)"
+    ppf: "votes on the clouds (no correspondences); deterministic"
+    tlinkage: "local minimal samples"
+    ransacov: "greedy max coverage"
+  # Fig. 12: MR mean/std over seeds 0..trials-1 on the first trial_scenes scenes (paper: 15 x 100).
+  trials: 3
+  trial_scenes: 3
+  trial_variant: filtered
+  # Table 10: filter.theta sweep on the first theta_scenes scenes.
+  thetas: [0.6, 0.7, 0.8, 0.9]
+  theta_scenes: 3
+  plots: true
+
+hydra:
+  run:
+    dir: runs/compare/${now:%Y-%m-%d}/${now:%H-%M-%S}

@@ -1,0 +1,6 @@
+"""Instance-hypothesis estimators. ``sampling`` holds the batched minimal-sample generation and
+scoring they share; ``sequential_ransac`` is the learning-free default, the others are the
+paper's comparison methods (T-linkage, RansaCov, ECC, PointCLM, PPF voting, direct)."""
+
+from . import sequential_ransac  # noqa: F401  (each import registers its stage)
+from . import direct, ecc, pointclm, ppf, ransacov, tlinkage  # noqa: F401,E401

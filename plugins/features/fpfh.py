@@ -1,0 +1,186 @@
+"""The ``fpfh_matching`` stage: FPFH descriptors on both clouds and many-to-one matching.
+
+A scene holds several copies of the model, so one model point must be allowed to match a
+target point on every instance: the matching runs from each target point to its nearest
+source point, filtered by a k-mutual test and/or a Lowe ratio test.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import open3d as o3d
+from scipy.spatial import cKDTree
+
+from mrg_pipeline.artefacts import Correspondences, Features, PointCloud
+from mrg_pipeline.registry import non_key, stage
+from plugins.preprocess import cloud_ops as ops
+
+MODES = ("mutual", "target_to_source")
+
+
+@dataclass
+class FpfhConfig:
+    # Point spacing (metres) the radii scale with; 0 = the target's measured median NN spacing,
+    # so the stage follows whatever voxel size preprocess used.
+    resolution: float = 0.0
+    # FPFH ball = radius_factor x resolution (~0.16 m at 0.03 m voxels, whose measured spacing is
+    # ~0.02 m): spans a link's cross-section and its joint. On the UR10 demo cells 8 gave 1.5-2x
+    # the inliers of 5 and 3x those of 3; beyond ~10 the ball is capped by max_nn anyway.
+    radius_factor: float = 8.0
+    max_nn: int = 100
+    # Normals are only estimated here when a cloud arrives without them (radius in resolutions).
+    normal_radius_factor: float = 2.5
+    # "mutual": keep target j -> nearest source i only if j is among i's mutual_k nearest
+    # targets (mutual_k >= instances, else the k-th copy loses its matches); "target_to_source":
+    # keep every target's nearest source (most inliers, most outliers).
+    # mutual_k = 30 keeps ~2 % of a 100k-point cell and 1.5x the inliers of mutual_k = 10.
+    mode: str = "mutual"
+    mutual_k: int = 30
+    # Lowe ratio test on target -> source: keep when d1 <= ratio * d2; 0 turns it off. Off by
+    # default: robot links are self-similar, so at 0.9 it kept 16 % of the inliers of "mutual".
+    ratio: float = 0.0
+    # Drop correspondences whose score (cosine similarity of the L2-normalised descriptors) is below this.
+    min_score: float = 0.0
+    workers: int = non_key(2)
+
+
+def _check(config: FpfhConfig, source: PointCloud, target: PointCloud) -> None:
+    if config.mode not in MODES:
+        raise ValueError(f"fpfh_matching.mode must be one of {MODES}, got {config.mode!r}")
+    if config.mode == "mutual" and config.mutual_k < 1:
+        raise ValueError(f"fpfh_matching.mutual_k must be >= 1 (at least the number of instances), got {config.mutual_k}")
+    if config.radius_factor <= 0:
+        raise ValueError(f"fpfh_matching.radius_factor must be > 0, got {config.radius_factor}")
+    if not 0 <= config.ratio <= 1:
+        raise ValueError(f"fpfh_matching.ratio must be in [0, 1] (0 = off), got {config.ratio}")
+    for name, cloud in (("source", source), ("target", target)):
+        if len(cloud) < 10:
+            raise ValueError(f"fpfh_matching: the {name} cloud has {len(cloud)} points; need >= 10 (check preprocess)")
+
+
+def fpfh_descriptors(points: np.ndarray, normals: np.ndarray, radius: float, max_nn: int) -> np.ndarray:
+    """(N, 33) float32 FPFH histograms, L2-normalised (all-zero rows stay zero).
+
+    Normalising makes the Euclidean distance a function of the cosine similarity, so scores are
+    comparable between sparse and dense regions.
+    """
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, np.float64)))
+    cloud.normals = o3d.utility.Vector3dVector(np.asarray(normals, np.float64))
+    feature = o3d.pipelines.registration.compute_fpfh_feature(
+        cloud, o3d.geometry.KDTreeSearchParamHybrid(radius=radius, max_nn=max_nn)
+    )
+    descriptors = np.asarray(feature.data, dtype=np.float64).T
+    norm = np.linalg.norm(descriptors, axis=1, keepdims=True)
+    return (descriptors / np.where(norm > 0, norm, 1.0)).astype(np.float32)
+
+
+# Elements of the distance block evaluated at once in the brute-force search: 64 MB of float64,
+# a few passes over it per block bound the temporary memory whatever the scene size.
+_BLOCK_ELEMENTS = 8_000_000
+
+
+def _nearest(queries: np.ndarray, base: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Exact k nearest rows of ``base`` (B, D) for each of ``queries`` (Q, D): (Q, k) distances, indices.
+
+    Brute force by blocked matrix products: for many queries against a few thousand 33-D
+    descriptors this beats a k-d tree (measured 0.6 s vs 1.1 s for 100k x 1k). Rows are ranked by |b|^2 - 2 q.b (|q|^2 is constant
+    per row); ties go to the lower index, so results do not depend on the blocking. float64:
+    in float32 the expansion's rounding (~1e-7 |q|^2) swamps distances below ~1e-3.
+    """
+    queries = np.ascontiguousarray(queries, np.float64)
+    base = np.ascontiguousarray(base, np.float64)
+    k = int(min(k, len(base)))
+    base_norms = (base * base).sum(axis=1)
+    query_norms = (queries * queries).sum(axis=1)
+    rows = max(1, _BLOCK_ELEMENTS // max(len(base), 1))
+    out_d = np.empty((len(queries), k), np.float64)
+    out_i = np.empty((len(queries), k), np.int64)
+    for start in range(0, len(queries), rows):
+        block = queries[start:start + rows] @ base.T
+        block *= -2.0
+        block += base_norms
+        if k == 1:
+            part = np.argmin(block, axis=1)[:, None]
+        elif k < block.shape[1]:
+            part = np.argpartition(block, k - 1, axis=1)[:, :k]
+        else:
+            part = np.broadcast_to(np.arange(block.shape[1]), block.shape).copy()
+        values = np.take_along_axis(block, part, axis=1)
+        if k > 1:
+            order = np.lexsort((part, values), axis=1)
+            part, values = np.take_along_axis(part, order, axis=1), np.take_along_axis(values, order, axis=1)
+        out_i[start:start + rows] = part
+        out_d[start:start + rows] = values + query_norms[start:start + rows, None]
+    return np.sqrt(np.maximum(out_d, 0.0)), out_i
+
+
+def match_descriptors(
+    source: np.ndarray, target: np.ndarray, mode: str, mutual_k: int, ratio: float, workers: int = 1
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Many-to-one matching of target descriptors (M, D) to source descriptors (N, D).
+
+    Returns (source_index (C,), target_index (C,), distance (C,) float64), sorted by target index.
+    ``workers``: threads of the k-d tree query of the mutual test.
+    """
+    k = 2 if ratio > 0 and len(source) >= 2 else 1
+    distance, nearest = _nearest(target, source, k)
+    keep = distance[:, 0] <= ratio * distance[:, 1] if k == 2 else np.ones(len(target), bool)
+    distance, nearest = distance[:, 0], nearest[:, 0]
+    target_index = np.arange(len(target))
+    if mode == "mutual":
+        # Few queries (the model's points) against many targets: a k-d tree beats brute force
+        # here (measured 0.7 s vs 1.7 s for 1k x 100k), unlike in the other direction.
+        kk = int(min(mutual_k, len(target)))
+        _, source_knn = cKDTree(target).query(source, k=kk, workers=workers)
+        source_knn = source_knn.reshape(len(source), kk)
+        keep &= (source_knn[nearest] == target_index[:, None]).any(axis=1)
+    return nearest[keep].astype(np.int64), target_index[keep], distance[keep]
+
+
+def _normals_of(cloud: PointCloud, resolution: float, config: FpfhConfig, workers: int) -> np.ndarray:
+    if cloud.normals is not None:
+        return cloud.normals.astype(np.float64)
+    points = cloud.points.astype(np.float64)
+    normals = ops.estimate_normals(points, config.normal_radius_factor * resolution, 40)
+    return ops.orient_away_from_local_centroid(points, normals, 64, workers)
+
+
+@stage(
+    "fpfh_matching",
+    version="1",
+    inputs={"source": PointCloud, "target": PointCloud},
+    outputs={"correspondences": Correspondences, "source_features": Features, "target_features": Features},
+    config=FpfhConfig,
+    code_dependencies=("plugins.preprocess.cloud_ops",),  # shared helpers: their code changes results
+)
+def fpfh_matching(config: FpfhConfig, source: PointCloud, target: PointCloud) -> dict:
+    """FPFH on source (model_coarse, N points) and target (scene_coarse, M points), then matching.
+
+    Returns correspondences (score = cosine similarity of the descriptors, in [0, 1]) and the
+    (N, 33) / (M, 33) float32 L2-normalised descriptors that were matched.
+    """
+    _check(config, source, target)
+    resolution = config.resolution if config.resolution > 0 else ops.point_resolution(target.points)
+    if resolution <= 0:
+        raise ValueError("fpfh_matching: the target's points all coincide; set fpfh_matching.resolution explicitly")
+    radius = config.radius_factor * resolution
+    source_descriptors = fpfh_descriptors(
+        source.points, _normals_of(source, resolution, config, config.workers), radius, config.max_nn
+    )
+    target_descriptors = fpfh_descriptors(
+        target.points, _normals_of(target, resolution, config, config.workers), radius, config.max_nn
+    )
+    source_index, target_index, distance = match_descriptors(
+        source_descriptors, target_descriptors, config.mode, config.mutual_k, config.ratio, config.workers
+    )
+    # For unit vectors |a - b|^2 = 2 - 2 cos, so this is the cosine similarity, in [0, 1] for
+    # non-negative histograms.
+    score = np.clip(1.0 - 0.5 * distance**2, 0.0, 1.0)
+    keep = score >= config.min_score
+    return {
+        "correspondences": Correspondences(source_index[keep], target_index[keep], score[keep]),
+        "source_features": Features(source_descriptors),
+        "target_features": Features(target_descriptors),
+    }

@@ -1,0 +1,271 @@
+"""The ``filter_optimize`` stage: the paper's instance filtering and optimisation (Section 3.4).
+
+From any estimator's hypotheses to final registrations:
+
+1. overlap of each hypothesis: fraction of the placed model's points within d_th = overlap_factor x
+   point resolution of the scene;
+2. rank by overlap and suppress duplicates: sim(Ti, Tj) = 1 - ADD(Ti, Tj) / r >= theta, with r
+   the model diameter (the better-overlapping one survives);
+3. refine each survivor: iterative inlier selection with a shrinking distance threshold and
+   weighted Kabsch on nearest-neighbour pairs (coarse clouds), then ICP on the fine clouds
+   cropped around the instance;
+4. re-measure the overlap on the fine clouds (a much sharper test than the coarse d_th), re-check
+   duplicates, reject fits whose overlap is below ``min_overlap`` and fits whose scene inliers are
+   mostly claimed by a better instance; sort by score (the final overlap).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
+
+from mrg_pipeline.artefacts import InstanceHypotheses, PointCloud, Registrations
+from mrg_pipeline.geometry import (
+    kabsch, local_to_world, make_transform, model_diameter, pairwise_add, transform_points, world_to_local,
+)
+from mrg_pipeline.registry import non_key, stage
+from plugins.preprocess import cloud_ops as ops
+
+ICP_METHODS = ("point_to_plane", "point_to_point", "none")
+
+# ADD needs only a mean distance over the model: a fixed subsample is exact enough and keeps
+# pairwise_add's (A, B, N, 3) temporaries small.
+ADD_POINTS = 256
+
+
+@dataclass
+class FilterOptimizeConfig:
+    # Similarity threshold (paper: 0.8 on Welding-Station): sim = 1 - ADD / model diameter.
+    theta: float = 0.8
+    # Point resolution pr (metres) of the coarse scene; 0 = its measured median NN spacing.
+    resolution: float = 0.0
+    # d_th = overlap_factor x pr decides which model points overlap the scene (paper: 1.5 pr).
+    overlap_factor: float = 1.5
+    # Only the best max_hypotheses (by overlap, after suppression) are refined: bounds the cost
+    # when an estimator returns thousands of hypotheses.
+    max_hypotheses: int = 64
+    # Iterative inlier refinement: the NN-pair threshold shrinks geometrically from
+    # refine_start_factor x d_th to d_th over refine_iterations weighted Kabsch steps, so a pose
+    # several voxels off is pulled in before the tight threshold rejects clutter.
+    refine_iterations: int = 6
+    refine_start_factor: float = 3.0
+    # ICP on the fine clouds: point_to_plane converges in a few iterations on planar robot links;
+    # point_to_point is the fallback for scenes without normals; "none" skips ICP.
+    icp: str = "point_to_plane"
+    icp_max_iterations: int = 30
+    # ICP correspondence distances: icp_coarse_factor x d_th, then d_th, then icp_fine_factor x
+    # the fine clouds' resolution: a wide first pass pulls in link ends still a few cm off after
+    # the coarse refinement, the last pass fits at the fine grid's scale.
+    icp_coarse_factor: float = 2.0
+    icp_fine_factor: float = 3.0
+    # The fine scene is cropped to the placed model's bounding box grown by this many d_th.
+    crop_margin_factor: float = 2.0
+    # Final overlap is measured on the fine clouds (d_th = overlap_factor x fine resolution). On
+    # eight UR10 demo cells real instances scored 0.49-0.83 (close to their visible fraction),
+    # fits on distractor robots, clutter or flipped copies at most 0.26: 0.35 splits the two with
+    # margin on both sides. Lower it for single-viewpoint scans, where real instances cover less.
+    min_overlap: float = 0.35
+    # Reject an instance when more than this fraction of its scene inliers already belong to a
+    # better instance (a second fit of the same robot, flipped or shifted along a link).
+    max_shared: float = 0.5
+    workers: int = non_key(2)
+
+
+def _check(config: FilterOptimizeConfig, model: PointCloud, scene: PointCloud, model_fine: PointCloud,
+           scene_fine: PointCloud) -> None:
+    if config.icp not in ICP_METHODS:
+        raise ValueError(f"filter_optimize.icp must be one of {ICP_METHODS}, got {config.icp!r}")
+    if not 0 < config.theta <= 1:
+        raise ValueError(f"filter_optimize.theta must be in (0, 1], got {config.theta}")
+    for name, cloud in (("model", model), ("scene", scene), ("model_fine", model_fine), ("scene_fine", scene_fine)):
+        if len(cloud) < 3:
+            raise ValueError(f"filter_optimize: the {name} cloud has {len(cloud)} points; need >= 3 (check preprocess)")
+    if config.icp == "point_to_plane" and scene_fine.normals is None:
+        raise ValueError("filter_optimize: icp point_to_plane needs scene_fine normals; run preprocess or set icp: point_to_point")
+
+
+class _Overlap:
+    """Overlap of a placed model with a scene, on fixed clouds (local frames)."""
+
+    def __init__(self, model_points: np.ndarray, scene_points: np.ndarray, distance: float, workers: int) -> None:
+        self.model = model_points
+        self.scene = scene_points
+        self.tree = cKDTree(scene_points)
+        self.distance = distance
+        self.workers = workers
+
+    def pairs(self, transform: np.ndarray, distance: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(model rows, scene rows, distances) of model points within ``distance`` of the scene."""
+        distance = self.distance if distance is None else distance
+        d, nearest = self.tree.query(transform_points(transform, self.model), k=1, distance_upper_bound=distance,
+                                     workers=self.workers)
+        hit = np.isfinite(d)
+        return np.flatnonzero(hit), nearest[hit], d[hit]
+
+    def ratio(self, transform: np.ndarray) -> float:
+        return len(self.pairs(transform)[0]) / len(self.model)
+
+
+def _suppress(transforms: np.ndarray, order: np.ndarray, add_points: np.ndarray, radius: float, theta: float) -> list[int]:
+    """Greedy duplicate suppression in ``order``: keep a hypothesis unless sim >= theta to a kept one."""
+    kept: list[int] = []
+    for i in order:
+        if kept:
+            add = pairwise_add(transforms[[i]], transforms[kept], add_points)[0]
+            if (1.0 - add / radius >= theta).any():
+                continue
+        kept.append(int(i))
+    return kept
+
+
+def _refine_inliers(transform: np.ndarray, overlap: _Overlap, config: FilterOptimizeConfig) -> np.ndarray:
+    """Weighted Kabsch on NN pairs within a geometrically shrinking threshold."""
+    steps = max(config.refine_iterations, 1)
+    start = max(config.refine_start_factor, 1.0) * overlap.distance
+    for step in range(steps):
+        threshold = start * (overlap.distance / start) ** (step / max(steps - 1, 1))
+        rows, scene_rows, d = overlap.pairs(transform, threshold)
+        if len(rows) < 3:
+            break
+        # Tukey-like weights: pairs near the threshold are probably clutter or the wrong surface.
+        weights = (1.0 - (d / threshold) ** 2) ** 2 + 1e-6
+        transform = kabsch(overlap.model[rows], overlap.scene[scene_rows], weights)
+    return transform
+
+
+def _icp_step(moved: np.ndarray, target: np.ndarray, normals: np.ndarray | None, method: str) -> np.ndarray:
+    """One ICP update (4, 4) taking ``moved`` (K, 3) towards its matched ``target`` (K, 3)."""
+    if method == "point_to_point" or normals is None:
+        return kabsch(moved, target)
+    # Linearised point-to-plane: (R p + t - q).n with R ~ I + [w]x about the pairs' centroid,
+    # which keeps the 6x6 system well conditioned wherever the frame's origin is.
+    centre = moved.mean(axis=0)
+    arm = moved - centre
+    a = np.concatenate([np.cross(arm, normals), normals], axis=1)
+    b = -np.einsum("ij,ij->i", moved - target, normals)
+    solution, *_ = np.linalg.lstsq(a.T @ a, a.T @ b, rcond=None)
+    rotation = Rotation.from_rotvec(solution[:3]).as_matrix()
+    return make_transform(rotation, centre - rotation @ centre + solution[3:])
+
+
+def _icp(transform_fine: np.ndarray, model_fine: np.ndarray, scene_fine: np.ndarray, scene_normals: np.ndarray | None,
+         distances: list[float], config: FilterOptimizeConfig) -> np.ndarray:
+    """ICP of the fine model onto the fine scene cropped around the placed model (local frames).
+
+    Written in numpy rather than open3d's registration_icp: open3d's threaded reductions change
+    the last bits from run to run, and stage outputs must be reproducible.
+    """
+    placed = transform_points(transform_fine, model_fine)
+    margin = config.crop_margin_factor * distances[0]
+    low, high = placed.min(axis=0) - margin, placed.max(axis=0) + margin
+    inside = np.flatnonzero(((scene_fine >= low) & (scene_fine <= high)).all(axis=1))
+    if len(inside) < 10:
+        return transform_fine
+    target = scene_fine[inside]
+    normals = None if scene_normals is None or config.icp == "point_to_point" else scene_normals[inside]
+    tree = cKDTree(target)
+    for distance in distances:
+        for _ in range(config.icp_max_iterations):
+            moved = transform_points(transform_fine, model_fine)
+            d, nearest = tree.query(moved, k=1, distance_upper_bound=distance, workers=config.workers)
+            hit = np.isfinite(d)
+            if hit.sum() < 6:
+                break
+            step = _icp_step(moved[hit], target[nearest[hit]], None if normals is None else normals[nearest[hit]],
+                             config.icp)
+            transform_fine = step @ transform_fine
+            # Converged when the update moves no matched model point by more than a micrometre.
+            if np.linalg.norm(transform_points(step, moved[hit]) - moved[hit], axis=1).max() < 1e-6:
+                break
+    return transform_fine
+
+
+@stage(
+    "filter_optimize",
+    version="1",
+    inputs={"hypotheses": InstanceHypotheses, "model": PointCloud, "scene": PointCloud,
+            "model_fine": PointCloud, "scene_fine": PointCloud},
+    outputs={"registrations": Registrations},
+    config=FilterOptimizeConfig,
+    code_dependencies=("plugins.preprocess.cloud_ops",),  # shared helpers: their code changes results
+)
+def filter_optimize(config: FilterOptimizeConfig, hypotheses: InstanceHypotheses, model: PointCloud, scene: PointCloud,
+                    model_fine: PointCloud, scene_fine: PointCloud) -> dict:
+    """Merge duplicate hypotheses, refine the rest, keep those that overlap the scene.
+
+    hypotheses: (H, 4, 4) world-frame model-to-scene transforms from any estimator.
+    model/scene: coarse clouds (overlap, ranking, inlier refinement); model_fine/scene_fine: ICP.
+    Returns registrations (world frame) sorted by score = final overlap in [0, 1] descending;
+    overlap, inlier_counts and rmse (metres) are measured on the fine clouds: model_fine points
+    within overlap_factor x fine resolution of scene_fine, and the RMS distance of those pairs.
+    """
+    _check(config, model, scene, model_fine, scene_fine)
+    if len(hypotheses) == 0:
+        return {"registrations": Registrations.empty()}
+    model_points = model.points.astype(np.float64)
+    scene_points = scene.points.astype(np.float64)
+    resolution = config.resolution if config.resolution > 0 else ops.point_resolution(scene_points)
+    d_th = config.overlap_factor * resolution
+    radius = model_diameter(model_points)
+    if radius <= 0:
+        raise ValueError("filter_optimize: the model's points all coincide; wire preprocess.model_coarse as model")
+    add_points = model_points[np.linspace(0, len(model_points) - 1, min(ADD_POINTS, len(model_points))).astype(np.int64)]
+    overlap = _Overlap(model_points, scene_points, d_th, config.workers)
+
+    # 1-2: rank by overlap, suppress duplicates, in the coarse clouds' local frames.
+    local = world_to_local(hypotheses.transforms, model.origin, scene.origin)
+    ratios = np.array([overlap.ratio(t) for t in local])
+    order = np.lexsort((-hypotheses.scores, -ratios))  # overlap first, estimator score breaks ties
+    kept = _suppress(local, order, add_points, radius, config.theta)[: config.max_hypotheses]
+
+    # 3: refine each survivor (coarse inlier refinement, then ICP in the fine clouds' frames).
+    fine_model = model_fine.points.astype(np.float64)
+    fine_scene = scene_fine.points.astype(np.float64)
+    fine_normals = None if scene_fine.normals is None else scene_fine.normals.astype(np.float64)
+    fine_resolution = ops.point_resolution(fine_scene)
+    fine_distance = config.icp_fine_factor * fine_resolution
+    # Final overlap is judged on the fine clouds: at the coarse grid's d_th (~6 cm) a model placed
+    # on a similar robot or on clutter still "overlaps" 40 %, at the fine grid's it does not.
+    fine_overlap = _Overlap(fine_model, fine_scene, config.overlap_factor * fine_resolution, config.workers)
+    refined = []
+    for i in kept:
+        transform = _refine_inliers(local[i], overlap, config)
+        if config.icp != "none":
+            fine_before = world_to_local(local_to_world(transform, model.origin, scene.origin), model_fine.origin,
+                                         scene_fine.origin)
+            schedule = [config.icp_coarse_factor * d_th, d_th, max(fine_distance, 1e-6)]
+            fine = _icp(fine_before, fine_model, fine_scene, fine_normals, schedule, config)
+            # ICP can slide onto a neighbouring object; keep it only if the fine overlap does not drop.
+            if fine_overlap.ratio(fine) >= fine_overlap.ratio(fine_before):
+                transform = world_to_local(local_to_world(fine, model_fine.origin, scene_fine.origin), model.origin,
+                                           scene.origin)
+        refined.append(transform)
+    refined_array = np.array(refined).reshape(-1, 4, 4)
+
+    # 4: re-rank, re-check duplicates, reject low overlap and fits on already claimed points.
+    fine_local = world_to_local(local_to_world(refined_array, model.origin, scene.origin), model_fine.origin, scene_fine.origin)
+    final_ratios = np.array([fine_overlap.ratio(t) for t in fine_local])
+    order = np.argsort(-final_ratios, kind="stable")
+    survivors = _suppress(refined_array, order, add_points, radius, config.theta)
+    claimed = np.zeros(len(fine_scene), bool)
+    out_t, out_overlap, out_rmse, out_counts = [], [], [], []
+    for i in survivors:
+        if final_ratios[i] < config.min_overlap:
+            continue
+        rows, scene_rows, d = fine_overlap.pairs(fine_local[i])
+        scene_rows = np.unique(scene_rows)
+        if len(scene_rows) == 0 or claimed[scene_rows].mean() > config.max_shared:
+            continue
+        claimed[scene_rows] = True
+        out_t.append(local_to_world(refined_array[i], model.origin, scene.origin))
+        out_overlap.append(final_ratios[i])
+        out_rmse.append(float(np.sqrt(np.mean(d**2))))
+        out_counts.append(len(rows))
+    if not out_t:
+        return {"registrations": Registrations.empty()}
+    scores = np.clip(np.array(out_overlap), 0.0, 1.0)
+    return {"registrations": Registrations(np.array(out_t), scores, np.array(out_overlap), np.array(out_rmse),
+                                           np.array(out_counts, np.int64))}

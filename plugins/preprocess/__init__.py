@@ -1,0 +1,3 @@
+"""Preprocessing stages: ``preprocess`` (clean, downsample, floor removal, oriented normals)."""
+
+from . import preprocess  # noqa: F401  (registers the stage)

@@ -1,0 +1,197 @@
+"""Vectorised point-cloud helpers shared by the preprocess, features, estimator and filter stages.
+
+Every function takes and returns plain numpy arrays (points (N, 3), metres, in whatever
+local frame the caller works in) so the stages stay small and the helpers stay testable.
+Nothing here mutates its inputs.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import open3d as o3d
+from scipy.spatial import cKDTree
+
+
+def finite_rows(*arrays: np.ndarray | None) -> np.ndarray:
+    """(N,) bool: rows where every given float array is finite (None arrays are ignored)."""
+    mask = None
+    for array in arrays:
+        if array is None or not np.issubdtype(array.dtype, np.floating):
+            continue
+        rows = np.isfinite(array).all(axis=1) if array.ndim == 2 else np.isfinite(array)
+        mask = rows if mask is None else mask & rows
+    return mask
+
+
+def voxel_downsample(
+    points: np.ndarray,
+    voxel_size: float,
+    colors: np.ndarray | None = None,
+    labels: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+    """Replace all points of a voxel by their centroid.
+
+    points: (N, 3) float; colors: (N, 3) uint8 or None (averaged); labels: (N,) int or None
+    (majority vote per voxel, ties to the smaller label, so instance masks survive downsampling).
+    Returns (M, 3) float64 centroids in a deterministic order (sorted voxel keys), colors, labels.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    if voxel_size <= 0 or len(points) == 0:
+        return points.copy(), None if colors is None else colors.copy(), None if labels is None else labels.copy()
+    cells = np.floor((points - points.min(axis=0)) / voxel_size).astype(np.int64)
+    extent = cells.max(axis=0) + 1
+    keys = (cells[:, 0] * extent[1] + cells[:, 1]) * extent[2] + cells[:, 2]
+    _, inverse, counts = np.unique(keys, return_inverse=True, return_counts=True)
+    inverse = inverse.reshape(-1)
+    voxels = len(counts)
+    centroids = np.stack([np.bincount(inverse, points[:, d], voxels) for d in range(3)], axis=1) / counts[:, None]
+    out_colors = None
+    if colors is not None:
+        summed = np.stack([np.bincount(inverse, colors[:, d].astype(np.float64), voxels) for d in range(3)], axis=1)
+        out_colors = np.clip(np.rint(summed / counts[:, None]), 0, 255).astype(np.uint8)
+    out_labels = None
+    if labels is not None:
+        values, label_index = np.unique(np.asarray(labels).reshape(-1), return_inverse=True)
+        pair = inverse * len(values) + label_index.reshape(-1)
+        pair_keys, pair_counts = np.unique(pair, return_counts=True)
+        pair_voxel, pair_label = np.divmod(pair_keys, len(values))
+        # Sort by voxel, then by descending count: the first row of each voxel is its majority label.
+        order = np.lexsort((pair_label, -pair_counts, pair_voxel))
+        first = np.r_[True, pair_voxel[order][1:] != pair_voxel[order][:-1]]
+        out_labels = values[pair_label[order][first]]
+    return centroids, out_colors, out_labels
+
+
+def point_resolution(points: np.ndarray, max_points: int = 20000) -> float:
+    """Median nearest-neighbour spacing (metres) of a cloud, on a fixed subsample for speed."""
+    points = np.asarray(points, dtype=np.float64)
+    if len(points) < 2:
+        return 0.0
+    probe = points[np.linspace(0, len(points) - 1, min(max_points, len(points))).astype(np.int64)]
+    distances, _ = cKDTree(points).query(probe, k=2)
+    return float(np.median(distances[:, 1]))
+
+
+def statistical_outliers(points: np.ndarray, neighbours: int, std_ratio: float, workers: int = 1) -> np.ndarray:
+    """(N,) bool keep-mask: mean distance to ``neighbours`` NNs within mean + std_ratio * std of all points."""
+    if len(points) <= neighbours:
+        return np.ones(len(points), bool)
+    distances, _ = cKDTree(points).query(points, k=neighbours + 1, workers=workers)
+    mean_distance = distances[:, 1:].mean(axis=1)
+    return mean_distance <= mean_distance.mean() + std_ratio * mean_distance.std()
+
+
+def estimate_normals(points: np.ndarray, radius: float, max_nn: int) -> np.ndarray:
+    """(N, 3) float64 unit normals by local PCA (open3d), sign not yet fixed."""
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, np.float64)))
+    cloud.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=radius, max_nn=max_nn))
+    normals = np.asarray(cloud.normals, dtype=np.float64)
+    # Isolated points get no PCA normal from open3d; give them a valid unit vector.
+    norm = np.linalg.norm(normals, axis=1, keepdims=True)
+    return np.where(norm > 1e-12, normals / np.maximum(norm, 1e-12), np.array([0.0, 0.0, 1.0]))
+
+
+def orient_away_from_local_centroid(
+    points: np.ndarray, normals: np.ndarray, neighbours: int, workers: int = 1
+) -> np.ndarray:
+    """Flip each normal to point away from the centroid of its ``neighbours`` nearest points.
+
+    A scan's normals have an arbitrary sign and FPFH is sign-sensitive, so scene and model must
+    use one rule that depends on local shape only: the centroid of a large neighbourhood lies on
+    the concave (inner) side of a curved surface, so this points normals outwards on both a full
+    CAD surface and its partial scan.
+    """
+    k = int(min(max(neighbours, 2), len(points)))
+    _, index = cKDTree(points).query(points, k=k, workers=workers)
+    centroid = points[index.reshape(-1)].reshape(len(points), k, 3).mean(axis=1)
+    flip = np.einsum("ij,ij->i", normals, points - centroid) < 0
+    return np.where(flip[:, None], -normals, normals)
+
+
+def orient_towards_point(points: np.ndarray, normals: np.ndarray, viewpoint: np.ndarray) -> np.ndarray:
+    """Flip normals to face ``viewpoint`` (3,), the scanner position, same frame as ``points``."""
+    flip = np.einsum("ij,ij->i", normals, np.asarray(viewpoint, np.float64) - points) < 0
+    return np.where(flip[:, None], -normals, normals)
+
+
+def orient_like_reference(
+    normals: np.ndarray, points: np.ndarray, reference_points: np.ndarray, reference_normals: np.ndarray,
+    workers: int = 1,
+) -> np.ndarray:
+    """Flip normals to agree with the nearest already-oriented reference normal (fine from coarse)."""
+    _, nearest = cKDTree(reference_points).query(points, k=1, workers=workers)
+    flip = np.einsum("ij,ij->i", normals, reference_normals[nearest]) < 0
+    return np.where(flip[:, None], -normals, normals)
+
+
+def fit_horizontal_plane(
+    points: np.ndarray,
+    normals: np.ndarray,
+    distance: float,
+    max_tilt_deg: float,
+    iterations: int,
+    rng: np.random.Generator,
+    max_probe: int = 20000,
+) -> tuple[np.ndarray, float, np.ndarray] | None:
+    """The dominant near-horizontal plane (z up), by RANSAC among points with near-vertical normals.
+
+    Returns (unit normal (3,), offset d with n.x + d = 0, (N,) bool inlier mask over all points),
+    or None when there are too few candidate points.
+    """
+    cos_tilt = np.cos(np.radians(max_tilt_deg))
+    candidates = np.flatnonzero(np.abs(normals[:, 2]) >= cos_tilt)
+    if len(candidates) < 3:
+        return None
+    probe = points[candidates[np.linspace(0, len(candidates) - 1, min(max_probe, len(candidates))).astype(np.int64)]]
+    triplets = probe[rng.integers(0, len(probe), size=(iterations, 3))]
+    plane_normals = np.cross(triplets[:, 1] - triplets[:, 0], triplets[:, 2] - triplets[:, 0])
+    length = np.linalg.norm(plane_normals, axis=1)
+    valid = length > 1e-9
+    plane_normals = plane_normals[valid] / length[valid, None]
+    anchors = triplets[valid, 0]
+    horizontal = np.abs(plane_normals[:, 2]) >= cos_tilt
+    plane_normals, anchors = plane_normals[horizontal], anchors[horizontal]
+    if len(plane_normals) == 0:
+        return None
+    offsets = -np.einsum("ij,ij->i", plane_normals, anchors)
+    counts = np.zeros(len(plane_normals), np.int64)
+    for start in range(0, len(plane_normals), 256):  # bounded memory: 256 planes x probe points at a time
+        block = slice(start, start + 256)
+        counts[block] = (np.abs(probe @ plane_normals[block].T + offsets[block]) < distance).sum(axis=0)
+    best = int(np.argmax(counts))
+    normal, offset = plane_normals[best], offsets[best]
+    # Least-squares refit on the probe inliers removes the bias of the three sampled points.
+    inliers = probe[np.abs(probe @ normal + offset) < distance]
+    if len(inliers) >= 3:
+        centre = inliers.mean(axis=0)
+        _, _, vt = np.linalg.svd(inliers - centre, full_matrices=False)
+        refit = vt[2] * np.sign(vt[2, 2] if vt[2, 2] != 0 else 1.0)
+        if abs(refit[2]) >= cos_tilt:
+            normal, offset = refit, -float(refit @ centre)
+    mask = np.abs(points @ normal + offset) < distance
+    return normal, float(offset), mask
+
+
+def sample_mesh_surface(vertices: np.ndarray, faces: np.ndarray, count: int, rng: np.random.Generator) -> np.ndarray:
+    """``count`` points uniformly over the mesh surface (area-weighted triangles, uniform barycentrics).
+
+    Returns (count, 3) float64 in the vertices' frame.
+    """
+    triangles = np.asarray(vertices, np.float64)[faces]
+    areas = 0.5 * np.linalg.norm(np.cross(triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0]), axis=1)
+    total = areas.sum()
+    if total <= 0:
+        raise ValueError("model mesh has zero surface area; check model.faces or give the model as a point cloud")
+    chosen = rng.choice(len(faces), size=count, p=areas / total)
+    u, v = rng.random(count), rng.random(count)
+    # Reflect samples from the far half of the unit square back into the triangle.
+    outside = u + v > 1
+    u, v = np.where(outside, 1 - u, u), np.where(outside, 1 - v, v)
+    t = triangles[chosen]
+    return t[:, 0] + u[:, None] * (t[:, 1] - t[:, 0]) + v[:, None] * (t[:, 2] - t[:, 0])
+
+
+def mesh_area(vertices: np.ndarray, faces: np.ndarray) -> float:
+    """Total surface area (m^2) of a triangle mesh."""
+    triangles = np.asarray(vertices, np.float64)[faces]
+    return float(0.5 * np.linalg.norm(np.cross(triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0]), axis=1).sum())

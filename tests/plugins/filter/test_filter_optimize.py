@@ -1,0 +1,103 @@
+"""filter_optimize: merges duplicates, refines perturbed poses, rejects what the scan does not support."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from mrg_pipeline.artefacts import InstanceHypotheses
+from mrg_pipeline.geometry import make_transform
+from plugins.filter.filter_optimize import FilterOptimizeConfig, filter_optimize
+
+
+def _run(pre, transforms, **config):
+    transforms = np.asarray(transforms).reshape(-1, 4, 4)
+    hypotheses = InstanceHypotheses(transforms, np.ones(len(transforms)), np.full(len(transforms), 50))
+    return filter_optimize(FilterOptimizeConfig(**config), hypotheses=hypotheses, model=pre["model_coarse"],
+                           scene=pre["scene_coarse"], model_fine=pre["model_fine"], scene_fine=pre["scene_fine"])["registrations"]
+
+
+def _perturb(pose, shift_m, angle_deg, rng):
+    """pose moved by shift_m along a random direction and rotated angle_deg about a random axis
+    through the model's base (the pose's own origin), world frame."""
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    direction = rng.normal(size=3)
+    direction /= np.linalg.norm(direction)
+    rotation = Rotation.from_rotvec(np.radians(angle_deg) * axis).as_matrix()
+    return make_transform(np.eye(3), direction * shift_m) @ pose @ make_transform(rotation, np.zeros(3))
+
+
+def test_refines_perturbed_poses(toy_preprocessed, toy_poses, pose_errors):
+    rng = np.random.default_rng(0)
+    start = np.stack([_perturb(p, 0.05, 3.0, rng) for p in toy_poses])
+    te0, re0 = pose_errors(start, toy_poses)
+    assert np.allclose(np.diag(te0), 0.05) and np.allclose(np.diag(re0), 3.0, atol=1e-6)
+    out = _run(toy_preprocessed, start)
+    assert len(out) == 3
+    te, re = pose_errors(out.transforms, toy_poses)
+    match = te.argmin(axis=1)
+    assert sorted(match) == [0, 1, 2]
+    assert te.min(axis=1).max() < 0.01
+    assert re[np.arange(3), match].max() < 0.5
+    assert (np.diff(out.scores) <= 0).all() and (out.scores > 0).all() and (out.scores <= 1).all()
+    assert (out.rmse > 0).all() and (out.rmse < 0.01).all() and (out.inlier_counts > 0).all()
+
+
+def test_point_to_point_icp_also_refines(toy_preprocessed, toy_poses, pose_errors):
+    rng = np.random.default_rng(1)
+    out = _run(toy_preprocessed, _perturb(toy_poses[1], 0.05, 3.0, rng), icp="point_to_point")
+    te, re = pose_errors(out.transforms, toy_poses[[1]])
+    assert len(out) == 1 and te[0, 0] < 0.01 and re[0, 0] < 0.5
+
+
+def test_merges_near_identical_hypotheses(toy_preprocessed, toy_poses):
+    rng = np.random.default_rng(2)
+    twins = [_perturb(toy_poses[0], 0.005, 0.3, rng), _perturb(toy_poses[0], 0.005, 0.3, rng)]
+    assert len(_run(toy_preprocessed, twins)) == 1
+
+
+def test_duplicates_that_converge_after_refinement_are_merged(toy_preprocessed, toy_poses):
+    # 30 cm apart: not duplicates by ADD before refinement (sim < 0.8), the same instance after.
+    rng = np.random.default_rng(3)
+    a = _perturb(toy_poses[2], 0.04, 2.0, rng)
+    b = make_transform(np.eye(3), [0.3, 0.0, 0.0]) @ toy_poses[2]
+    out = _run(toy_preprocessed, [a, b])
+    assert len(out) == 1
+    np.testing.assert_allclose(out.transforms[0][:3, 3], toy_poses[2][:3, 3], atol=0.01)
+
+
+def test_rejects_hypotheses_without_overlap(toy_preprocessed, toy_poses):
+    far = make_transform(np.eye(3), [30.0, 0.0, 0.0]) @ toy_poses[0]
+    assert len(_run(toy_preprocessed, far)) == 0
+    upside_down = toy_poses[1] @ make_transform(Rotation.from_euler("x", 180, degrees=True).as_matrix(), [0, 0, 0.6])
+    out = _run(toy_preprocessed, [toy_poses[0], far, upside_down])
+    assert len(out) == 1
+    np.testing.assert_allclose(out.transforms[0], toy_poses[0], atol=0.01)
+
+
+def test_empty_hypotheses_give_empty_registrations(toy_preprocessed):
+    assert len(_run(toy_preprocessed, np.zeros((0, 4, 4)))) == 0
+
+
+def test_bad_config_names_the_field(toy_preprocessed, toy_poses):
+    with pytest.raises(ValueError, match="icp"):
+        _run(toy_preprocessed, toy_poses[0], icp="generalized")
+    with pytest.raises(ValueError, match="theta"):
+        _run(toy_preprocessed, toy_poses[0], theta=1.5)
+
+
+def test_model_origin_is_respected(toy_preprocessed, toy_poses, pose_errors):
+    """Same world geometry with the model stored relative to a far origin: same world poses."""
+    from mrg_pipeline.artefacts import PointCloud
+
+    origin = np.array([-40.0, 25.0, 3.0])
+    shifted = dict(toy_preprocessed)
+    for name in ("model_coarse", "model_fine"):
+        cloud = toy_preprocessed[name]
+        shifted[name] = PointCloud(cloud.points.astype(np.float64) - origin, cloud.normals, origin=cloud.origin + origin)
+    rng = np.random.default_rng(5)
+    out = _run(shifted, _perturb(toy_poses[2], 0.03, 2.0, rng))
+    te, re = pose_errors(out.transforms, toy_poses[[2]])
+    assert len(out) == 1 and te[0, 0] < 0.01 and re[0, 0] < 0.5
