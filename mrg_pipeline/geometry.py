@@ -86,9 +86,17 @@ def pairwise_add(transforms_a: np.ndarray, transforms_b: np.ndarray, model_point
     points = np.asarray(model_points, dtype=np.float64)
     if len(points) > 2048:
         points = points[np.linspace(0, len(points) - 1, 2048).astype(np.int64)]
-    moved_a = np.einsum("aij,nj->ani", transforms_a[:, :3, :3], points) + transforms_a[:, None, :3, 3]
+    transforms_a = np.asarray(transforms_a, np.float64)
+    transforms_b = np.asarray(transforms_b, np.float64)
     moved_b = np.einsum("bij,nj->bni", transforms_b[:, :3, :3], points) + transforms_b[:, None, :3, 3]
-    return np.linalg.norm(moved_a[:, None] - moved_b[None], axis=-1).mean(axis=-1)
+    result = np.empty((len(transforms_a), len(transforms_b)))
+    # Rows in blocks so the (rows, B, N, 3) difference stays near 64 MB whatever A and B are.
+    rows = max(1, int(8e6 // max(1, len(transforms_b) * len(points) * 3)))
+    for start in range(0, len(transforms_a), rows):
+        block = transforms_a[start:start + rows]
+        moved_a = np.einsum("aij,nj->ani", block[:, :3, :3], points) + block[:, None, :3, 3]
+        result[start:start + rows] = np.linalg.norm(moved_a[:, None] - moved_b[None], axis=-1).mean(axis=-1)
+    return result
 
 
 def model_diameter(points: np.ndarray, max_points: int = 20000) -> float:

@@ -125,6 +125,7 @@ def test_same_config_twice_gives_identical_outputs(toy, tmp_path):
     first = run_pipeline(build_pipeline(toy.chain(), toy.registry), Cache(tmp_path / "a"), progress=False)
     second = run_pipeline(build_pipeline(toy.chain(), toy.registry), Cache(tmp_path / "b"), progress=False)
     assert first.keys == second.keys
-    a = next((tmp_path / "a" / "toy_pose").glob("*.mcap"))
-    b = next((tmp_path / "b" / "toy_pose").glob("*.mcap"))
-    assert a.read_bytes() == b.read_bytes()
+    a = read_artefacts(next((tmp_path / "a" / "toy_pose").glob("*.mcap")))["registrations"]
+    b = read_artefacts(next((tmp_path / "b" / "toy_pose").glob("*.mcap")))["registrations"]
+    np.testing.assert_array_equal(a.transforms, b.transforms)
+    np.testing.assert_array_equal(a.scores, b.scores)

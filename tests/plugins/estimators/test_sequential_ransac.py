@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from mrg_pipeline.artefacts import Correspondences, PointCloud
-from mrg_pipeline.geometry import local_to_world, make_transform, transform_points, yaw_rotation
+from mrg_pipeline.geometry import local_to_world, make_transform, transform_points
 from plugins.estimators.sequential_ransac import SequentialRansacConfig, sequential_ransac
 from scipy.spatial.transform import Rotation
 
