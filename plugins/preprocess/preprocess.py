@@ -117,6 +117,11 @@ def _scene(config: PreprocessConfig, scene: PointCloud, rng: np.random.Generator
 
     coarse_keep = inlier & off_floor(coarse)
     if coarse_keep.sum() < 10:
+        if plane is not None and (inlier & ~off_floor(coarse)).sum() >= 0.9 * inlier.sum():
+            raise ValueError(
+                f"the scan is a bare floor: {int(coarse_keep.sum())} of {len(coarse)} scene points lie off the "
+                "floor plane, so no robot stands in it; if the robots are scanned from below or the floor is "
+                "the object, set preprocess.remove_floor=false")
         raise ValueError(
             f"preprocess: only {int(coarse_keep.sum())} scene points survive outlier and floor removal; "
             "set preprocess.remove_floor: false, raise outlier_std_ratio, or lower voxel_size"

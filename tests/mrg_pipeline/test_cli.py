@@ -167,3 +167,38 @@ def test_run_api_loads_cached_artefacts_by_node(warm):
     assert isinstance(run.load("preprocess", "scene_coarse"), PointCloud)
     with pytest.raises(KeyError, match="ports"):
         run.load("preprocess")
+
+
+def _scene_from_warm(warm, tmp_path, keep, name):
+    import open3d as o3d
+    import trimesh
+
+    from mrg_pipeline.codecs import read_artefacts
+
+    root, _ = warm
+    loaded = read_artefacts(next((root / "cache" / "load_inputs").glob("*.mcap")))
+    scene = loaded["scene"]
+    points = scene.world_points()[keep(scene)]
+    scene_path, model_path = tmp_path / f"{name}.ply", tmp_path / "ur10.stl"
+    o3d.io.write_point_cloud(str(scene_path), o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points)))
+    trimesh.Trimesh(loaded["model"].vertices, loaded["model"].faces).export(model_path)
+    return scene_path, model_path
+
+
+def test_scene_without_the_model_gives_no_instances(warm, tmp_path):
+    """The model is not in the scene (clutter and distractor robots remain): no instances, no
+    false positives, a normal run."""
+    scene_path, model_path = _scene_from_warm(warm, tmp_path, lambda scene: scene.labels < 0, "no_robots")
+    cfg = _compose(tmp_path / "cache", [f"input.scene={scene_path}", f"input.model={model_path}"])
+    execute(cfg, tmp_path / "run")
+    assert json.loads((tmp_path / "run" / "instances.json").read_text())["instances"] == []
+
+
+def test_bare_floor_scan_is_one_clear_error(warm, tmp_path):
+    from mrg_pipeline.runner import StageError
+
+    keep = lambda scene: np.abs(scene.points[:, 2]) < 0.01  # noqa: E731
+    scene_path, model_path = _scene_from_warm(warm, tmp_path, keep, "floor")
+    cfg = _compose(tmp_path / "cache", [f"input.scene={scene_path}", f"input.model={model_path}"])
+    with pytest.raises(StageError, match="bare floor.*preprocess.remove_floor=false"):
+        execute(cfg, tmp_path / "run")

@@ -1,0 +1,105 @@
+"""The method comparison: config plumbing, tables and plots, and a 2-scene end-to-end run that
+reuses each scene's correspondences for every estimator."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import pytest
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf, open_dict
+
+from mrg_pipeline.compare import (
+    by_instances, compare_config, estimator_node, markdown_tables, method_config, register_estimators, run_comparison,
+)
+from mrg_pipeline.config import conf_dir, register_schemas
+
+ALL_METHODS = ["sequential_ransac", "tlinkage", "ransacov", "ecc", "pointclm", "ppf"]
+
+
+def _compose(cache_dir, overrides=()):
+    register_estimators()
+    register_schemas()
+    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+        return compose("config", overrides=["+experiment=compare_methods", f"cache.dir={cache_dir}", "progress=false",
+                                            *overrides])
+
+
+def test_every_estimator_composes_through_its_config_group(tmp_path):
+    register_estimators()
+    register_schemas()
+    for method in ALL_METHODS:
+        with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+            cfg = compose("config", overrides=[f"estimator={method}", f"cache.dir={tmp_path}"])
+        assert cfg.estimator.stage == method and cfg.estimator.seed == 0
+
+
+def test_rows_swap_only_the_estimator_and_the_filter(tmp_path):
+    cfg = _compose(tmp_path)
+    compare = compare_config(cfg.compare)
+    assert compare.methods == ALL_METHODS and compare.variants == ["filtered", "alone"]
+    assert "consac" in compare.not_implemented
+    filtered = method_config(cfg, compare, "ecc", "filtered", theta=0.6)
+    alone = method_config(cfg, compare, "ecc", "alone", seed=3, max_scenes=2)
+    for row in (filtered, alone):
+        assert "compare" not in row
+        for node in ("input", "preprocess", "correspondences", "evaluate"):
+            assert OmegaConf.to_container(row[node]) == OmegaConf.to_container(cfg[node])
+    assert filtered.estimator.stage == "ecc" and filtered.filter.stage == "filter_optimize"
+    assert filtered.filter.theta == 0.6
+    assert alone.filter.stage == "direct_registrations" and alone.estimator.seed == 3
+    assert alone.benchmark.max_scenes == 2
+    assert estimator_node("ppf")["inputs"]["correspondences"] is None
+    with pytest.raises(ValueError, match="no estimator config 'nope'"):
+        estimator_node("nope")
+    with pytest.raises(ValueError, match="variants"):
+        compare_config({"variants": ["raw"]})
+
+
+def test_tables_and_instance_curves():
+    document = {"scenes": [
+        {"n_instances": 2, "recall_o2o": 1.0, "precision_o2o": 0.5},
+        {"n_instances": 2, "recall_o2o": 0.5, "precision_o2o": 0.5},
+        {"n_instances": 9, "recall_o2o": 0.0, "precision_o2o": 0.0},
+    ]}
+    curve = by_instances(document)
+    assert curve[2] == {"n_scenes": 2, "MR": 0.75, "MP": 0.5, "MF": pytest.approx(0.6)}
+    assert curve[9]["MF"] == 0.0
+    row = {"method": "ecc", "variant": "alone", "MR": 0.5, "MP": 0.25, "MF": 1 / 3, "MR_pointclm": 0.5,
+           "MP_pointclm": 0.3, "MF_pointclm": 0.4, "MF_strict": 0.2, "n_gt": 4, "n_pred": 8, "mean_re_deg": 1.0,
+           "mean_te_m": 0.01, "seconds_per_scene": 12.0, "estimator_seconds": 0.5, "filter_seconds": None,
+           "tiers": {"easy": {"MF": 0.5}}}
+    compare = compare_config({"variants": ["alone"], "not_implemented": {"consac": "needs a learned sampler"},
+                              "notes": {"ecc": "deterministic"}})
+    text = markdown_tables([row], compare, [], [])
+    assert "| ECC | 50.00 | 25.00 | 33.33 | 0.50 | 12.00 | deterministic |" in text
+    assert "| CONSAC | not implemented |" in text
+
+
+@pytest.mark.slow
+def test_two_methods_on_two_scenes_share_the_correspondences(tmp_path):
+    from plugins.dataset.synthetic.generate import tiny_dataset_config
+
+    tiny = dataclasses.asdict(tiny_dataset_config(n_scenes=2))
+    tiny["scanner"]["angular_step_deg"] = 0.5
+    cfg = _compose(tmp_path / "cache", ["compare.methods=[ransacov,ecc]", "compare.trials=2", "compare.trial_scenes=1",
+                                        "compare.thetas=[0.8]", "compare.theta_scenes=1"])
+    with open_dict(cfg):
+        cfg.benchmark.dataset = tiny
+    document = run_comparison(cfg, tmp_path / "out")
+    assert [(r["method"], r["variant"]) for r in document["rows"]] == [
+        ("ransacov", "filtered"), ("ransacov", "alone"), ("ecc", "filtered"), ("ecc", "alone")]
+    for row in document["rows"]:
+        assert 0 <= row["MR"] <= 1 and row["estimator_seconds"] > 0
+    # The first row computed every stage; later rows reuse input, preprocess and correspondences.
+    runs = tmp_path / "out" / "runs"
+    ecc = json.loads((runs / "ecc_filtered" / "benchmark.json").read_text())
+    assert all(s["stages_ran"] == 3 for s in ecc["scenes"])  # estimator, filter, evaluate
+    alone = json.loads((runs / "ecc_alone" / "benchmark.json").read_text())
+    assert all(s["stages_ran"] == 2 for s in alone["scenes"])  # direct_registrations, evaluate
+    assert len(document["trials"]) == 2 and len(document["theta"]) == 2
+    for name in ("compare.md", "compare.json", "fig11_instances_filtered.png", "fig11_instances_alone.png",
+                 "fig12_trials.png", "table10_theta.png"):
+        assert (tmp_path / "out" / name).stat().st_size > 0
+    assert "| RansaCov + filter_optimize |" in (tmp_path / "out" / "compare.md").read_text()
