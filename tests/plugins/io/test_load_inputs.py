@@ -185,3 +185,15 @@ def test_bad_ground_truth_file(tmp_path):
     (tmp_path / "gt.json").write_text('{"poses": []}')
     with pytest.raises(InputError, match="instances.json schema"):
         read_poses(str(tmp_path / "gt.json"))
+
+
+def test_laz(tmp_path):
+    laspy = pytest.importorskip("laspy")
+    points = _scene_points()
+    header = laspy.LasHeader(point_format=3, version="1.2")
+    header.scales = [0.0001] * 3
+    header.offsets = points.min(axis=0)
+    las = laspy.LasData(header)
+    las.x, las.y, las.z = points[:, 0], points[:, 1], points[:, 2]
+    las.write(str(tmp_path / "scan.laz"))
+    np.testing.assert_allclose(read_scene(str(tmp_path / "scan.laz")).points, points, atol=2e-4)
