@@ -353,6 +353,11 @@ def load_robot(
             spec = RobotSpec(spec.name, spec.urdf, spec.package, tuple(sorted(merged.items())))
         return robot_mesh(spec)
     p = Path(name_or_urdf).expanduser()
+    if p.suffix.lower() in (".stl", ".obj", ".ply", ".glb", ".gltf", ".off"):
+        # A plain mesh is already one rigid robot in its working pose: no joints to apply.
+        if joints:
+            raise ValueError(f"joints were given for the plain mesh {name_or_urdf!r}; a mesh has no joints")
+        return _plain_mesh(str(p.resolve()))
     if p.suffix.lower() != ".urdf" and not p.exists():
         raise ValueError(
             f"{name_or_urdf!r} is neither a builtin robot {sorted(BUILTIN_ROBOTS)} "
@@ -365,3 +370,20 @@ def load_robot(
         joints=tuple(sorted((k, float(x)) for k, x in (joints or {}).items())),
     )
     return robot_mesh(spec)
+
+
+@functools.lru_cache(maxsize=16)
+def _plain_mesh(path: str) -> tuple[np.ndarray, np.ndarray]:
+    """A robot given as one mesh file (base at the origin, z up, metres), read-only arrays."""
+    import trimesh
+
+    if not Path(path).is_file():
+        raise ValueError(f"robot mesh {path!r} does not exist")
+    mesh = trimesh.load(path, force="mesh", process=False)
+    vertices = np.array(mesh.vertices, np.float64)
+    faces = np.array(mesh.faces, np.int64).reshape(-1, 3)
+    if len(faces) == 0:
+        raise ValueError(f"robot mesh {path!r} has no faces")
+    vertices.setflags(write=False)
+    faces.setflags(write=False)
+    return vertices, faces

@@ -124,3 +124,15 @@ def test_user_urdf_without_meshes(tmp_path):
     urdf = _write_urdf(tmp_path, with_mesh=False)
     with pytest.raises(ValueError, match="no visual or collision meshes"):
         load_robot(str(urdf))
+
+
+def test_plain_mesh_robot(tmp_path):
+    import trimesh
+
+    from plugins.synth.robots import load_robot
+
+    trimesh.creation.box(extents=(0.3, 0.3, 1.0)).export(tmp_path / "robot.stl")
+    vertices, faces = load_robot(str(tmp_path / "robot.stl"))
+    assert len(faces) == 12 and np.allclose(np.ptp(vertices, axis=0), [0.3, 0.3, 1.0])
+    with pytest.raises(ValueError, match="no joints"):
+        load_robot(str(tmp_path / "robot.stl"), {"elbow": 1.0})
