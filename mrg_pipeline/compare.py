@@ -252,6 +252,12 @@ def _sec(value: Any) -> str:
     return "-" if value is None or not math.isfinite(value) else f"{value:.2f}"
 
 
+def method_seconds(row: dict) -> float | None:
+    """The method's own seconds per scene: the estimator, plus filter_optimize in the filtered variant."""
+    parts = [row.get("estimator_seconds")] + ([row.get("filter_seconds")] if row["variant"] == "filtered" else [])
+    return None if any(p is None for p in parts) else float(sum(parts))
+
+
 def label(method: str, variant: str | None = None) -> str:
     name = DISPLAY.get(method, method)
     if variant == "filtered":
@@ -265,13 +271,13 @@ def markdown_tables(rows: list[dict], compare: CompareConfig, theta_rows: list[d
         title = ("estimator + filter_optimize (our pipeline)" if variant == "filtered"
                  else "estimator alone (its own output, as the paper evaluates baselines)")
         lines += [f"### {title}", "",
-                  "| Method | MR(%) | MP(%) | MF(%) | Time(s) | estimator s | note |", "|---|---|---|---|---|---|---|"]
+                  "| Method | MR(%) | MP(%) | MF(%) | Time(s) | pipeline s | note |", "|---|---|---|---|---|---|---|"]
         for row in rows:
             if row["variant"] != variant:
                 continue
             note = compare.notes.get(row["method"], "")
             lines.append(f"| {label(row['method'], variant)} | {_pct(row['MR'])} | {_pct(row['MP'])} | "
-                         f"{_pct(row['MF'])} | {_sec(row['seconds_per_scene'])} | {_sec(row['estimator_seconds'])} "
+                         f"{_pct(row['MF'])} | {_sec(method_seconds(row))} | {_sec(row['seconds_per_scene'])} "
                          f"| {note} |")
         for method, reason in compare.not_implemented.items():
             lines.append(f"| {label(method)} | not implemented | | | | | {reason} |")
@@ -448,8 +454,9 @@ def run_comparison(cfg: DictConfig, output_dir: str | Path) -> dict:
                 f"`{command.strip()}`\n\ndataset: `{dataset['root']}`\n\n"
                 "Every row consumes the same putative correspondences (the cached output of the `correspondences` "
                 "node), except PPF, which votes on the clouds. MR/MP/MF: one-to-one counting at RE <= 15 deg, "
-                "TE <= 0.2 m (unless overridden), in %. Time: seconds per scene of every stage (preprocessing "
-                "and matching included); estimator s: the estimator stage alone.\n\n" + tables
+                "TE <= 0.2 m (unless overridden), in %. Time: the method's seconds per scene (the estimator stage, plus "
+                "filter_optimize in the filtered rows); pipeline s: every stage, preprocessing and matching included "
+                "(compute time recorded in the cache entries).\n\n" + tables
                 + ("\nplots: " + ", ".join(plots) + "\n" if plots else ""))
     write_bytes_atomic(output_dir / "compare.md", markdown.encode())
     print(f"compare: {len(rows)} rows on {n_scenes} scene(s) in {document['total_seconds']:.0f} s")

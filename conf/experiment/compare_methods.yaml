@@ -19,7 +19,17 @@ compare:
   # filtered: estimator + filter_optimize (the pipeline); alone: the estimator's own output, as the
   # paper scores its baselines (direct_registrations stands in for the filter).
   variants: [filtered, alone]
-  overrides: {}            # per method, e.g. {ecc: {min_degree: 10}}
+  overrides: {}            # per method, both variants, e.g. {ecc: {min_degree: 10}}
+  # The alone rows score each method's own output, so its own outlier rejection must be strict;
+  # the defaults (conf/estimator/*.yaml) keep weak instances for filter_optimize to verify. Tuned on
+  # the val split (6 scenes, alone MF o2o; see each estimator's yaml):
+  alone_overrides:
+    sequential_ransac: {min_inliers: 25}          # alone MF 77.3 (12: 56.4, 20: 72.8, 30: 61.4)
+    tlinkage: {min_cluster_size: 20}              # 55.4 (8: 14.6, 12: 37.1, 16: 51.8, 25: 55.4)
+    ransacov: {min_gain: 30}                      # 57.9 (10: 19.6, 20: 56.0, 40: 56.8)
+    ecc: {max_seeds: 300, min_cluster_size: 20}   # 65.4 (16: 63.8; 1000 seeds: 18.8)
+    pointclm: {min_inliers: 25}                   # 73.7 (6: 30.5, 15: 51.6, 20: 66.5)
+    ppf: {min_votes: 150}                         # 70.1 (10: 16.7, 100: 65.4, 250: 49.1)
   nodes: {}                # replaced for every method, e.g. Table 8: {correspondences: <MRG matching node>}
   not_implemented:
     consac: "needs a learned sampler (Kluger et al. 2020); not implemented"

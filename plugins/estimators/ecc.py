@@ -45,7 +45,7 @@ class ECCConfig:
     near_factor: float = 2.0
     # Seeds need at least this many compatible correspondences.
     min_degree: int = 8
-    max_seeds: int = 300
+    max_seeds: int = 1000
     # Group shrinking: a member must be compatible with >= clique_ratio of the other members.
     clique_ratio: float = 0.5
     clique_passes: int = 10

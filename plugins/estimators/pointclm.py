@@ -41,7 +41,7 @@ class PointCLMConfig:
     # Inlier distance of a correspondence to a fitted motion: inlier_factor x resolution.
     inlier_factor: float = 2.0
     # Compatibility kernel width sigma = compat_factor x resolution.
-    compat_factor: float = 2.0
+    compat_factor: float = 1.5
     # Pairs closer than near_factor x resolution in the scene are not evidence (same spot).
     near_factor: float = 2.0
     # Pruning: a correspondence needs this many compatible partners.

@@ -47,7 +47,7 @@ class PPFConfig:
     # A placed model point "overlaps" the scan within inlier_factor x resolution (the score).
     inlier_factor: float = 2.0
     # Grid step and feature distance step tau_d = distance_step_factor x model diameter (Drost: 0.05).
-    distance_step_factor: float = 0.05
+    distance_step_factor: float = 0.04
     # Angle quantisation: 2 pi / angle_bins (Drost: 30, i.e. 12 degrees).
     angle_bins: int = 30
     # Every reference_stride-th scene grid point is a reference point (Drost: 1 in 5) ...
@@ -270,5 +270,6 @@ def ppf(config: PPFConfig, source: PointCloud, target: PointCloud, correspondenc
     centre = model_points.mean(axis=0)
     clustered, votes = cluster_poses(poses, peaks[valid, 2], centre, config.cluster_distance_factor * diameter,
                                      config.cluster_angle_deg, 4 * config.max_instances)
-    keep = np.flatnonzero(votes >= config.min_votes)[: config.max_instances]
+    order = np.argsort(-votes, kind="stable")
+    keep = order[votes[order] >= config.min_votes][: config.max_instances]
     return common.emit(clustered[keep], np.round(votes[keep]).astype(np.int64), problem, config.workers)

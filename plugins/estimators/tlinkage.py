@@ -58,6 +58,9 @@ class TLinkageConfig:
     # Final motions closer than this x model diameter (ADD) are one instance (the better supported stays).
     duplicate_factor: float = 0.05
     max_instances: int = 32
+    # At most this many correspondences (the best matching scores) are clustered: the linkage keeps a
+    # dense (C, C) distance matrix (4000: 128 MB).
+    max_correspondences: int = 4000
     seed: int = 0
     workers: int = non_key(2)
 
@@ -156,7 +159,8 @@ def tlinkage(config: TLinkageConfig, correspondences: Correspondences, source: P
     correspondences within the inlier threshold of the fitted motion.
     """
     _check(config)
-    problem = common.prepare(NAME, correspondences, source, target, config.resolution, config.inlier_factor)
+    problem = common.prepare(NAME, correspondences, source, target, config.resolution, config.inlier_factor,
+                             config.max_correspondences)
     if len(problem) < config.min_cluster_size:
         return common.emit(np.zeros((0, 4, 4)), np.zeros(0), problem)
     rng = np.random.default_rng(config.seed)

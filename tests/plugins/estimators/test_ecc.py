@@ -61,3 +61,12 @@ def test_bad_input_raises_a_clear_error(planted_motions):
     bad = Correspondences(np.array([-1, 1, 2]), np.array([0, 1, 2]), np.ones(3))
     with pytest.raises(ValueError, match="ecc: correspondences.source_index"):
         ecc(ECCConfig(), correspondences=bad, source=model, target=target)
+
+
+def test_max_correspondences_keeps_the_best_matches(planted_motions):
+    from plugins.estimators.multi_common import prepare
+
+    correspondences, model, target, _ = planted_motions
+    problem = prepare("ecc", correspondences, model, target, 0.0, 2.0, max_correspondences=100)
+    assert len(problem) == 100 and (np.diff(problem.index) > 0).all()
+    assert problem.weights.min() >= np.sort(correspondences.score)[-100]

@@ -53,8 +53,9 @@ def ppf_result(toy_preprocessed):
 
 
 def test_finds_the_three_instances_of_an_asymmetric_mesh(ppf_result, toy_poses, assert_recovers):
-    # Raw PPF poses carry the quantisation (5 % of the diameter, 12 degrees) averaged over a cluster.
-    assert_recovers(ppf_result, toy_poses, te_max=0.06, re_max=5.0, top=3)
+    # Raw PPF poses carry the quantisation (4 % of the diameter, 12 degree bins), averaged over a
+    # cluster: within one step of the truth; filter_optimize makes them tight (next test).
+    assert_recovers(ppf_result, toy_poses, te_max=0.05, re_max=12.0, top=3)
     assert ((ppf_result.scores >= 0) & (ppf_result.scores <= 1)).all()
 
 
