@@ -480,7 +480,7 @@ def main() -> None:
 
     from .config import conf_dir, register_schemas
     from .dag import PipelineError
-    from .registry import RegistryError
+    from .registry import RegistryError, load_plugins
     from .runner import StageError
 
     @hydra.main(config_path=str(conf_dir()), config_name="config", version_base="1.3")
@@ -493,7 +493,7 @@ def main() -> None:
             sys.exit(2)
 
     register_estimators()
-    register_schemas()
+    register_schemas(load_plugins())  # explicit registry: stores the estimators' schemas whatever ran before
     _app()
 
 

@@ -14,21 +14,27 @@ from mrg_pipeline.compare import (
     by_instances, compare_config, estimator_node, markdown_tables, method_config, register_estimators, run_comparison,
 )
 from mrg_pipeline.config import conf_dir, register_schemas
+from mrg_pipeline.registry import REGISTRY
 
 ALL_METHODS = ["sequential_ransac", "tlinkage", "ransacov", "ecc", "pointclm", "ppf"]
 
 
-def _compose(cache_dir, overrides=()):
+def _register():
+    # Until plugins/estimators/__init__.py imports the comparison estimators, they register here; the
+    # explicit registry makes register_schemas store their schemas even if it already ran.
     register_estimators()
-    register_schemas()
+    register_schemas(REGISTRY)
+
+
+def _compose(cache_dir, overrides=()):
+    _register()
     with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
         return compose("config", overrides=["+experiment=compare_methods", f"cache.dir={cache_dir}", "progress=false",
                                             *overrides])
 
 
 def test_every_estimator_composes_through_its_config_group(tmp_path):
-    register_estimators()
-    register_schemas()
+    _register()
     for method in ALL_METHODS:
         with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
             cfg = compose("config", overrides=[f"estimator={method}", f"cache.dir={tmp_path}"])
