@@ -13,6 +13,10 @@ defaults:
   - override hydra/launcher: joblib
   - _self_
 
+# The nodes that run once per model when the run has several (input.model=[a.stl,b.stl]);
+# export, sim, report and evaluate then gather every model's instances (mrg_pipeline/models.py).
+per_model: [preprocess, correspondences, estimator, filter]
+
 cache:
   dir: runs/cache        # relative to the directory you run from; share one across a cluster sweep
   enabled: true          # false: compute everything, store nothing

@@ -28,6 +28,25 @@ def _as_array(name: str, value, dtype, shape_tail: tuple[int, ...] | None, owner
     return array
 
 
+def _as_colors(value) -> np.ndarray:
+    """PointCloud colours as uint8, refusing values a plain cast would silently wreck: 0-1 floats
+    (all black after the cast), values past 255 (wrapped round) and NaN."""
+    array = np.asarray(value)
+    if array.dtype != np.uint8 and array.size:
+        if not np.issubdtype(array.dtype, np.number) or np.issubdtype(array.dtype, np.complexfloating):
+            raise ValueError(f"PointCloud.colors must be numbers (uint8 RGB 0-255), got dtype {array.dtype}")
+        if not np.isfinite(array).all():
+            raise ValueError("PointCloud.colors must be RGB values in 0-255, got NaN or Inf")
+        if array.min() < 0 or array.max() > 255:
+            raise ValueError(f"PointCloud.colors must be RGB values in 0-255, got values in [{array.min()}, "
+                             f"{array.max()}]; scale 16-bit colours by 1/257")
+        if array.max() <= 1 and (array != np.round(array)).any():
+            raise ValueError("PointCloud.colors must be RGB values in 0-255, got fractions in [0, 1]; "
+                             "multiply them by 255")
+        array = np.round(array)
+    return _as_array("colors", array, np.uint8, (3,), "PointCloud")
+
+
 def _check_rows(owner: str, count: int, **arrays) -> None:
     for name, array in arrays.items():
         if array is not None and len(array) != count:
@@ -71,7 +90,7 @@ class PointCloud(Artefact):
         if self.normals is not None:
             self.normals = _as_array("normals", self.normals, np.float32, (3,), "PointCloud")
         if self.colors is not None:
-            self.colors = _as_array("colors", self.colors, np.uint8, (3,), "PointCloud")
+            self.colors = _as_colors(self.colors)
         if self.labels is not None:
             self.labels = _as_array("labels", self.labels, np.int32, None, "PointCloud").reshape(-1)
         self.origin = np.asarray(self.origin, dtype=np.float64).reshape(3)
@@ -230,16 +249,36 @@ class GroundTruth(Artefact):
     visible_fraction: (G,) float64 in [0, 1], fraction of each instance's surface observed.
     known:            False when the scene comes without ground truth (then G = 0 and
                       no metrics are computed).
+    model_names:      (G,) list of str, the model each instance is a copy of, for scenes with
+                      several target models; None when every instance is of the one model.
     """
 
     transforms: np.ndarray
     visible_fraction: np.ndarray
     known: bool = True
+    model_names: list[str] | None = None
 
     def __post_init__(self) -> None:
         self.transforms = _check_transforms("GroundTruth", self.transforms)
         self.visible_fraction = np.ascontiguousarray(self.visible_fraction, dtype=np.float64).reshape(-1)
         _check_rows("GroundTruth", len(self.transforms), visible_fraction=self.visible_fraction)
+        if self.model_names is not None:
+            self.model_names = [str(name) for name in self.model_names]
+            if len(self.model_names) != len(self.transforms):
+                raise ValueError(f"GroundTruth: {len(self.model_names)} model_names for "
+                                 f"{len(self.transforms)} instances; give one name per instance")
+
+    def target_rows(self, model_names: list[str]) -> np.ndarray:
+        """(G',) int64 rows of the instances of the given models: every row when the ground
+        truth does not name models. Raises ValueError when it names models and none of these."""
+        if self.model_names is None:
+            return np.arange(len(self), dtype=np.int64)
+        rows = np.flatnonzero(np.isin(np.array(self.model_names, dtype=object), list(model_names)))
+        if len(rows) == 0 and len(self) and not set(model_names) & set(self.model_names):
+            raise ValueError(f"ground truth names the models {sorted(set(self.model_names))}, none of the run's "
+                             f"{sorted(set(model_names))}; name the run's models as the ground truth does "
+                             "(input.model_name)")
+        return rows.astype(np.int64)
 
     def __len__(self) -> int:
         return len(self.transforms)

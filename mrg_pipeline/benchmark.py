@@ -168,7 +168,7 @@ def _method_seconds(pipeline: Pipeline, result: RunResult, targets: list[str]) -
         name = stack.pop()
         if name not in needed:
             needed.add(name)
-            stack.extend(source for source, _ in pipeline.nodes[name].wiring.values())
+            stack.extend(pipeline.nodes[name].upstream())
     total, known, ran, cached = 0.0, True, 0, 0
     for name in needed:
         node, record = pipeline.nodes[name], result.records[name]

@@ -37,7 +37,7 @@ def canonical_json(value: Any) -> str:
 
 
 def stage_key(
-    name: str, version: str, code_hash: str, config: dict, input_keys: dict[str, str | None],
+    name: str, version: str, code_hash: str, config: dict, input_keys: dict[str, str | list[str] | None],
     file_hashes: dict[str, str | None],
 ) -> str:
     """sha256 hex digest identifying one stage computation."""

@@ -24,6 +24,7 @@ from .benchmark import run_benchmark_cli
 from .cache import Cache, write_bytes_atomic
 from .config import conf_dir, register_schemas
 from .dag import Pipeline, PipelineError, build_pipeline
+from .models import expand_models
 from .registry import RUN_FILE_FINALISERS, RegistryError
 from .runner import RunResult, StageError, run_pipeline
 
@@ -74,7 +75,8 @@ def execute(cfg: DictConfig, output_dir: Path) -> RunResult:
     for name in sorted(exported & set(RUN_FILE_FINALISERS)):
         # Timings and cache hits exist only once the run is over; the plugin that wrote the file adds them.
         path = output_dir / name
-        text = RUN_FILE_FINALISERS[name](path.read_text(), result.manifest(), OmegaConf.to_container(cfg, resolve=True))
+        text = RUN_FILE_FINALISERS[name](path.read_text(), result.manifest(),
+                                         expand_models(OmegaConf.to_container(cfg, resolve=True)))
         write_bytes_atomic(path, text.encode())
     return result
 
@@ -88,8 +90,30 @@ def _last_of(result: RunResult, kind: type):
     return found
 
 
+def _exported_instances(result: RunResult) -> tuple[Registrations, list[str]] | None:
+    """Every model's instances as the export wrote them (instances.json), in its order and names."""
+    for outputs in result.outputs.values():
+        for value in outputs.values():
+            if isinstance(value, FileBundle) and "instances.json" in value.files:
+                instances = json.loads(value.files["instances.json"])["instances"]
+                nan = float("nan")
+                registrations = Registrations(
+                    np.array([i["T"] for i in instances], np.float64).reshape(-1, 4, 4),
+                    [nan if i["score"] is None else i["score"] for i in instances],
+                    [nan if i.get("overlap") is None else i["overlap"] for i in instances],
+                    [nan if i.get("rmse") is None else i["rmse"] for i in instances],
+                    [i.get("inlier_count", 0) for i in instances])
+                return registrations, [i["name"] for i in instances]
+    return None
+
+
 def summary(result: RunResult, model_name: str = "instance") -> str:
-    registrations = _last_of(result, Registrations)
+    exported = _exported_instances(result)
+    if exported is not None:
+        registrations, names = exported
+    else:
+        registrations = _last_of(result, Registrations)
+        names = [f"{model_name}_{index + 1:02d}" for index in range(len(registrations or []))]
     metrics = _last_of(result, Metrics)
     lines = []
     if registrations is not None:
@@ -102,7 +126,7 @@ def summary(result: RunResult, model_name: str = "instance") -> str:
         for index in range(len(registrations)):
             transform = registrations.transforms[index]
             yaw = np.degrees(np.arctan2(transform[1, 0], transform[0, 0]))
-            row = (f"{model_name + f'_{index + 1:02d}':<12}{transform[0, 3]:9.3f}{transform[1, 3]:9.3f}"
+            row = (f"{names[index]:<12}{transform[0, 3]:9.3f}{transform[1, 3]:9.3f}"
                    f"{transform[2, 3]:9.3f}{yaw:9.1f}{registrations.scores[index]:7.2f}"
                    f"{registrations.rmse[index] * 1000:9.1f}")
             if has_errors:
@@ -134,7 +158,8 @@ def _hydra_main(cfg: DictConfig) -> float:
         log.debug("run failed", exc_info=True)
         print(f"error: {error}", file=sys.stderr)
         sys.exit(2)
-    model_name = str(cfg.get("input", {}).get("model_name") or _model_name(result))
+    configured = cfg.get("input", {}).get("model_name")
+    model_name = str(configured if isinstance(configured, str) else _model_name(result))
     print(summary(result, model_name))
     print(f"outputs in {output_dir}")
     metrics = _last_of(result, Metrics)

@@ -128,6 +128,8 @@ def _encode_value(value: Any) -> Any:
         return value
     if isinstance(value, dict):
         return {"__dict__": {str(k): _encode_value(v) for k, v in value.items()}}
+    if isinstance(value, (list, tuple)):
+        return [_encode_value(v) for v in value]
     raise TypeError(f"cannot encode {type(value).__name__} in an artefact")
 
 
@@ -136,6 +138,8 @@ def _decode_value(value: Any) -> Any:
         return decode_array(value["__ndarray__"])
     if isinstance(value, dict) and "__dict__" in value:
         return {k: _decode_value(v) for k, v in value["__dict__"].items()}
+    if isinstance(value, list):
+        return [_decode_value(v) for v in value]
     return value
 
 

@@ -37,7 +37,20 @@ class Node:
     name: str
     spec: StageSpec
     config: Any                     # instance of spec.config
-    wiring: dict[str, tuple[str, str]]  # input port -> (source node, source port)
+    # input port -> (source node, source port); a fan-in port -> a list of them, in wiring order
+    wiring: dict[str, tuple[str, str] | list[tuple[str, str]]]
+
+    def sources(self) -> list[tuple[str, str, str]]:
+        """(input port, source node, source port) for every wired source, fan-in ports flattened."""
+        flat = []
+        for port, source in self.wiring.items():
+            for node, source_port in (source if isinstance(source, list) else [source]):
+                flat.append((port, node, source_port))
+        return flat
+
+    def upstream(self) -> list[str]:
+        """The nodes this one reads from, each once, in wiring order."""
+        return list(dict.fromkeys(node for _, node, _ in self.sources()))
 
     def config_dict(self) -> dict:
         return _to_plain(dataclasses.asdict(self.config))
@@ -61,7 +74,7 @@ class Pipeline:
     nodes: dict[str, Node]  # in topological order
 
     def consumers(self, name: str) -> list[str]:
-        return [n for n, node in self.nodes.items() if any(src == name for src, _ in node.wiring.values())]
+        return [n for n, node in self.nodes.items() if name in node.upstream()]
 
     def leaves(self) -> list[str]:
         return [n for n in self.nodes if not self.consumers(n)]
@@ -74,7 +87,15 @@ def node_entries(cfg: Mapping | DictConfig) -> dict[str, dict]:
 
 
 def build_pipeline(cfg: Mapping | DictConfig, registry: Registry = REGISTRY) -> Pipeline:
-    entries = node_entries(cfg)
+    """Validate the config's nodes and sort them; a run with several models is expanded first
+    (mrg_pipeline/models.py)."""
+    from .models import ModelsError, expand_models
+
+    plain = OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else dict(cfg)
+    try:
+        entries = node_entries(expand_models(plain))
+    except ModelsError as error:
+        raise PipelineError(f"invalid pipeline: {error}") from error
     problems: list[str] = []
     if not entries:
         raise PipelineError("the config defines no pipeline nodes (no top-level entry has a 'stage' key)")
@@ -104,7 +125,7 @@ def build_pipeline(cfg: Mapping | DictConfig, registry: Registry = REGISTRY) -> 
         if not isinstance(given, dict):
             problems.append(f"node '{name}': 'inputs' must map input ports to '<node>.<port>'")
             continue
-        wiring: dict[str, tuple[str, str]] = {}
+        wiring: dict[str, tuple[str, str] | list[tuple[str, str]]] = {}
         for port, source in given.items():
             if port not in spec.inputs:
                 problems.append(f"node '{name}' (stage {spec.qualified_name}) has no input port '{port}'; "
@@ -114,28 +135,18 @@ def build_pipeline(cfg: Mapping | DictConfig, registry: Registry = REGISTRY) -> 
                 if port not in spec.optional_inputs:
                     problems.append(f"node '{name}': input port '{port}' is required and cannot be null")
                 continue
-            source_node, dot, source_port = str(source).partition(".")
-            if not dot or not source_port:
-                problems.append(f"node '{name}': input '{port}' = '{source}' must be '<node>.<port>'")
+            if isinstance(source, (list, tuple)):
+                if port not in spec.fan_in:
+                    problems.append(f"node '{name}': input port '{port}' takes one source, got a list {list(source)}")
+                    continue
+                if not source:
+                    problems.append(f"node '{name}': fan-in input '{port}' is an empty list; wire at least one source")
+                    continue
+            resolved = [_resolve_source(name, port, str(one), spec, entries, specs, problems)
+                        for one in (source if isinstance(source, (list, tuple)) else [source])]
+            if any(r is None for r in resolved):
                 continue
-            if source_node not in entries:
-                problems.append(f"node '{name}': input '{port}' comes from unknown node '{source_node}'; "
-                                f"nodes: {', '.join(entries)}")
-                continue
-            if source_node not in specs:
-                continue  # its own error was reported above
-            upstream = specs[source_node]
-            if source_port not in upstream.outputs:
-                problems.append(f"node '{name}': input '{port}' wants port '{source_port}' of node "
-                                f"'{source_node}' (stage {upstream.qualified_name}), which has outputs: "
-                                f"{', '.join(upstream.outputs)}")
-                continue
-            produced, expected = upstream.outputs[source_port], spec.inputs[port]
-            if not issubclass(produced, expected):
-                problems.append(f"node '{name}': input '{port}' expects {expected.__name__} but "
-                                f"'{source_node}.{source_port}' produces {produced.__name__}")
-                continue
-            wiring[port] = (source_node, source_port)
+            wiring[port] = resolved if port in spec.fan_in else resolved[0]
         for port in spec.inputs:
             if port not in given and port not in spec.optional_inputs:
                 problems.append(f"node '{name}' (stage {spec.qualified_name}): input port '{port}' "
@@ -152,7 +163,7 @@ def build_pipeline(cfg: Mapping | DictConfig, registry: Registry = REGISTRY) -> 
 def _topological_order(entries: dict, wirings: dict[str, dict[str, tuple[str, str]]]) -> list[str]:
     """Kahn's algorithm; ties broken by config order so runs are reproducible."""
     position = {name: i for i, name in enumerate(entries)}
-    dependencies = {name: {src for src, _ in wiring.values()} for name, wiring in wirings.items()}
+    dependencies = {name: {src for src, _ in _flat(wiring)} for name, wiring in wirings.items()}
     order: list[str] = []
     ready = sorted((n for n, deps in dependencies.items() if not deps), key=position.get)
     remaining = {n: set(deps) for n, deps in dependencies.items() if deps}
@@ -184,6 +195,38 @@ def _describe_cycle(remaining: dict[str, set[str]], wirings) -> str:
     hops = []
     for producer, consumer in zip(path[1:], path[:-1]):
         # the path walks from a consumer to its producer; report it in data-flow order
-        port = next(p for p, (src, _) in wirings[consumer].items() if src == producer)
+        port = next(p for p, source in wirings[consumer].items()
+                    if producer in {src for src, _ in _flat({p: source})})
         hops.append(f"{producer} -> {consumer}.{port}")
     return "; ".join(reversed(hops))
+
+
+def _flat(wiring: dict) -> list[tuple[str, str]]:
+    return [one for source in wiring.values() for one in (source if isinstance(source, list) else [source])]
+
+
+def _resolve_source(name: str, port: str, source: str, spec: StageSpec, entries: dict, specs: dict,
+                    problems: list[str]) -> tuple[str, str] | None:
+    """'<node>.<port>' checked against the upstream stage's outputs and this port's type."""
+    source_node, dot, source_port = source.partition(".")
+    if not dot or not source_port:
+        problems.append(f"node '{name}': input '{port}' = '{source}' must be '<node>.<port>'")
+        return None
+    if source_node not in entries:
+        problems.append(f"node '{name}': input '{port}' comes from unknown node '{source_node}'; "
+                        f"nodes: {', '.join(entries)}")
+        return None
+    if source_node not in specs:
+        return None  # its own error was reported already
+    upstream = specs[source_node]
+    if source_port not in upstream.outputs:
+        problems.append(f"node '{name}': input '{port}' wants port '{source_port}' of node "
+                        f"'{source_node}' (stage {upstream.qualified_name}), which has outputs: "
+                        f"{', '.join(upstream.outputs)}")
+        return None
+    produced, expected = upstream.outputs[source_port], spec.inputs[port]
+    if not issubclass(produced, expected):
+        problems.append(f"node '{name}': input '{port}' expects {expected.__name__} but "
+                        f"'{source_node}.{source_port}' produces {produced.__name__}")
+        return None
+    return source_node, source_port

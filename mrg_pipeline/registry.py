@@ -61,6 +61,7 @@ class StageSpec:
     source_files: tuple[str, ...] = ()
     optional_inputs: tuple[str, ...] = ()
     code_dependencies: tuple[str, ...] = ()
+    fan_in: tuple[str, ...] = ()
     description: str = ""
 
     @property
@@ -183,6 +184,7 @@ def stage(
     source_files: tuple[str, ...] = (),
     optional_inputs: tuple[str, ...] = (),
     code_dependencies: tuple[str, ...] = (),
+    fan_in: tuple[str, ...] = (),
     registry: Registry | None = None,
 ) -> Callable:
     """Register ``func(config, **inputs) -> {output port: artefact}`` as a pipeline stage.
@@ -192,6 +194,9 @@ def stage(
     optional_inputs: input ports that may be left unwired (the stage gets None).
     code_dependencies: modules or packages outside the stage's own package whose code can change
         its result; their source enters the code hash (the cache key).
+    fan_in: input ports wired to a list of sources (``[a.port, b.port]``; a single source is a list
+        of one); the stage gets a list of artefacts in wiring order. How a run with several models
+        gathers every model's result into one export (see mrg_pipeline/models.py).
     """
     if "@" in name or not name.isidentifier():
         raise RegistryError(f"stage name {name!r} must be an identifier (the version goes in version=)")
@@ -211,6 +216,9 @@ def stage(
     for port in optional_inputs:
         if port not in inputs:
             raise RegistryError(f"stage '{name}': optional input '{port}' is not an input port")
+    for port in fan_in:
+        if port not in inputs:
+            raise RegistryError(f"stage '{name}': fan-in input '{port}' is not an input port")
 
     def decorate(func: Callable) -> Callable:
         parameters = inspect.signature(func).parameters
@@ -220,7 +228,7 @@ def stage(
         spec = StageSpec(
             name=name, version=str(version), func=func, inputs=dict(inputs), outputs=dict(outputs),
             config=config, source_files=tuple(source_files), optional_inputs=tuple(optional_inputs),
-            code_dependencies=tuple(code_dependencies),
+            code_dependencies=tuple(code_dependencies), fan_in=tuple(fan_in),
             description=(inspect.getdoc(func) or "").split("\n\n")[0],
         )
         (registry or REGISTRY).add(spec)

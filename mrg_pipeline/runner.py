@@ -74,7 +74,9 @@ def compute_keys(pipeline: Pipeline) -> dict[str, str]:
             except OSError as error:
                 raise InputFileError(f"cannot read {field_name} file '{path}' (node '{name}'): "
                                      f"{error.strerror or error}") from error
-        input_keys = {port: f"{keys[src]}:{src_port}" for port, (src, src_port) in sorted(node.wiring.items())}
+        input_keys = {port: ([f"{keys[s]}:{p}" for s, p in source] if isinstance(source, list)
+                             else f"{keys[source[0]]}:{source[1]}")
+                      for port, source in sorted(node.wiring.items())}
         keys[name] = stage_key(node.spec.name, node.spec.version, node.spec.code_hash, node.key_config(),
                                input_keys, file_hashes)
     return keys
@@ -108,7 +110,9 @@ def run_pipeline(
         if outputs is not None:
             record.status = "cached"
         else:
-            inputs = {port: materialise(src)[src_port] for port, (src, src_port) in node.wiring.items()}
+            inputs = {port: ([materialise(s)[p] for s, p in source] if isinstance(source, list)
+                             else materialise(source[0])[source[1]])
+                      for port, source in node.wiring.items()}
             for port in node.spec.optional_inputs:
                 inputs.setdefault(port, None)
             tick = time.perf_counter()

@@ -19,6 +19,7 @@ def describe() -> list[dict]:
             "description": spec.description,
             "inputs": {port: kind.__name__ for port, kind in spec.inputs.items()},
             "optional_inputs": list(spec.optional_inputs),
+            "fan_in": list(spec.fan_in),
             "outputs": {port: kind.__name__ for port, kind in spec.outputs.items()},
             "config": [
                 {
@@ -48,7 +49,8 @@ def render(stages: list[dict]) -> str:
         lines.append(f"{s['name']}@{s['version']}  ({s['module']})")
         if s["description"]:
             lines.append(f"    {s['description']}")
-        inputs = ", ".join(f"{p}: {t}{'?' if p in s['optional_inputs'] else ''}" for p, t in s["inputs"].items())
+        inputs = ", ".join(f"{p}: {'list[' + t + ']' if p in s['fan_in'] else t}{'?' if p in s['optional_inputs'] else ''}"
+                           for p, t in s["inputs"].items())
         lines.append(f"    inputs:  {inputs or '(none: source stage)'}")
         lines.append(f"    outputs: {', '.join(f'{p}: {t}' for p, t in s['outputs'].items())}")
         for field in s["config"]:

@@ -6,3 +6,4 @@ stage: evaluate
 inputs:
   registrations: filter.registrations
   ground_truth: input.ground_truth
+  model: input.model

@@ -7,4 +7,9 @@ inputs:
   registrations: filter.registrations
   scene: input.scene
   model: input.model
+  # The debugging view in scene.mcap: the matches the estimator worked from, as line lists
+  # (label: correspondence_labels).
+  correspondences: correspondences.correspondences
+  correspondence_source: preprocess.model_coarse
+  correspondence_target: preprocess.scene_coarse
 residual_distance: ${export.residual_distance}

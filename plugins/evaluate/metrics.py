@@ -40,7 +40,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from mrg_pipeline.artefacts import GroundTruth, Metrics, Registrations
+from mrg_pipeline.artefacts import GroundTruth, Metrics, Registrations, TriangleMesh
 from mrg_pipeline.geometry import rotation_error_deg, translation_error
 from mrg_pipeline.registry import stage
 
@@ -60,12 +60,21 @@ class EvaluateConfig:
 @stage(
     "evaluate",
     version="1",
-    inputs={"registrations": Registrations, "ground_truth": GroundTruth},
+    inputs={"registrations": Registrations, "ground_truth": GroundTruth, "model": TriangleMesh},
     outputs={"metrics": Metrics},
     config=EvaluateConfig,
+    fan_in=("registrations", "model"),
+    optional_inputs=("model",),
 )
-def evaluate(config: EvaluateConfig, registrations: Registrations, ground_truth: GroundTruth) -> dict:
+def evaluate(config: EvaluateConfig, registrations: list[Registrations], ground_truth: GroundTruth,
+             model: list[TriangleMesh] | None = None) -> dict:
     """Score J predicted poses against G ground-truth poses of one scene.
+
+    registrations: per model of the run, its predictions; model: the run's models, aligned
+    (needed only when there are several, or when the ground truth names its models). A
+    prediction can only hit a ground-truth instance of its own model, and ground-truth
+    instances of models the run does not look for (when the ground truth names them) are
+    not counted: n_gt is the instances of the run's models.
 
     Returns ``{"metrics": Metrics}``: the scalars of the module docstring;
     ``matched_ground_truth`` (J,) int64, the one-to-one assignment at the paper thresholds
@@ -78,15 +87,33 @@ def evaluate(config: EvaluateConfig, registrations: Registrations, ground_truth:
                  "strict_rotation_threshold_deg", "strict_translation_threshold_m"):
         if not getattr(config, name) >= 0:
             raise ValueError(f"evaluate: {name} must be a non-negative number, got {getattr(config, name)}")
+    registrations = list(registrations) if isinstance(registrations, (list, tuple)) else [registrations]
+    models = (list(model) if isinstance(model, (list, tuple)) else [model]) if model is not None else None
+    if models is not None and len(models) != len(registrations):
+        raise ValueError(f"evaluate: {len(registrations)} registrations inputs for {len(models)} models; "
+                         "wire them aligned, one registrations source per model")
+    if models is None and (len(registrations) > 1 or ground_truth.model_names is not None):
+        raise ValueError("evaluate: several registrations inputs or ground truth naming its models need the "
+                         "model input (evaluate.inputs.model), to tell which model each prediction is of")
     if not ground_truth.known:
         empty = np.zeros(0)
         return {"metrics": Metrics({}, empty, empty, np.zeros(0, np.int64))}
 
-    predicted, truth = registrations.transforms, ground_truth.transforms
+    predicted = np.concatenate([r.transforms for r in registrations])
+    model_names = [m.name or "model" for m in models] if models is not None else ["model"]
+    predicted_model = np.concatenate([np.full(len(r), i) for i, r in enumerate(registrations)]).astype(np.int64)
+    # Only the ground truth of the models this run looks for; rows map back to ground_truth's.
+    rows_gt = ground_truth.target_rows(model_names)
+    truth = ground_truth.transforms[rows_gt]
     n_pred, n_gt = len(predicted), len(truth)
     # (J, G) error matrices, vectorised over every prediction/ground-truth pair.
     re = rotation_error_deg(truth[None, :, :3, :3], predicted[:, None, :3, :3]).reshape(n_pred, n_gt)
     te = translation_error(predicted[:, None, :3, 3], truth[None, :, :3, 3]).reshape(n_pred, n_gt)
+    if ground_truth.model_names is not None:
+        truth_model = np.array([model_names.index(ground_truth.model_names[r]) for r in rows_gt], np.int64)
+        same_model = predicted_model[:, None] == truth_model[None, :]
+    else:
+        same_model = np.ones((n_pred, n_gt), dtype=bool)
 
     scalars: dict[str, float] = {"n_gt": n_gt, "n_pred": n_pred}
     matched = np.full(n_pred, -1, dtype=np.int64)
@@ -94,7 +121,7 @@ def evaluate(config: EvaluateConfig, registrations: Registrations, ground_truth:
         ("", config.rotation_threshold_deg, config.translation_threshold_m),
         ("_strict", config.strict_rotation_threshold_deg, config.strict_translation_threshold_m),
     ):
-        hits = (re <= rotation_threshold) & (te <= translation_threshold)
+        hits = (re <= rotation_threshold) & (te <= translation_threshold) & same_model
         assignment = one_to_one(hits, te, translation_threshold)
         if suffix == "":
             matched = assignment
@@ -106,13 +133,19 @@ def evaluate(config: EvaluateConfig, registrations: Registrations, ground_truth:
 
     rows = np.arange(n_pred)
     if n_gt:
-        reference = np.where(matched >= 0, matched, np.argmin(te, axis=1))
+        # A false positive's errors are against the nearest ground truth of its own model.
+        nearest = np.argmin(np.where(same_model, te, np.inf), axis=1)
+        reference = np.where(matched >= 0, matched, nearest)
         rotation_errors, translation_errors = re[rows, reference], te[rows, reference]
+        no_same = ~same_model.any(axis=1)
+        rotation_errors[no_same] = translation_errors[no_same] = np.nan
     else:
         rotation_errors = translation_errors = np.full(n_pred, np.nan)
     hit = matched >= 0
     scalars["mean_re_deg"] = float(rotation_errors[hit].mean()) if hit.any() else float("nan")
     scalars["mean_te_m"] = float(translation_errors[hit].mean()) if hit.any() else float("nan")
+    # Assigned indices refer to the ground truth as given (all models), not to the filtered rows.
+    matched = np.where(matched >= 0, rows_gt[np.maximum(matched, 0)] if n_gt else -1, -1).astype(np.int64)
     return {"metrics": Metrics(scalars, rotation_errors, translation_errors, matched)}
 
 

@@ -1,8 +1,13 @@
-"""Helpers shared by the export stages: instance names, colours, the model mesh as exported.
+"""Helpers shared by the export stages: gathering every model's instances, instance names,
+colours, the model mesh as exported.
 
-Every export names instance ``j`` (0-based) ``<model name>_<j + 1:02d>`` (``ur10_01``) and
-gives it colour ``instance_colors(J)[j]``, so a robot has the same name and colour in
-instances.json, scene.glb, scene.xml, scene.mcap and the pictures.
+The export stages take their ``registrations`` and ``model`` ports as fan-in lists, one entry
+per model of the run, aligned (the i-th registrations are copies of the i-th model; see
+mrg_pipeline/models.py). :func:`gather_instances` turns them into one list of J instances.
+Instance ``j`` of model ``m`` is named ``<model name>_<k:02d>`` (``ur10_01``, ``ur5_01``: k
+counts within the model) and instance ``j`` of the run gets colour ``instance_colors(J)[j]``,
+so a robot has the same name and colour in instances.json, scene.glb, scene.xml, scene.mcap
+and the pictures.
 """
 
 from __future__ import annotations
@@ -11,7 +16,9 @@ import struct
 
 import numpy as np
 
-from mrg_pipeline.artefacts import TriangleMesh
+from dataclasses import dataclass
+
+from mrg_pipeline.artefacts import Registrations, TriangleMesh
 
 # matplotlib's "tab10" qualitative palette without its grey (the scan is drawn in grey) and
 # without its red (red marks misses and false positives in the pictures): distinct hues
@@ -27,6 +34,58 @@ def instance_names(model: TriangleMesh, count: int) -> list[str]:
     """``<model name>_01`` ... (the names of export_scene's instances.json)."""
     prefix = model.name or "model"
     return [f"{prefix}_{index + 1:02d}" for index in range(count)]
+
+
+@dataclass
+class PlacedInstances:
+    """Every model's registered instances of a run, in one list.
+
+    registrations: J instances (all models, in model order, then in each model's order).
+    model_index:   (J,) int64 index into ``models`` of the model each instance is a copy of.
+    names:         J instance names (``ur10_01``, ..., ``ur5_01``).
+    models:        the run's models, as given.
+    """
+
+    registrations: Registrations
+    model_index: np.ndarray
+    names: list[str]
+    models: list[TriangleMesh]
+
+    def __len__(self) -> int:
+        return len(self.registrations)
+
+    def model_of(self, index: int) -> TriangleMesh:
+        return self.models[int(self.model_index[index])]
+
+
+def as_list(value) -> list:
+    """A fan-in port's value as a list (a direct call with one artefact is a list of one)."""
+    return list(value) if isinstance(value, (list, tuple)) else [value]
+
+
+def gather_instances(stage_name: str, registrations, models) -> PlacedInstances:
+    """Check the aligned fan-in lists and concatenate them; raises ValueError naming the mismatch."""
+    registrations, models = as_list(registrations), as_list(models)
+    if len(registrations) != len(models):
+        raise ValueError(f"{stage_name}: {len(registrations)} registrations inputs for {len(models)} models; "
+                         "wire one registrations source per model, in the same order as the model sources")
+    model_names = [model.name or "model" for model in models]
+    repeated = sorted({name for name in model_names if model_names.count(name) > 1})
+    if repeated:
+        raise ValueError(f"{stage_name}: several models are named {repeated}; give each model its own name "
+                         "(input.model_name, or the model file stem)")
+    names, model_index = [], []
+    for index, (found, name) in enumerate(zip(registrations, model_names)):
+        names += [f"{name}_{k + 1:02d}" for k in range(len(found))]
+        model_index += [index] * len(found)
+    merged = Registrations(
+        np.concatenate([r.transforms for r in registrations]) if registrations else np.zeros((0, 4, 4)),
+        np.concatenate([r.scores for r in registrations]) if registrations else np.zeros(0),
+        np.concatenate([r.overlap for r in registrations]) if registrations else np.zeros(0),
+        np.concatenate([r.rmse for r in registrations]) if registrations else np.zeros(0),
+        np.concatenate([r.inlier_counts for r in registrations]) if registrations else np.zeros(0, np.int64),
+    )
+    return PlacedInstances(merged, np.asarray(model_index, np.int64), names, models)
 
 
 def instance_colors(count: int) -> np.ndarray:

@@ -11,24 +11,32 @@ time 0 since the scene is static):
 ``/tf``      one ``foxglove.FrameTransform`` per instance: parent ``scene``, child
              ``<model>_NN``, translation and rotation = the instance's T.
 ``/models``  one ``foxglove.SceneUpdate`` with one entity per instance, in the instance's
-             own frame (``frame_locked``): the model as a ``TriangleListPrimitive`` (indexed
+             own frame (``frame_locked``): its model as a ``TriangleListPrimitive`` (indexed
              vertices, in the instance colour of the pictures), a billboard
              ``TextPrimitive`` with the instance name above it, and the registration's
-             score, overlap, rmse and inlier count as entity metadata.
+             model, score, overlap, rmse and inlier count as entity metadata.
+``/correspondences/<label>``  (a debugging view, when the export is given correspondences)
+             one ``foxglove.SceneUpdate`` per correspondence set and model: the model's points
+             (``/correspondences/<label>/model``, a ``foxglove.PointCloud``) shown beside the
+             scan, shifted along x by ``model_offset``, and a ``LINE_LIST`` from each model
+             point to its matched scan point, green when the match agrees with a registered
+             instance of that model (within ``inlier_distance``), grey otherwise. Putative
+             FPFH matches, MRG's coarse superpoint matches and its dense matches each get a
+             label (``correspondence_labels``).
 
 Why triangle lists and not a ``ModelPrimitive`` with an embedded GLB: glTF is Y-up and
 viewers differ in whether they rotate it to Z-up; a triangle list has no such ambiguity.
 Its JSON costs about 60 bytes per vertex per instance, so the mesh is decimated to
 ``max_faces`` for this file (the simulator's model.stl keeps more detail).
 
-File metadata ``mrg_scene``: units, model name, instance count, frame.
-Correspondences are not drawn: they are not an input of the export stages.
+File metadata ``mrg_scene``: units, model names, instance count, frame.
 """
 
 from __future__ import annotations
 
 import io
 import json
+from dataclasses import dataclass
 
 import numpy as np
 from mcap.writer import CompressionType, Writer
@@ -39,6 +47,7 @@ from mrg_pipeline.geometry import rotation_to_quaternion
 
 FRAME = "scene"
 SCAN_TOPIC, TF_TOPIC, MODELS_TOPIC = "/scan", "/tf", "/models"
+CORRESPONDENCES_TOPIC = "/correspondences"
 METADATA_NAME = "mrg_scene"
 
 # --- foxglove.SceneUpdate schema (the fields this file uses, as in Foxglove's schema) -------
@@ -56,6 +65,13 @@ _TRIANGLES = {
     "title": "foxglove.TriangleListPrimitive", "type": "object",
     "properties": {"pose": _POSE, "points": {"type": "array", "items": _VECTOR3}, "color": _COLOR,
                    "colors": {"type": "array", "items": _COLOR},
+                   "indices": {"type": "array", "items": {"type": "integer", "minimum": 0}}},
+}
+_LINES = {
+    "title": "foxglove.LinePrimitive", "type": "object",
+    "properties": {"type": {"type": "integer", "enum": [0, 1, 2]}, "pose": _POSE, "thickness": _NUMBER,
+                   "scale_invariant": {"type": "boolean"}, "points": {"type": "array", "items": _VECTOR3},
+                   "color": _COLOR, "colors": {"type": "array", "items": _COLOR},
                    "indices": {"type": "array", "items": {"type": "integer", "minimum": 0}}},
 }
 _TEXT = {
@@ -78,7 +94,7 @@ SCENE_UPDATE_SCHEMA = {
                 "metadata": {"type": "array", "items": {"type": "object", "properties": {
                     "key": {"type": "string"}, "value": {"type": "string"}}}},
                 "arrows": _ANY_ARRAY, "cubes": _ANY_ARRAY, "spheres": _ANY_ARRAY, "cylinders": _ANY_ARRAY,
-                "lines": _ANY_ARRAY, "triangles": {"type": "array", "items": _TRIANGLES},
+                "lines": {"type": "array", "items": _LINES}, "triangles": {"type": "array", "items": _TRIANGLES},
                 "texts": {"type": "array", "items": _TEXT}, "models": _ANY_ARRAY,
             },
         }},
@@ -110,47 +126,103 @@ def _metadata(registrations: Registrations, index: int) -> list[dict]:
     return [{"key": key, "value": repr(value.item())} for key, value in values.items()]
 
 
+def _entity(entity_id: str, frame_id: str, **primitives) -> dict:
+    entity = {"timestamp": dict(_ZERO_TIME), "frame_id": frame_id, "id": entity_id,
+              "lifetime": dict(_ZERO_TIME),  # zero: shown until replaced
+              "frame_locked": True,  # follows its frame if a user edits the transform
+              "metadata": [], "arrows": [], "cubes": [], "spheres": [], "cylinders": [], "lines": [],
+              "triangles": [], "texts": [], "models": []}
+    entity.update(primitives)
+    return entity
+
+
 def scene_entities(names: list[str], colors: np.ndarray, registrations: Registrations,
-                   vertices: np.ndarray, faces: np.ndarray) -> dict:
+                   meshes: list[tuple[np.ndarray, np.ndarray]], mesh_index: np.ndarray,
+                   model_names: list[str] | None = None) -> dict:
     """foxglove.SceneUpdate payload: one entity per instance (module docstring).
 
-    vertices: (V, 3) float64 model coordinates, metres; faces: (F, 3) int64. Vertices are
-    rounded to the micrometre: the shorter JSON halves the file, far below scan precision.
+    meshes: per model, vertices (V, 3) float64 model coordinates, metres, and faces (F, 3)
+    int64; mesh_index: (J,) int64 model of each instance. Vertices are rounded to the
+    micrometre: the shorter JSON halves the file, far below scan precision.
     """
-    points = [{"x": x, "y": y, "z": z} for x, y, z in np.round(vertices, 6).tolist()]
-    indices = faces.reshape(-1).tolist()
-    # The label floats 10 % of the model's height above its top, over its footprint centre.
-    low, high = (vertices.min(axis=0), vertices.max(axis=0)) if len(vertices) else (np.zeros(3), np.zeros(3))
-    label_at = np.array([(low[0] + high[0]) / 2, (low[1] + high[1]) / 2, high[2] + 0.1 * (high[2] - low[2])])
+    drawn = []
+    for vertices, faces in meshes:
+        points = [{"x": x, "y": y, "z": z} for x, y, z in np.round(vertices, 6).tolist()]
+        # The label floats 10 % of the model's height above its top, over its footprint centre.
+        low, high = (vertices.min(axis=0), vertices.max(axis=0)) if len(vertices) else (np.zeros(3), np.zeros(3))
+        label_at = np.array([(low[0] + high[0]) / 2, (low[1] + high[1]) / 2, high[2] + 0.1 * (high[2] - low[2])])
+        drawn.append((points, faces.reshape(-1).tolist(), label_at))
     entities = []
-    for index, (name, color) in enumerate(zip(names, colors)):
-        entities.append({
-            "timestamp": dict(_ZERO_TIME), "frame_id": name, "id": name,
-            "lifetime": dict(_ZERO_TIME),  # zero: shown until replaced
-            "frame_locked": True,  # follows its frame if a user edits the transform
-            "metadata": _metadata(registrations, index),
-            "arrows": [], "cubes": [], "spheres": [], "cylinders": [], "lines": [],
-            "triangles": [{"pose": _IDENTITY_POSE, "points": points, "color": _color(color),
-                           "colors": [], "indices": indices}],
-            "texts": [{"pose": {"position": _vector(label_at), "orientation": _IDENTITY_POSE["orientation"]},
-                       "billboard": True, "font_size": 18.0, "scale_invariant": True,  # pixels
-                       "color": _color(color), "text": name}],
-            "models": [],
-        })
+    for index, (name, color, mesh) in enumerate(zip(names, colors, np.asarray(mesh_index, np.int64))):
+        points, indices, label_at = drawn[mesh]
+        metadata = _metadata(registrations, index)
+        if model_names is not None:
+            metadata.insert(0, {"key": "model", "value": model_names[mesh]})
+        entities.append(_entity(
+            name, name, metadata=metadata,
+            triangles=[{"pose": _IDENTITY_POSE, "points": points, "color": _color(color),
+                        "colors": [], "indices": indices}],
+            texts=[{"pose": {"position": _vector(label_at), "orientation": _IDENTITY_POSE["orientation"]},
+                    "billboard": True, "font_size": 18.0, "scale_invariant": True,  # pixels
+                    "color": _color(color), "text": name}],
+        ))
     return {"deletions": [], "entities": entities}
 
 
+@dataclass
+class CorrespondenceView:
+    """One set of model-to-scene matches to draw (world frame, metres).
+
+    label:        topic suffix (``putative``, ``coarse``, ``dense``) and entity id.
+    model_name:   the model whose points are matched.
+    model_points: (M, 3) float64 world points of the model cloud as drawn (already shifted
+                  beside the scan).
+    model_shift:  (3,) float64 the shift applied to them.
+    starts:       (C, 3) float64 drawn model point of each match.
+    ends:         (C, 3) float64 matched scan point.
+    agrees:       (C,) bool the match agrees with a registered instance of the model.
+    """
+
+    label: str
+    model_name: str
+    model_points: np.ndarray
+    model_shift: np.ndarray
+    starts: np.ndarray
+    ends: np.ndarray
+    agrees: np.ndarray
+
+
+AGREE_COLOR, DISAGREE_COLOR = (0.173, 0.627, 0.173), (0.6, 0.6, 0.6)
+
+
+def correspondence_entities(view: CorrespondenceView) -> dict:
+    """foxglove.SceneUpdate payload: one LINE_LIST entity of the view's matches, in the scene frame."""
+    segments = np.stack([view.starts, view.ends], axis=1).reshape(-1, 3)  # (2C, 3): 0-1, 2-3, ...
+    colors = np.where(np.repeat(view.agrees, 2)[:, None], AGREE_COLOR, DISAGREE_COLOR)
+    line = {"type": 2, "pose": _IDENTITY_POSE, "thickness": 1.0, "scale_invariant": True,  # pixels
+            "points": [{"x": x, "y": y, "z": z} for x, y, z in np.round(segments, 4).tolist()],
+            "color": _color(DISAGREE_COLOR),
+            "colors": [_color(rgb) for rgb in colors.tolist()], "indices": []}
+    metadata = [{"key": "model", "value": view.model_name}, {"key": "matches", "value": str(len(view.agrees))},
+                {"key": "agreeing", "value": str(int(view.agrees.sum()))},
+                {"key": "model_shift_m", "value": " ".join(repr(float(v)) for v in view.model_shift)}]
+    return {"deletions": [], "entities": [_entity(f"{view.label}/{view.model_name}", FRAME, frame_locked=False,
+                                                   metadata=metadata, lines=[line])]}
+
+
 def scene_mcap(scan: PointCloud, names: list[str], colors: np.ndarray, registrations: Registrations,
-               vertices: np.ndarray, faces: np.ndarray, model_name: str) -> bytes:
+               meshes: list[tuple[np.ndarray, np.ndarray]], mesh_index: np.ndarray, model_names: list[str],
+               views: list[CorrespondenceView] = ()) -> bytes:
     """The scene.mcap bytes (module docstring): zstd chunks, CRCs, a summary with indexes.
 
     scan: the cloud to show (already subsampled); names / colors: per instance;
-    registrations: the J instances; vertices / faces: the (decimated) model mesh.
+    registrations: the J instances; meshes: per model, its (decimated) vertices and faces;
+    mesh_index: (J,) model of each instance; views: correspondence sets to draw.
     """
     stream = io.BytesIO()
     writer = Writer(stream, compression=CompressionType.ZSTD)
     writer.start(profile="", library="mrg_pipeline export_sim")
-    writer.add_metadata(METADATA_NAME, {"units": "m", "frame": FRAME, "model": model_name,
+    writer.add_metadata(METADATA_NAME, {"units": "m", "frame": FRAME, "model": ",".join(model_names),
                                         "instances": str(len(names))})
     channels: dict[str, int] = {}
 
@@ -165,6 +237,15 @@ def scene_mcap(scan: PointCloud, names: list[str], colors: np.ndarray, registrat
     for name, transform in zip(names, registrations.transforms):
         add(TF_TOPIC, "foxglove.FrameTransform", FOXGLOVE_FRAME_TRANSFORM_SCHEMA, frame_transform(name, transform))
     add(MODELS_TOPIC, "foxglove.SceneUpdate", SCENE_UPDATE_SCHEMA,
-        scene_entities(names, colors, registrations, vertices, faces))
+        scene_entities(names, colors, registrations, meshes, mesh_index, model_names))
+    for view in views:
+        topic = f"{CORRESPONDENCES_TOPIC}/{view.label}"
+        # Relative to a rounded centre in the message pose: world coordinates of a georeferenced
+        # scan would lose millimetres as float32.
+        centre = np.round(view.model_points.mean(axis=0), 0) if len(view.model_points) else np.zeros(3)
+        model_cloud = PointCloud((view.model_points - centre).astype(np.float32), origin=centre)
+        (message,), _ = codec_for(PointCloud).encode(f"{topic}/{view.model_name}".lstrip("/"), model_cloud)
+        add(f"{topic}/{view.model_name}", message.schema_name, message.schema, message.payload)
+        add(topic, "foxglove.SceneUpdate", SCENE_UPDATE_SCHEMA, correspondence_entities(view))
     writer.finish()
     return stream.getvalue()

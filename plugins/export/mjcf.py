@@ -4,7 +4,8 @@ Layout of the world (scan's world frame, metres, Z up)::
 
     <mujoco model="mrg_scene">
       <asset>
-        <mesh name="<model>" file="model.stl"/>      the CAD model, shared by every instance
+        <mesh name="<model>" file="model.stl"/>      the CAD model, shared by its instances
+                                                     (model_<name>.stl each, with several models)
         <hfield name="residual_scan" .../>           the residual scan as a height field
       </asset>
       <worldbody>
@@ -128,12 +129,18 @@ def _numbers(values) -> str:
     return " ".join(repr(float(v)) for v in values)
 
 
-def scene_mjcf(names: list[str], transforms: np.ndarray, colors: np.ndarray, mesh_name: str,
-               heightfield: HeightField | None, floor_z: float | None) -> bytes:
+def model_file(mesh_names: list[str], index: int) -> str:
+    """The STL file of model ``index`` beside scene.xml: model.stl for a run's one model."""
+    return MODEL_FILE if len(mesh_names) == 1 else f"model_{mesh_names[index]}.stl"
+
+
+def scene_mjcf(names: list[str], transforms: np.ndarray, colors: np.ndarray, mesh_names: list[str],
+               mesh_index: np.ndarray, heightfield: HeightField | None, floor_z: float | None) -> bytes:
     """The MJCF document (module docstring) as UTF-8 bytes.
 
     names: J body names; transforms: (J, 4, 4) world poses; colors: (J, 3) RGB in [0, 1];
-    mesh_name: the mesh asset's name (its file is ``model.stl`` beside scene.xml);
+    mesh_names: the mesh assets' names, one per model (files: :func:`model_file`);
+    mesh_index: (J,) int index into mesh_names of each instance's model;
     heightfield: the residual scan, or None for none; floor_z: world z of an infinite floor
     plane, or None for no floor.
     """
@@ -150,7 +157,8 @@ def scene_mjcf(names: list[str], transforms: np.ndarray, colors: np.ndarray, mes
     asset = ET.SubElement(root, "asset")
     # inertia="shell": CAD exports are often not watertight, and MuJoCo's default volume
     # inertia rejects such meshes; the bodies are static, so the inertia itself is unused.
-    ET.SubElement(asset, "mesh", name=mesh_name, file=MODEL_FILE, inertia="shell")
+    for index, mesh_name in enumerate(mesh_names):
+        ET.SubElement(asset, "mesh", name=mesh_name, file=model_file(mesh_names, index), inertia="shell")
     ET.SubElement(asset, "texture", name="floor_grid", type="2d", builtin="checker", width="512",
                   height="512", rgb1="0.82 0.84 0.86", rgb2="0.72 0.74 0.76")
     ET.SubElement(asset, "material", name="floor_grid", texture="floor_grid", texrepeat="0.5 0.5",
@@ -179,11 +187,11 @@ def scene_mjcf(names: list[str], transforms: np.ndarray, colors: np.ndarray, mes
         center = heightfield.center
         ET.SubElement(world, "geom", name=RESIDUAL_NAME, type="hfield", hfield=RESIDUAL_NAME,
                       rgba="0.55 0.55 0.55 1", pos=_numbers([center[0], center[1], heightfield.floor_z]))
-    for name, transform, color in zip(names, transforms, colors):
+    for name, transform, color, mesh in zip(names, transforms, colors, np.asarray(mesh_index, np.int64)):
         qx, qy, qz, qw = rotation_to_quaternion(transform[:3, :3])
         body = ET.SubElement(world, "body", name=name, pos=_numbers(transform[:3, 3]),
                              quat=_numbers([qw, qx, qy, qz]))
-        ET.SubElement(body, "geom", name=name, type="mesh", mesh=mesh_name,
+        ET.SubElement(body, "geom", name=name, type="mesh", mesh=mesh_names[mesh],
                       rgba=_numbers([*np.round(color, 3), 1.0]))
     ET.indent(root)
     return ET.tostring(root, encoding="utf-8", xml_declaration=True) + b"\n"

@@ -29,7 +29,7 @@ from mrg_pipeline.artefacts import FileBundle, GroundTruth, Metrics, PointCloud,
 from mrg_pipeline.geometry import rotation_to_euler_xyz_deg
 from mrg_pipeline.registry import stage, run_file_finaliser
 
-from .common import ERROR_COLOR, check_transforms, instance_colors, instance_names, sample_surface
+from .common import ERROR_COLOR, PlacedInstances, check_transforms, gather_instances, instance_colors, sample_surface
 from .render import FALSE_POSITIVE, INSTANCE, MISS, Drawing, Marked, perspective_png, top_view_png
 
 
@@ -57,48 +57,55 @@ class ReportConfig:
     outputs={"files": FileBundle},
     config=ReportConfig,
     optional_inputs=("ground_truth", "metrics"),
+    fan_in=("registrations", "model"),
 )
-def report(config: ReportConfig, registrations: Registrations, scene: PointCloud, model: TriangleMesh,
+def report(config: ReportConfig, registrations: list[Registrations], scene: PointCloud, model: list[TriangleMesh],
            ground_truth: GroundTruth | None = None, metrics: Metrics | None = None) -> dict:
     """Draw top.png and perspective.png and write report.md for J registrations in an N-point scan.
 
-    ground_truth (G poses) and metrics (the evaluate stage's, for these J registrations) are
-    optional; with both, misses and false positives are marked. Returns ``{"files": FileBundle}``.
+    registrations / model: per model of the run, aligned. ground_truth (G poses) and metrics
+    (the evaluate stage's, for these J registrations) are optional; with both, misses and
+    false positives are marked. Returns ``{"files": FileBundle}``.
     """
     if config.max_scan_points < 0 or config.model_points < 1 or config.dpi < 10:
         raise ValueError(f"report: max_scan_points ({config.max_scan_points}) must be >= 0, model_points "
                          f"({config.model_points}) >= 1 and dpi ({config.dpi}) >= 10")
+    placed_instances = gather_instances("report", registrations, model)
+    registrations = placed_instances.registrations
     check_transforms("report", registrations.transforms)
-    names = instance_names(model, len(registrations))
+    names = placed_instances.names
     colors = instance_colors(len(registrations))
     rng = np.random.default_rng(config.seed)
-    evaluation = _evaluation(registrations, ground_truth, metrics)
+    model_names = [m.name or "model" for m in placed_instances.models]
+    evaluation = _evaluation(registrations, ground_truth, metrics, model_names)
 
     keep = np.arange(len(scene))
     if len(scene) > config.max_scan_points:
         keep = np.sort(rng.choice(len(scene), size=config.max_scan_points, replace=False))
     scan = scene.points[keep].astype(np.float64) + scene.origin
-    model_points = sample_surface(model.vertices.astype(np.float64) + model.origin, model.faces,
-                                  config.model_points, rng)
+    model_points = [sample_surface(m.vertices.astype(np.float64) + m.origin, m.faces, config.model_points, rng)
+                    for m in placed_instances.models]
 
-    def placed(transform: np.ndarray) -> np.ndarray:
-        return model_points @ transform[:3, :3].T + transform[:3, 3]
+    def placed(model_index: int, transform: np.ndarray) -> np.ndarray:
+        return model_points[model_index] @ transform[:3, :3].T + transform[:3, 3]
 
     instances = []
     for index, (name, transform, color) in enumerate(zip(names, registrations.transforms, colors)):
         false_positive = evaluation is not None and evaluation.matched[index] < 0
-        instances.append(Marked(placed(transform), f"{name} FP" if false_positive else name, tuple(color),
+        instances.append(Marked(placed(placed_instances.model_index[index], transform),
+                                f"{name} FP" if false_positive else name, tuple(color),
                                 FALSE_POSITIVE if false_positive else INSTANCE))
     misses = []
     if evaluation is not None:
-        misses = [Marked(placed(ground_truth.transforms[g]), f"missed GT {g + 1}", ERROR_COLOR, MISS)
+        gt_model = _ground_truth_models(ground_truth, model_names)
+        misses = [Marked(placed(gt_model[g], ground_truth.transforms[g]), f"missed GT {g + 1}", ERROR_COLOR, MISS)
                   for g in evaluation.missed]
-    title = _title(model, len(registrations), evaluation)
+    title = _title(model_names, len(registrations), evaluation)
     drawing = Drawing(scan, instances, misses, scene.origin.copy(), title)
     files = {
         "top.png": top_view_png(drawing, config.dpi),
         "perspective.png": perspective_png(drawing, config.dpi, config.azimuth_deg, config.elevation_deg),
-        "report.md": report_markdown(registrations, scene, model, ground_truth, metrics, evaluation, names,
+        "report.md": report_markdown(placed_instances, scene, ground_truth, metrics, evaluation,
                                      title).encode("utf-8"),
     }
     return {"files": FileBundle(files)}
@@ -111,19 +118,30 @@ class _Evaluation:
 
 
 def _evaluation(registrations: Registrations, ground_truth: GroundTruth | None,
-                metrics: Metrics | None) -> _Evaluation | None:
+                metrics: Metrics | None, model_names: list[str]) -> _Evaluation | None:
     """The one-to-one matching, when ground truth is known and the metrics describe these registrations."""
     if ground_truth is None or not ground_truth.known or metrics is None or not metrics.scalars:
         return None
     matched = metrics.matched_ground_truth
     if len(matched) != len(registrations) or (len(matched) and matched.max() >= len(ground_truth)):
         return None
-    missed = sorted(set(range(len(ground_truth))) - set(matched[matched >= 0].tolist()))
+    try:
+        targets = ground_truth.target_rows(model_names)
+    except ValueError:
+        return None
+    missed = sorted(set(targets.tolist()) - set(matched[matched >= 0].tolist()))
     return _Evaluation(matched.copy(), missed)
 
 
-def _title(model: TriangleMesh, count: int, evaluation: _Evaluation | None) -> str:
-    title = f"{count} instance{'s' if count != 1 else ''} of {model.name or 'model'}"
+def _ground_truth_models(ground_truth: GroundTruth, model_names: list[str]) -> np.ndarray:
+    """(G,) int64 index into model_names of each ground-truth instance's model (-1: not a run model)."""
+    if ground_truth.model_names is None:
+        return np.zeros(len(ground_truth), np.int64)
+    return np.array([model_names.index(n) if n in model_names else -1 for n in ground_truth.model_names], np.int64)
+
+
+def _title(model_names: list[str], count: int, evaluation: _Evaluation | None) -> str:
+    title = f"{count} instance{'s' if count != 1 else ''} of {' and '.join(model_names)}"
     if evaluation is not None:
         false_positives = int((evaluation.matched < 0).sum())
         plural = "s" if false_positives != 1 else ""
@@ -157,11 +175,12 @@ def _extent(points: np.ndarray) -> str:
     return " × ".join(f"{v:.2f}" for v in size) + " m"
 
 
-def report_markdown(registrations: Registrations, scene: PointCloud, model: TriangleMesh,
-                    ground_truth: GroundTruth | None, metrics: Metrics | None, evaluation: _Evaluation | None,
-                    names: list[str], title: str) -> str:
+def report_markdown(placed: PlacedInstances, scene: PointCloud, ground_truth: GroundTruth | None,
+                    metrics: Metrics | None, evaluation: _Evaluation | None, title: str) -> str:
     """report.md text (module docstring); the pictures are referenced as top.png / perspective.png."""
-    lines = [f"# Registration report: {model.name or 'model'}", "", title + ".", ""]
+    registrations, names = placed.registrations, placed.names
+    model_names = [m.name or "model" for m in placed.models]
+    lines = [f"# Registration report: {', '.join(model_names)}", "", title + ".", ""]
     scalars = metrics.scalars if metrics is not None else {}
     if evaluation is not None:
         lines += [f"Against {len(ground_truth)} ground-truth instance(s), one-to-one at the evaluate stage's "
@@ -178,13 +197,16 @@ def report_markdown(registrations: Registrations, scene: PointCloud, model: Tria
         truth = "unknown (no misses or false positives can be marked)"
     else:
         truth = f"{len(ground_truth)} instance(s)"
+        if ground_truth.model_names is not None:
+            counts = {n: ground_truth.model_names.count(n) for n in dict.fromkeys(ground_truth.model_names)}
+            truth += " (" + ", ".join(f"{n}: {c}" for n, c in counts.items()) + ")"
         if evaluation is None:
             truth += "; no metrics for these registrations, so nothing is marked"
     lines += _table(["input", "value"], [
         ["scan", f"{len(scene):,} points, extent {_extent(scene.points)}, origin ({origin}) m"
                  + (f", with {', '.join(attributes)}" if attributes else "")],
-        ["model", f"{model.name or 'model'}: {len(model.vertices):,} vertices, {len(model.faces):,} faces, "
-                  f"extent {_extent(model.vertices)}"],
+        *(["model", f"{model.name or 'model'}: {len(model.vertices):,} vertices, {len(model.faces):,} faces, "
+                    f"extent {_extent(model.vertices)}"] for model in placed.models),
         ["ground truth", truth],
     ]) + [""]
 
@@ -192,14 +214,14 @@ def report_markdown(registrations: Registrations, scene: PointCloud, model: Tria
     if len(registrations) == 0:
         lines += ["No instance was registered.", ""]
     else:
-        header = ["name", "x m", "y m", "z m", "roll °", "pitch °", "yaw °", "score", "overlap", "rmse mm",
+        header = ["name", "model", "x m", "y m", "z m", "roll °", "pitch °", "yaw °", "score", "overlap", "rmse mm",
                   "inliers"]
         if evaluation is not None:
             header += ["RE °", "TE cm", "GT", "result"]
         rows = []
         for index, name in enumerate(names):
             transform = registrations.transforms[index]
-            row = [name, *(f"{v:.3f}" for v in transform[:3, 3]),
+            row = [name, model_names[placed.model_index[index]], *(f"{v:.3f}" for v in transform[:3, 3]),
                    *(_number(v, 1) for v in rotation_to_euler_xyz_deg(transform[:3, :3])),
                    _number(registrations.scores[index]), _number(registrations.overlap[index]),
                    _number(registrations.rmse[index] * 1000, 1), str(int(registrations.inlier_counts[index]))]

@@ -6,21 +6,25 @@ Files of the bundle (all coordinates in the scan's world frame, metres):
     The stable contract for downstream tools::
 
         {"units": "m", "model": "<config.model_path>",
+         "models": [{"name": "ur10", "path": "<path>"}, ...],
          "instances": [{"T": [[r00, r01, r02, tx], ..., [0, 0, 0, 1]], "score": 0.93,
-                        "name": "ur10_01", "overlap": 0.71, "rmse": 0.004, "inlier_count": 812}, ...]}
+                        "name": "ur10_01", "model": "ur10", "overlap": 0.71, "rmse": 0.004,
+                        "inlier_count": 812}, ...]}
 
     ``T`` maps model coordinates to scene coordinates (``x_scene = R x_model + t``), floats
     at full double precision; ``T`` and ``score`` are always the first two keys of an
-    instance, the others are extras. Non-finite numbers are written as ``null`` so that the
+    instance, the others are extras. ``model`` (top level) is the path of the first model,
+    ``models`` lists every model of the run with its path ("" when it has none, e.g. the demo)
+    and each instance names its model. Non-finite numbers are written as ``null`` so that the
     file is strict JSON. No instance: ``"instances": []``.
 ``instances.csv``
-    One row per instance for spreadsheets: ``name, x_m, y_m, z_m, roll_deg, pitch_deg,
+    One row per instance for spreadsheets: ``name, model, x_m, y_m, z_m, roll_deg, pitch_deg,
     yaw_deg, qx, qy, qz, qw, score`` with ``R = Rz(yaw) Ry(pitch) Rx(roll)`` and the unit
     quaternion (x, y, z, w), w >= 0.
 ``scene.glb``
     glTF binary: one node per instance named ``<model name>_01``, ``_02``, ... whose node
-    matrix is ``T`` (the model mesh, or the model points when it has no faces, is stored
-    once and shared), and a node ``residual_scan`` with (a subsample of) the residual scan
+    matrix is ``T`` (each model's mesh, or its points when it has no faces, is stored once
+    and shared by its instances), and a node ``residual_scan`` with (a subsample of) the residual scan
     as a point cloud. glTF's Y-up convention is *not* applied: node matrices equal ``T``
     exactly, so a Z-up scan shows lying on its side in Y-up viewers.
 ``residual.ply``
@@ -39,7 +43,7 @@ import json
 import math
 import struct
 from dataclasses import dataclass
-from typing import Optional
+from typing import Any, Optional
 
 import numpy as np
 import trimesh
@@ -48,6 +52,8 @@ from scipy.spatial import cKDTree
 from mrg_pipeline.artefacts import FileBundle, PointCloud, Registrations, TriangleMesh
 from mrg_pipeline.geometry import make_transform, rotation_to_euler_xyz_deg, rotation_to_quaternion
 from mrg_pipeline.registry import stage
+
+from .common import PlacedInstances, check_transforms, gather_instances
 
 RESIDUAL_NODE = "residual_scan"
 
@@ -58,7 +64,8 @@ class ExportConfig:
     # poses refer to; the stage never reads it (the mesh comes in through the model port).
     # Optional because the conf interpolates it from the input node, which is null for the
     # built-in demo; None is written as "" so "model" is always a string.
-    model_path: Optional[str] = None
+    # With several models (mrg_pipeline/models.py): a list, one path per model, in model order.
+    model_path: Optional[Any] = None
     # A scan point farther than this from every placed instance (metres) is residual.
     # 3 cm: above scanner noise plus model/as-built deviation, below the size of a fixture.
     residual_distance: float = 0.03
@@ -81,37 +88,40 @@ class ExportConfig:
     inputs={"registrations": Registrations, "scene": PointCloud, "model": TriangleMesh},
     outputs={"files": FileBundle},
     config=ExportConfig,
+    fan_in=("registrations", "model"),
 )
-def export_scene(config: ExportConfig, registrations: Registrations, scene: PointCloud,
-                 model: TriangleMesh) -> dict:
+def export_scene(config: ExportConfig, registrations: list[Registrations], scene: PointCloud,
+                 model: list[TriangleMesh]) -> dict:
     """Write instances.json, instances.csv, scene.glb and residual.ply for the registered instances.
 
-    registrations: J world-frame model-to-scene poses with scores; scene: the raw input scan
-    (N points); model: the CAD model the poses refer to. Returns ``{"files": FileBundle}``.
+    registrations: per model, its world-frame model-to-scene poses with scores; scene: the raw
+    input scan (N points); model: the CAD models the poses refer to, aligned with
+    registrations. Returns ``{"files": FileBundle}``.
     """
     if config.residual_distance <= 0 or config.surface_spacing <= 0:
         raise ValueError(f"export_scene: residual_distance ({config.residual_distance}) and surface_spacing "
                          f"({config.surface_spacing}) must be positive metres")
-    transforms = registrations.transforms
-    if not np.isfinite(transforms).all():
-        bad = np.flatnonzero(~np.isfinite(transforms).reshape(len(transforms), -1).all(axis=1))
-        raise ValueError(f"export_scene: registrations {bad.tolist()} have non-finite transforms; "
-                         "the estimator or filter upstream produced invalid poses")
-    prefix = model.name or "model"
-    names = [f"{prefix}_{index + 1:02d}" for index in range(len(registrations))]
+    placed = gather_instances("export_scene", registrations, model)
+    check_transforms("export_scene", placed.registrations.transforms)
+    if isinstance(config.model_path, (list, tuple)):
+        paths = [str(p) if p is not None else "" for p in config.model_path]
+    else:
+        paths = [str(config.model_path or "")] * len(placed.models)
+    if len(paths) != len(placed.models):
+        raise ValueError(f"export_scene: model_path lists {len(paths)} paths for {len(placed.models)} models; "
+                         "give one path per model, in the order of the model inputs")
     rng = np.random.default_rng(config.seed)
 
-    model_local = model_sample_points(model, config.surface_spacing, config.max_surface_samples, rng)
-    residual = residual_mask(scene, transforms, model_local, model.origin, config.residual_distance)
-    residual_cloud = scene.subset(residual)
+    residual_cloud = scene.subset(placed_residual_mask(scene, placed, config.residual_distance,
+                                                       config.surface_spacing, config.max_surface_samples, rng))
 
     files = {
-        "instances.json": instances_json(registrations, names, config.model_path or ""),
-        "instances.csv": instances_csv(registrations, names),
-        "scene.glb": scene_glb(transforms, names, model, residual_cloud, config.max_glb_points, rng),
+        "instances.json": instances_json(placed, paths),
+        "instances.csv": instances_csv(placed),
+        "scene.glb": scene_glb(placed, residual_cloud, config.max_glb_points, rng),
         "residual.ply": ply_bytes(residual_cloud, comment=(
             f"mrg-pipeline residual scan: points farther than {config.residual_distance} m "
-            f"from all {len(registrations)} registered instances")),
+            f"from all {len(placed)} registered instances")),
     }
     return {"files": FileBundle(files)}
 
@@ -123,37 +133,42 @@ def _finite_or_none(value: float) -> float | None:
     return value if math.isfinite(value) else None
 
 
-def instances_json(registrations: Registrations, names: list[str], model_path: str) -> bytes:
-    """The instances.json contract (see the module docstring) as UTF-8 bytes."""
+def instances_json(placed: PlacedInstances, model_paths: list[str]) -> bytes:
+    """The instances.json contract (see the module docstring) as UTF-8 bytes; one path per model."""
+    registrations = placed.registrations
     instances = []
-    for index, name in enumerate(names):
+    for index, name in enumerate(placed.names):
         # Key order is part of the contract: T and score first, extras after.
         instances.append({
             "T": [[float(v) for v in row] for row in registrations.transforms[index]],
             "score": _finite_or_none(registrations.scores[index]),
             "name": name,
+            "model": placed.model_of(index).name or "model",
             "overlap": _finite_or_none(registrations.overlap[index]),
             "rmse": _finite_or_none(registrations.rmse[index]),
             "inlier_count": int(registrations.inlier_counts[index]),
         })
-    document = {"units": "m", "model": model_path, "instances": instances}
+    models = [{"name": m.name or "model", "path": path} for m, path in zip(placed.models, model_paths)]
+    document = {"units": "m", "model": model_paths[0] if model_paths else "", "models": models,
+                "instances": instances}
     # allow_nan=False: NaN/Infinity are not JSON; they were mapped to null above.
     return (json.dumps(document, indent=2, allow_nan=False) + "\n").encode("utf-8")
 
 
-CSV_COLUMNS = ("name", "x_m", "y_m", "z_m", "roll_deg", "pitch_deg", "yaw_deg", "qx", "qy", "qz", "qw", "score")
+CSV_COLUMNS = ("name", "model", "x_m", "y_m", "z_m", "roll_deg", "pitch_deg", "yaw_deg", "qx", "qy", "qz", "qw", "score")
 
 
-def instances_csv(registrations: Registrations, names: list[str]) -> bytes:
+def instances_csv(placed: PlacedInstances) -> bytes:
     """One row per instance (columns ``CSV_COLUMNS``), full float precision (repr)."""
+    registrations = placed.registrations
     buffer = io.StringIO()
     writer = csv.writer(buffer, lineterminator="\n")
     writer.writerow(CSV_COLUMNS)
-    for index, name in enumerate(names):
+    for index, name in enumerate(placed.names):
         transform = registrations.transforms[index]
         rotation = transform[:3, :3]
         writer.writerow([
-            name, *(repr(float(v)) for v in transform[:3, 3]),
+            name, placed.model_of(index).name or "model", *(repr(float(v)) for v in transform[:3, 3]),
             *(repr(v) for v in rotation_to_euler_xyz_deg(rotation)),
             *(repr(v) for v in rotation_to_quaternion(rotation)),
             repr(float(registrations.scores[index])),
@@ -224,6 +239,18 @@ def residual_mask(scene: PointCloud, transforms: np.ndarray, model_local: np.nda
     return residual
 
 
+def placed_residual_mask(scene: PointCloud, placed: PlacedInstances, distance: float, spacing: float,
+                         max_samples: int, rng: np.random.Generator) -> np.ndarray:
+    """(N,) bool: scan points farther than ``distance`` from every placed instance of every model."""
+    residual = np.ones(len(scene), dtype=bool)
+    for index, model in enumerate(placed.models):
+        transforms = placed.registrations.transforms[placed.model_index == index]
+        if len(transforms):
+            model_local = model_sample_points(model, spacing, max_samples, rng)
+            residual &= residual_mask(scene, transforms, model_local, model.origin, distance)
+    return residual
+
+
 # --- residual.ply ---------------------------------------------------------------------------
 
 def ply_bytes(cloud: PointCloud, comment: str = "") -> bytes:
@@ -256,12 +283,16 @@ def ply_bytes(cloud: PointCloud, comment: str = "") -> bytes:
 
 # --- scene.glb ------------------------------------------------------------------------------
 
-def scene_glb(transforms: np.ndarray, names: list[str], model: TriangleMesh, residual: PointCloud,
-              max_points: int, rng: np.random.Generator) -> bytes:
-    """glTF binary with one node per instance (matrix = T, shared geometry) and ``residual_scan``."""
+def scene_glb(placed: PlacedInstances, residual: PointCloud, max_points: int, rng: np.random.Generator) -> bytes:
+    """glTF binary with one node per instance (matrix = T, geometry shared per model) and ``residual_scan``."""
     scene = trimesh.Scene()
-    geometry_name = model.name or "model"
-    if len(transforms):
+    for index, model in enumerate(placed.models):
+        rows = np.flatnonzero(placed.model_index == index)
+        if len(rows) == 0:
+            continue
+        geometry_name = model.name or "model"
+        names = [placed.names[row] for row in rows]
+        transforms = placed.registrations.transforms[rows]
         # glTF positions are float32 anyway; CAD models sit near their origin, so folding the
         # origin in keeps node matrix == T (the pose of model coordinates vertices + origin).
         model_points = model.vertices.astype(np.float64) + model.origin

@@ -2,34 +2,35 @@
 
 Files of the bundle (scan world frame, metres):
 
-``scene.xml``   MuJoCo MJCF world: a fixed body per instance at its pose, the model mesh
-                asset, the residual scan as a height field (see ``plugins.export.mjcf``).
+``scene.xml``   MuJoCo MJCF world: a fixed body per instance at its pose, a mesh asset per
+                model, the residual scan as a height field (see ``plugins.export.mjcf``).
 ``model.stl``   the mesh scene.xml references (relative path, same directory): the model in
                 its own frame (origin folded in), decimated to ``max_mesh_faces``, a point
-                model as its convex hull.
+                model as its convex hull. With several models: ``model_<name>.stl`` each.
 ``scene.mcap``  one Foxglove file: scan, a frame per instance, the models at their poses with
-                ID labels (see ``plugins.export.foxglove_scene``).
+                ID labels, and the correspondences as line lists when the stage is given
+                them (see ``plugins.export.foxglove_scene``).
 
 A separate stage from ``export_scene`` so that each is cached on its own (re-tuning the
 height field does not rewrite scene.glb) and so that export_scene's file set, which
 downstream tools rely on, is unchanged. Both name and colour instances alike
-(``plugins.export.common``). One model per run: several models are out of scope for now.
+(``plugins.export.common``).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Optional
 
 import numpy as np
 
-from mrg_pipeline.artefacts import FileBundle, PointCloud, Registrations, TriangleMesh
+from mrg_pipeline.artefacts import Correspondences, FileBundle, PointCloud, Registrations, TriangleMesh
 from mrg_pipeline.registry import stage
 
-from .common import check_transforms, export_mesh, instance_colors, instance_names, stl_bytes
-from .foxglove_scene import scene_mcap
-from .mjcf import MODEL_FILE, residual_heightfield, scene_mjcf
-from .scene import model_sample_points, residual_mask
+from .common import PlacedInstances, as_list, check_transforms, export_mesh, gather_instances, instance_colors, stl_bytes
+from .foxglove_scene import CorrespondenceView, scene_mcap
+from .mjcf import model_file, residual_heightfield, scene_mjcf
+from .scene import placed_residual_mask
 
 
 @dataclass
@@ -62,6 +63,16 @@ class ExportSimConfig:
     floor_z: Optional[float] = None
     # An infinite floor plane at the floor level, so that things dropped in the cell land.
     floor_plane: bool = True
+    # Correspondences drawn in scene.mcap (a debugging view): one label per wired set, e.g.
+    # [putative] for FPFH, [coarse, dense] for MRG; a missing label is the set's index.
+    correspondence_labels: list[str] = field(default_factory=lambda: ["putative"])
+    # Lines drawn per set and model (random subsample): JSON costs ~100 bytes a line.
+    max_correspondence_lines: int = 5000
+    # A match agrees with an instance when the instance maps its model point within this of
+    # its scan point (metres): two coarse voxels, the estimators' inlier rule.
+    inlier_distance: float = 0.06
+    # The matched model cloud is drawn this far (metres) beyond the scan's +x edge.
+    model_gap: float = 1.0
     # Seed of the surface sampling and of the scan subsample (exports are reproducible).
     seed: int = 0
 
@@ -69,30 +80,40 @@ class ExportSimConfig:
 @stage(
     "export_sim",
     version="1",
-    inputs={"registrations": Registrations, "scene": PointCloud, "model": TriangleMesh},
+    inputs={"registrations": Registrations, "scene": PointCloud, "model": TriangleMesh,
+            "correspondences": Correspondences, "correspondence_source": PointCloud,
+            "correspondence_target": PointCloud},
     outputs={"files": FileBundle},
     config=ExportSimConfig,
+    fan_in=("registrations", "model", "correspondences", "correspondence_source", "correspondence_target"),
+    optional_inputs=("correspondences", "correspondence_source", "correspondence_target"),
 )
-def export_sim(config: ExportSimConfig, registrations: Registrations, scene: PointCloud,
-               model: TriangleMesh) -> dict:
+def export_sim(config: ExportSimConfig, registrations: list[Registrations], scene: PointCloud,
+               model: list[TriangleMesh], correspondences: list[Correspondences] | None = None,
+               correspondence_source: list[PointCloud] | None = None,
+               correspondence_target: list[PointCloud] | None = None) -> dict:
     """Write scene.xml (MJCF), model.stl and scene.mcap (Foxglove) for the registered instances.
 
-    registrations: J world-frame model-to-scene poses; scene: the input scan (N points);
-    model: the CAD model the poses refer to. Returns ``{"files": FileBundle}``.
+    registrations: per model, its world-frame model-to-scene poses; scene: the input scan
+    (N points); model: the CAD models, aligned with registrations. Optional, for the
+    correspondence view: correspondences, each with the source (model) and target (scan)
+    clouds it indexes; K sets per model, listed model after model (K = len / models).
+    Returns ``{"files": FileBundle}``.
     """
     for name in ("residual_distance", "surface_spacing"):
         if not getattr(config, name) > 0:
             raise ValueError(f"export_sim: {name} ({getattr(config, name)}) must be positive metres")
     if config.max_scan_points < 0:
         raise ValueError(f"export_sim: max_scan_points ({config.max_scan_points}) must be >= 0")
-    transforms = registrations.transforms
+    placed = gather_instances("export_sim", registrations, model)
+    transforms = placed.registrations.transforms
     check_transforms("export_sim", transforms)
-    names = instance_names(model, len(registrations))
-    colors = instance_colors(len(registrations))
+    names = placed.names
+    colors = instance_colors(len(placed))
     rng = np.random.default_rng(config.seed)
 
-    model_local = model_sample_points(model, config.surface_spacing, config.max_surface_samples, rng)
-    residual = scene.subset(residual_mask(scene, transforms, model_local, model.origin, config.residual_distance))
+    residual = scene.subset(placed_residual_mask(scene, placed, config.residual_distance, config.surface_spacing,
+                                                 config.max_surface_samples, rng))
     heightfield = residual_heightfield(residual.world_points(), config.hfield_cell, config.hfield_max_cells,
                                        config.hfield_max_height, config.floor_z, config.hfield_min_points,
                                        config.hfield_quantile)
@@ -105,9 +126,13 @@ def export_sim(config: ExportSimConfig, registrations: Registrations, scene: Poi
         else:  # nothing left of the scan: the instances stand on the floor
             floor_z = float(transforms[:, 2, 3].min()) if len(transforms) else 0.0
 
-    mesh_vertices, mesh_faces = export_mesh(model, config.max_mesh_faces)
-    view_vertices, view_faces = export_mesh(model, config.max_view_faces)
-    mesh_name = model.name or "model"
+    mesh_names = [m.name or "model" for m in placed.models]
+    stl_files = {model_file(mesh_names, index): stl_bytes(*export_mesh(m, config.max_mesh_faces),
+                                                          header=f"mrg-pipeline model {mesh_names[index]}")
+                 for index, m in enumerate(placed.models)}
+    view_meshes = [export_mesh(m, config.max_view_faces) for m in placed.models]
+    views = correspondence_views(config, placed, scene, correspondences, correspondence_source,
+                                 correspondence_target, rng)
 
     shown = scene
     if len(scene) > config.max_scan_points:
@@ -116,8 +141,51 @@ def export_sim(config: ExportSimConfig, registrations: Registrations, scene: Poi
     shown = PointCloud(shown.points, colors=shown.colors, origin=shown.origin)
 
     files = {
-        "scene.xml": scene_mjcf(names, transforms, colors, mesh_name, heightfield, floor_z),
-        MODEL_FILE: stl_bytes(mesh_vertices, mesh_faces, header=f"mrg-pipeline model {mesh_name}"),
-        "scene.mcap": scene_mcap(shown, names, colors, registrations, view_vertices, view_faces, mesh_name),
+        "scene.xml": scene_mjcf(names, transforms, colors, mesh_names, placed.model_index, heightfield, floor_z),
+        **stl_files,
+        "scene.mcap": scene_mcap(shown, names, colors, placed.registrations, view_meshes, placed.model_index,
+                                 mesh_names, views),
     }
     return {"files": FileBundle(files)}
+
+
+def correspondence_views(config: ExportSimConfig, placed: PlacedInstances, scene: PointCloud,
+                         correspondences, sources, targets, rng: np.random.Generator) -> list[CorrespondenceView]:
+    """The matches to draw: each set's model points shifted beside the scan, lines to the scan points."""
+    if correspondences is None:
+        return []
+    correspondences, sources, targets = as_list(correspondences), as_list(sources or []), as_list(targets or [])
+    models = len(placed.models)
+    if not (len(correspondences) == len(sources) == len(targets)) or len(correspondences) % models:
+        raise ValueError(
+            f"export_sim: {len(correspondences)} correspondences, {len(sources)} correspondence_source and "
+            f"{len(targets)} correspondence_target inputs for {models} models; wire the same number of each, "
+            "a whole number of sets per model, listed model after model")
+    per_model = len(correspondences) // models
+    labels = list(config.correspondence_labels)
+    scan_world = scene.world_points() if len(scene) else np.zeros((1, 3))
+    low, high = scan_world.min(axis=0), scan_world.max(axis=0)
+    views = []
+    for position, (matches, source, target) in enumerate(zip(correspondences, sources, targets)):
+        model_index, set_index = divmod(position, per_model)
+        if len(matches) and (matches.source_index.max() >= len(source) or matches.target_index.max() >= len(target)):
+            raise ValueError(f"export_sim: correspondence set {position} indexes past its clouds "
+                             f"({len(source)} source, {len(target)} target points); wire the clouds it was computed on")
+        model_world = source.world_points()
+        # Beside the scan, past its +x edge, at floor level: the lines fan out from one side.
+        model_low, model_high = model_world.min(axis=0), model_world.max(axis=0)
+        shift = np.array([high[0] + config.model_gap - model_low[0],
+                          0.5 * (low[1] + high[1]) - 0.5 * (model_low[1] + model_high[1]), low[2] - model_low[2]])
+        keep = np.arange(len(matches))
+        if len(keep) > config.max_correspondence_lines:
+            keep = np.sort(rng.choice(len(keep), size=config.max_correspondence_lines, replace=False))
+        model_points = model_world[matches.source_index[keep]]
+        scan_points = target.world_points()[matches.target_index[keep]]
+        agrees = np.zeros(len(keep), dtype=bool)
+        for transform in placed.registrations.transforms[placed.model_index == model_index]:
+            mapped = model_points @ transform[:3, :3].T + transform[:3, 3]
+            agrees |= np.linalg.norm(mapped - scan_points, axis=1) <= config.inlier_distance
+        label = labels[set_index] if set_index < len(labels) else str(set_index)
+        views.append(CorrespondenceView(label, placed.models[model_index].name or "model", model_world + shift,
+                                        shift, model_points + shift, scan_points, agrees))
+    return views

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Optional
+from typing import Any, Optional
 
 import numpy as np
 
@@ -21,11 +21,13 @@ RECENTRE_ABOVE_M = 1.0e3
 @dataclass
 class InputConfig:
     scene: Optional[str] = None         # scan file; null (with model null) runs the built-in demo cell
-    model: Optional[str] = None         # CAD model file (mesh or point cloud)
+    # CAD model file (mesh or point cloud), or a list of them for a cell with several robot types
+    # (mrg_pipeline/models.py repeats the matching chain per model; this stage then reads the first).
+    model: Optional[Any] = None
     ground_truth: Optional[str] = None  # optional instances.json-style file of true poses, for metrics
     units: str = "m"                    # units of the scene file: m, cm or mm
-    model_units: Optional[str] = None   # units of the model file when they differ from `units`
-    model_name: Optional[str] = None    # name used for instances (ur10_01, ...); default: model file stem
+    model_units: Optional[Any] = None   # units of the model file(s) when they differ from `units`
+    model_name: Optional[Any] = None    # name(s) used for instances (ur10_01, ...); default: model file stem
     demo: DemoConfig = field(default_factory=DemoConfig)
 
 
@@ -39,6 +41,10 @@ class InputConfig:
 )
 def load_inputs(config: InputConfig) -> dict:
     """Read the scan and the model (or build the demo cell), in metres, with ground truth if known."""
+    for name in ("model", "model_units", "model_name"):
+        if isinstance(getattr(config, name), (list, tuple)):
+            raise InputError(f"input.{name} is a list, but this pipeline was built for one model; run it through "
+                             "the CLI (which repeats the per-model stages) or give a single value")
     if config.scene is None and config.model is None:
         return _demo(config.demo)
     if config.scene is None or config.model is None:
@@ -55,13 +61,9 @@ def load_inputs(config: InputConfig) -> dict:
     _check_extents(scene_points, model_vertices, config)
 
     scene_origin = _origin_for(scene_points)
-    model_origin = _origin_for(model_vertices)
     normals = raw_scene.normals
     scene = PointCloud(scene_points - scene_origin, normals=normals, colors=raw_scene.colors, origin=scene_origin)
-    model = TriangleMesh(
-        model_vertices - model_origin, raw_model.faces, origin=model_origin,
-        name=config.model_name or model_name_from_path(config.model),
-    )
+    model = _mesh(model_vertices, raw_model.faces, config.model_name or model_name_from_path(config.model))
     if config.ground_truth:
         transforms = read_poses(config.ground_truth)
         ground_truth = GroundTruth(transforms, np.full(len(transforms), np.nan))
@@ -70,13 +72,60 @@ def load_inputs(config: InputConfig) -> dict:
     return {"scene": scene, "model": model, "ground_truth": ground_truth}
 
 
+def _mesh(vertices: np.ndarray, faces: np.ndarray, name: str) -> TriangleMesh:
+    origin = _origin_for(vertices)
+    return TriangleMesh(vertices - origin, faces, origin=origin, name=name)
+
+
 def _demo(demo: DemoConfig) -> dict:
     from plugins.synth.demo import make_demo_scene
 
     cell = make_demo_scene(demo)
     scene = PointCloud(cell.scene_points, labels=cell.scene_labels)
     model = TriangleMesh(cell.model_vertices, cell.model_faces, name=cell.robot_name)
-    return {"scene": scene, "model": model, "ground_truth": GroundTruth(cell.gt_poses, cell.visible_fraction)}
+    # Names only when the cell holds several target models: evaluate then matches by model.
+    names = list(getattr(cell, "gt_model_names", None) or []) if getattr(demo, "extra_robots", None) else None
+    ground_truth = GroundTruth(cell.gt_poses, cell.visible_fraction, model_names=names or None)
+    return {"scene": scene, "model": model, "ground_truth": ground_truth}
+
+
+@dataclass
+class ModelConfig:
+    path: Optional[str] = None      # CAD model file (mesh or point cloud)
+    robot: Optional[str] = None     # or a built-in robot (ur10, ur5, ...) or URDF, as the demo composes it
+    units: str = "m"                # units of the model file: m, cm or mm
+    name: Optional[str] = None      # name of its instances (ur5_01, ...); default: file stem / robot name
+
+
+@stage(
+    "load_model", version="1",
+    inputs={},
+    outputs={"model": TriangleMesh},
+    config=ModelConfig,
+    source_files=("path",),
+    code_dependencies=("plugins.synth",),
+)
+def load_model(config: ModelConfig) -> dict:
+    """Read one CAD model, in metres: a source node per model in runs with several models."""
+    if (config.path is None) == (config.robot is None):
+        raise InputError("load_model: give exactly one of path (a model file) and robot (a built-in robot name)")
+    if config.robot is not None:
+        from plugins.synth.robots import load_robot
+
+        vertices, faces = load_robot(config.robot)
+        return {"model": _mesh(np.asarray(vertices, np.float64), faces,
+                               config.name or model_name_from_path(config.robot))}
+    raw = read_model(config.path)
+    vertices = raw.vertices * _unit_scale(config.units, f"units of model '{config.path}'")
+    if not np.isfinite(vertices).all():
+        raise InputError(f"model file '{config.path}' has NaN or Inf coordinates; repair the model")
+    size = _finite_extent(vertices)
+    if size == 0.0:
+        raise InputError(f"model file '{config.path}': all vertices are identical; it has no shape")
+    if size > 50.0:
+        raise InputError(f"model file '{config.path}' is {size:.0f} m across in units '{config.units}'; a robot "
+                         "model that large is almost certainly in millimetres: set input.model_units=mm")
+    return {"model": _mesh(vertices, raw.faces, config.name or model_name_from_path(config.path))}
 
 
 def _unit_scale(units: str, parameter: str) -> float:

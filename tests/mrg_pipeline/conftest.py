@@ -66,6 +66,21 @@ def toy_match(config: MatchConfig, source: PointCloud, target: PointCloud) -> di
     return {"correspondences": Correspondences(np.arange(n), np.arange(n), np.ones(n))}
 
 
+@dataclass
+class GatherConfig:
+    pass
+
+
+@stage("toy_gather", version="1", inputs={"registrations": Registrations}, outputs={"registrations": Registrations},
+       config=GatherConfig, fan_in=("registrations",), registry=TOY)
+def toy_gather(config: GatherConfig, registrations: list[Registrations]) -> dict:
+    CALLS.append("toy_gather")
+    return {"registrations": Registrations(
+        np.concatenate([r.transforms for r in registrations]), np.concatenate([r.scores for r in registrations]),
+        np.concatenate([r.overlap for r in registrations]), np.concatenate([r.rmse for r in registrations]),
+        np.concatenate([r.inlier_counts for r in registrations]))}
+
+
 def chain(offset: float = 1.0, scale: float = 1.0) -> dict:
     """make -> shift -> pose, as a plain config dict."""
     return {

@@ -74,3 +74,47 @@ def test_cycle_is_reported_with_its_path(toy):
 def test_no_nodes_is_an_error(toy):
     with pytest.raises(PipelineError, match="no pipeline nodes"):
         build_pipeline({"cache": {"dir": "x"}}, toy.registry)
+
+
+def _fan_in(toy, sources):
+    config = toy.chain()
+    config["pose2"] = {"stage": "toy_pose", "inputs": {"cloud": "make.cloud"}, "scale": 2.0}
+    config["gather"] = {"stage": "toy_gather", "inputs": {"registrations": sources}}
+    return config
+
+
+def test_fan_in_port_takes_a_list_in_wiring_order(toy):
+    pipeline = build_pipeline(_fan_in(toy, ["pose2.registrations", "pose.registrations"]), toy.registry)
+    assert pipeline.nodes["gather"].wiring == {"registrations": [("pose2", "registrations"), ("pose", "registrations")]}
+    assert pipeline.nodes["gather"].upstream() == ["pose2", "pose"]
+    assert list(pipeline.nodes)[-1] == "gather"
+    assert set(pipeline.consumers("pose")) == {"gather"}
+
+
+def test_fan_in_port_takes_a_single_source_as_a_list_of_one(toy):
+    pipeline = build_pipeline(_fan_in(toy, "pose.registrations"), toy.registry)
+    assert pipeline.nodes["gather"].wiring == {"registrations": [("pose", "registrations")]}
+
+
+def test_fan_in_errors_name_the_bad_entry(toy):
+    with pytest.raises(PipelineError, match=r"node 'gather': input 'registrations' wants port 'regs' of node 'pose2'"):
+        build_pipeline(_fan_in(toy, ["pose.registrations", "pose2.regs"]), toy.registry)
+    with pytest.raises(PipelineError, match=r"fan-in input 'registrations' is an empty list"):
+        build_pipeline(_fan_in(toy, []), toy.registry)
+
+
+def test_a_list_on_an_ordinary_port_is_refused(toy):
+    config = toy.chain()
+    config["pose"]["inputs"]["cloud"] = ["shift.cloud", "make.cloud"]
+    with pytest.raises(PipelineError, match=r"node 'pose': input port 'cloud' takes one source, got a list"):
+        build_pipeline(config, toy.registry)
+
+
+def test_cycle_through_a_fan_in_port_is_named(toy):
+    config = _fan_in(toy, ["pose.registrations"])
+    config["make"]["inputs"] = {}
+    config["shift"]["inputs"] = {"cloud": "make.cloud"}
+    config["loop"] = {"stage": "toy_gather", "inputs": {"registrations": ["loop2.registrations"]}}
+    config["loop2"] = {"stage": "toy_gather", "inputs": {"registrations": ["pose.registrations", "loop.registrations"]}}
+    with pytest.raises(PipelineError, match=r"cycle: .*loop"):
+        build_pipeline(config, toy.registry)

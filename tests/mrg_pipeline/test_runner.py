@@ -72,3 +72,18 @@ def test_manifest_layout(toy, tmp_path):
 def test_requested_unknown_node(toy, tmp_path):
     with pytest.raises(KeyError, match="not in the pipeline"):
         run_pipeline(build_pipeline(toy.chain(), toy.registry), Cache(tmp_path), requested=["nope"], progress=False)
+
+
+def test_fan_in_stage_gets_its_sources_in_order_and_keys_follow_them(toy, tmp_path):
+    config = toy.chain()
+    config["pose2"] = {"stage": "toy_pose", "inputs": {"cloud": "shift.cloud"}, "scale": 2.0}
+    config["gather"] = {"stage": "toy_gather", "inputs": {"registrations": ["pose.registrations", "pose2.registrations"]}}
+    result = _run(toy, tmp_path, config)
+    gathered = result.outputs["gather"]["registrations"].transforms
+    assert len(gathered) == 2 and gathered[1, 0, 3] == pytest.approx(2 * gathered[0, 0, 3])
+    swapped = dict(config, gather={"stage": "toy_gather",
+                                   "inputs": {"registrations": ["pose2.registrations", "pose.registrations"]}})
+    toy.calls.clear()
+    again = _run(toy, tmp_path, swapped)
+    assert again.keys["gather"] != result.keys["gather"] and toy.calls == ["toy_gather"]
+    np.testing.assert_array_equal(again.outputs["gather"]["registrations"].transforms, gathered[::-1])

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from mrg_pipeline.artefacts import GroundTruth, Metrics, Registrations
+from mrg_pipeline.artefacts import GroundTruth, Metrics, Registrations, TriangleMesh
 from mrg_pipeline.codecs import read_artefacts, write_artefacts
 from mrg_pipeline.geometry import make_transform, yaw_rotation
 from mrg_pipeline.registry import REGISTRY
@@ -51,7 +51,8 @@ def score(preds: Registrations, gt=GT, **config) -> Metrics:
 def test_stage_is_registered_with_its_ports():
     spec = REGISTRY.get("evaluate")
     assert spec.func is evaluate
-    assert spec.inputs == {"registrations": Registrations, "ground_truth": GroundTruth}
+    assert spec.inputs == {"registrations": Registrations, "ground_truth": GroundTruth, "model": TriangleMesh}
+    assert spec.fan_in == ("registrations", "model") and spec.optional_inputs == ("model",)
     assert spec.outputs == {"metrics": Metrics}
     defaults = EvaluateConfig()
     assert (defaults.rotation_threshold_deg, defaults.translation_threshold_m) == (15.0, 0.2)

@@ -99,12 +99,13 @@ def test_stage_is_registered_with_its_ports():
 def test_instances_json_is_the_contract():
     registrations = make_registrations()
     document = json.loads(run(registrations, make_scene()[0], box_model())["instances.json"])
-    assert list(document) == ["units", "model", "instances"]
+    assert list(document) == ["units", "model", "models", "instances"]
     assert document["units"] == "m" and document["model"] == "models/ur10.stl"
+    assert document["models"] == [{"name": "ur10", "path": "models/ur10.stl"}]
     assert len(document["instances"]) == 2
     for index, instance in enumerate(document["instances"]):
         assert list(instance)[:2] == ["T", "score"]
-        assert instance["name"] == f"ur10_{index + 1:02d}"
+        assert instance["name"] == f"ur10_{index + 1:02d}" and instance["model"] == "ur10"
         # Full precision: the floats round-trip exactly.
         np.testing.assert_array_equal(np.array(instance["T"]), registrations.transforms[index])
         assert instance["score"] == registrations.scores[index]
@@ -216,7 +217,9 @@ def test_csv_angles_and_quaternion_reproduce_the_rotation():
 def test_empty_registrations_give_valid_files():
     cloud, _ = make_scene()
     files = run(Registrations.empty(), cloud, box_model())
-    assert json.loads(files["instances.json"]) == {"units": "m", "model": "models/ur10.stl", "instances": []}
+    assert json.loads(files["instances.json"]) == {"units": "m", "model": "models/ur10.stl",
+                                                   "models": [{"name": "ur10", "path": "models/ur10.stl"}],
+                                                   "instances": []}
     assert files["instances.csv"].decode().splitlines() == [",".join(CSV_COLUMNS)]
     glb = trimesh.load(io.BytesIO(files["scene.glb"]), file_type="glb")
     assert "residual_scan" in glb.graph.nodes and not any(n.startswith("ur10") for n in glb.graph.nodes)

@@ -98,7 +98,7 @@ def test_report_lists_inputs_instances_and_pictures(scenes):
     assert "![Top view](top.png)" in text and "![Perspective view](perspective.png)" in text
     assert f"| scan | {len(scene):,} points" in text and "with colours" in text
     assert "| model | ur10: 8 vertices, 12 faces, extent 0.40 × 0.30 × 0.60 m |" in text
-    assert "| ur10_01 | 1.000 | 1.000 | 0.000 | 0.0 | 0.0 | 22.9 | 0.900 | 0.700 | 4.0 | 100 |" in text
+    assert "| ur10_01 | ur10 | 1.000 | 1.000 | 0.000 | 0.0 | 0.0 | 22.9 | 0.900 | 0.700 | 4.0 | 100 |" in text
     assert "RE °" not in text  # no ground truth: no error columns
 
 

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from mrg_pipeline.artefacts import FileBundle, PointCloud, Registrations, TriangleMesh
+from mrg_pipeline.artefacts import Correspondences, FileBundle, PointCloud, Registrations, TriangleMesh
 from mrg_pipeline.codecs import read_artefacts, write_artefacts
 from mrg_pipeline.geometry import quaternion_to_rotation, transform_points
 from mrg_pipeline.registry import REGISTRY
@@ -51,7 +51,10 @@ def ray_down(model: mujoco.MjModel, x: float, y: float, start_z: float = 10.0) -
 def test_stage_is_registered_with_its_ports(scenes):
     spec = REGISTRY.get("export_sim")
     assert spec.func is export_sim
-    assert spec.inputs == {"registrations": Registrations, "scene": PointCloud, "model": TriangleMesh}
+    assert spec.inputs == {"registrations": Registrations, "scene": PointCloud, "model": TriangleMesh,
+                           "correspondences": Correspondences, "correspondence_source": PointCloud,
+                           "correspondence_target": PointCloud}
+    assert set(spec.fan_in) == set(spec.inputs) - {"scene"}
     assert spec.outputs == {"files": FileBundle}
     assert set(run(scenes.make_registrations(), scenes.make_scene(), scenes.box_model())) == FILES
 

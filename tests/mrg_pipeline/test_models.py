@@ -1,0 +1,114 @@
+"""Runs with several models: the config expansion (pure, on plain dicts) and the DAG it builds."""
+
+from __future__ import annotations
+
+import copy
+
+import pytest
+
+from mrg_pipeline.dag import PipelineError, build_pipeline
+from mrg_pipeline.models import ModelsError, expand_models, run_models
+from mrg_pipeline.registry import load_plugins
+
+
+def _config(model="a.stl", **input_fields) -> dict:
+    return {
+        "input": {"stage": "load_inputs", "scene": "scan.ply", "model": model, **input_fields},
+        "preprocess": {"stage": "preprocess", "inputs": {"scene": "input.scene", "model": "input.model"}},
+        "correspondences": {"stage": "fpfh_matching",
+                            "inputs": {"source": "preprocess.model_coarse", "target": "preprocess.scene_coarse"}},
+        "estimator": {"stage": "sequential_ransac",
+                      "inputs": {"correspondences": "correspondences.correspondences",
+                                 "source": "preprocess.model_coarse", "target": "preprocess.scene_coarse"}},
+        "filter": {"stage": "filter_optimize",
+                   "inputs": {"hypotheses": "estimator.hypotheses", "model": "preprocess.model_coarse",
+                              "scene": "preprocess.scene_coarse", "model_fine": "preprocess.model_fine",
+                              "scene_fine": "preprocess.scene_fine"}},
+        "export": {"stage": "export_scene", "model_path": model,
+                   "inputs": {"registrations": "filter.registrations", "scene": "input.scene",
+                              "model": "input.model"}},
+        "sim": {"stage": "export_sim",
+                "inputs": {"registrations": "filter.registrations", "scene": "input.scene", "model": "input.model",
+                           "correspondences": "correspondences.correspondences",
+                           "correspondence_source": "preprocess.model_coarse",
+                           "correspondence_target": "preprocess.scene_coarse"}},
+        "per_model": ["preprocess", "correspondences", "estimator", "filter"],
+        "cache": {"dir": "runs/cache"},
+    }
+
+
+def test_one_model_is_left_exactly_as_written():
+    config = _config()
+    assert run_models(config) == []
+    assert expand_models(config) is config
+    single_list = _config(model=["a.stl"])
+    assert expand_models(single_list) is single_list  # a list of one is one model
+
+
+def test_two_models_repeat_the_chain_and_fan_in_the_exports():
+    config = _config(model=["models/ur10.stl", "models/ur5.obj"], model_units="mm")
+    before = copy.deepcopy(config)
+    expanded = expand_models(config)
+    assert config == before  # the caller's config is not modified
+    assert expanded["input"]["model"] == "models/ur10.stl"
+    assert expanded["model_ur10"] == {"stage": "load_model", "path": "models/ur10.stl", "robot": None,
+                                      "units": "mm", "name": "ur10"}
+    assert "preprocess" not in expanded and "filter" not in expanded
+    assert expanded["preprocess_ur5"]["inputs"] == {"scene": "input.scene", "model": "model_ur5.model"}
+    assert expanded["filter_ur5"]["inputs"]["hypotheses"] == "estimator_ur5.hypotheses"
+    assert expanded["export"]["inputs"] == {
+        "registrations": ["filter_ur10.registrations", "filter_ur5.registrations"],
+        "scene": "input.scene", "model": ["model_ur10.model", "model_ur5.model"]}
+    # model after model, every port in the same order
+    assert expanded["sim"]["inputs"]["correspondences"] == ["correspondences_ur10.correspondences",
+                                                          "correspondences_ur5.correspondences"]
+    assert expanded["sim"]["inputs"]["correspondence_source"] == ["preprocess_ur10.model_coarse",
+                                                                "preprocess_ur5.model_coarse"]
+
+
+def test_the_expanded_config_is_a_valid_dag():
+    load_plugins()
+    pipeline = build_pipeline(_config(model=["ur10.stl", "ur5.stl"]))
+    assert {"model_ur10", "model_ur5", "filter_ur10", "filter_ur5", "export"} <= set(pipeline.nodes)
+    assert set(pipeline.nodes["export"].upstream()) == {"filter_ur10", "filter_ur5", "input", "model_ur10", "model_ur5"}
+    assert pipeline.nodes["export"].config.model_path == ["ur10.stl", "ur5.stl"]
+
+
+def test_model_names_and_units_may_be_lists():
+    models = run_models(_config(model=["x/robot.stl", "y/robot.stl"], model_name=["left", "right"],
+                                model_units=["mm", "m"]))
+    assert [(m["name"], m["units"]) for m in models] == [("left", "mm"), ("right", "m")]
+
+
+def test_name_clashes_and_bad_lists_say_what_to_set():
+    with pytest.raises(ModelsError, match=r"several models are named \['robot'\].*input.model_name"):
+        run_models(_config(model=["x/robot.stl", "y/robot.stl"]))
+    with pytest.raises(ModelsError, match=r"input.model_name has 1 entries for 2 models"):
+        run_models(_config(model=["a.stl", "b.stl"], model_name=["only"]))
+    with pytest.raises(ModelsError, match=r"input.model is an empty list"):
+        run_models(_config(model=[]))
+    with pytest.raises(PipelineError, match=r"several models are named"):
+        build_pipeline(_config(model=["x/robot.stl", "y/robot.stl"]))
+
+
+def test_a_node_that_cannot_take_every_model_is_named():
+    load_plugins()
+    config = _config(model=["a.stl", "b.stl"])
+    config["lone"] = {"stage": "preprocess", "inputs": {"scene": "input.scene", "model": "input.model"}}
+    with pytest.raises(PipelineError, match=r"node 'lone': input port 'model' takes one source, got a list"):
+        build_pipeline(config)
+
+
+def test_demo_extra_robots_become_built_in_models():
+    config = _config(model=None)
+    config["input"].update(scene=None, demo={"robot": "ur10", "extra_robots": ["ur5"]})
+    expanded = expand_models(config)
+    assert expanded["model_ur10"]["robot"] == "ur10" and expanded["model_ur5"]["robot"] == "ur5"
+    assert expanded["model_ur5"]["path"] is None
+
+
+def test_no_per_model_nodes_is_an_error():
+    config = _config(model=["a.stl", "b.stl"])
+    config["per_model"] = []
+    with pytest.raises(ModelsError, match=r"'per_model' list names no node"):
+        expand_models(config)
