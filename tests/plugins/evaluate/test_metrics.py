@@ -211,3 +211,35 @@ def test_aggregate_mf_is_from_the_means_not_the_mean_of_f():
 def test_aggregate_of_nothing_is_nan():
     result = aggregate([])
     assert result["n_scenes"] == 0 and math.isnan(result["MF_o2o"])
+
+
+def _mesh(name: str) -> TriangleMesh:
+    return TriangleMesh(np.eye(3, dtype=np.float32), name=name)
+
+
+def test_several_models_hit_only_their_own_ground_truth():
+    # GT 0 and 2 are ur10s, GT 1 a ur5; a ur5 prediction exactly on a ur10 is a false positive.
+    truth = GroundTruth(np.array(GT), np.ones(3), model_names=["ur10", "ur5", "ur10"])
+    ur10 = predictions(GT[0], GT[1])
+    ur5 = predictions(GT[1], GT[2])
+    metrics = evaluate(EvaluateConfig(), registrations=[ur10, ur5], ground_truth=truth,
+                       model=[_mesh("ur10"), _mesh("ur5")])["metrics"]
+    s = metrics.scalars
+    assert s["n_gt"] == 3 and s["n_pred"] == 4
+    assert s["successes_o2o"] == 2 and s["recall_o2o"] == pytest.approx(2 / 3)
+    # indices refer to the ground truth as given: ur10 on GT 0, ur5 on GT 1
+    assert metrics.matched_ground_truth.tolist() == [0, -1, 1, -1]
+    # the ur10 prediction on the ur5 is compared with the nearest ur10 (GT 0 or 2), not with the ur5
+    assert metrics.translation_error_m[1] > 1.0
+
+
+def test_ground_truth_of_models_not_looked_for_is_not_counted():
+    truth = GroundTruth(np.array(GT), np.ones(3), model_names=["ur10", "ur5", "ur10"])
+    metrics = evaluate(EvaluateConfig(), registrations=[predictions(GT[0], GT[2])], ground_truth=truth,
+                       model=[_mesh("ur10")])["metrics"]
+    assert metrics.scalars["n_gt"] == 2 and metrics.scalars["recall_o2o"] == 1.0
+    assert metrics.matched_ground_truth.tolist() == [0, 2]
+    with pytest.raises(ValueError, match=r"none of the run's \['panda'\].*input.model_name"):
+        evaluate(EvaluateConfig(), registrations=[predictions(GT[0])], ground_truth=truth, model=[_mesh("panda")])
+    with pytest.raises(ValueError, match=r"need the model input"):
+        evaluate(EvaluateConfig(), registrations=[predictions(GT[0])], ground_truth=truth)

@@ -24,7 +24,7 @@ import pytest
 import trimesh
 from mcap.reader import make_reader
 
-from mrg_pipeline.artefacts import PointCloud, Registrations, TriangleMesh
+from mrg_pipeline.artefacts import Correspondences, PointCloud, Registrations, TriangleMesh
 from mrg_pipeline.codecs import codec_for
 from mrg_pipeline.geometry import quaternion_to_rotation
 from plugins.export.common import instance_colors
@@ -217,3 +217,73 @@ def test_official_typescript_reader_reads_the_same_file(scenes, tmp_path, mcap_j
     assert theirs["streamRecords"]["Message"] == len(ours["messages"]) == 4
     assert theirs["streamRecords"]["Header"] == theirs["streamRecords"]["Footer"] == 1
     assert base64.b64decode(theirs["messages"][0]["payload"]["data"])  # the scan's packed points survive
+
+
+def _two_models_with_matches(scenes):
+    """ur10 boxes at POSES plus a smaller 'ur5' box at one pose, and per model a putative match set:
+    half of the ur10's matches are right (scan point = posed model point), the rest point elsewhere."""
+    scene = scenes.make_scene(colors=True)
+    ur10, ur5 = scenes.box_model(name="ur10"), scenes.box_model(name="ur5")
+    ur5 = TriangleMesh(ur5.vertices * 0.5, ur5.faces, name="ur5")
+    ur10_found = scenes.make_registrations()
+    ur5_pose = np.eye(4)
+    ur5_pose[:3, 3] = [3.0, 3.0, 0.0]
+    ur5_found = Registrations(ur5_pose[None], [0.8], [0.7], [0.004], [50])
+    source = PointCloud(ur10.vertices.copy())
+    posed = source.points.astype(np.float64) @ ur10_found.transforms[0, :3, :3].T + ur10_found.transforms[0, :3, 3]
+    target = PointCloud(np.concatenate([posed, posed + 5.0]).astype(np.float32))
+    right = Correspondences(np.arange(8), np.arange(8), np.ones(8))
+    wrong = Correspondences(np.arange(8), np.arange(8) + 8, np.ones(8))
+    matches = Correspondences(np.r_[right.source_index, wrong.source_index], np.r_[right.target_index,
+                              wrong.target_index], np.ones(16))
+    ur5_matches = Correspondences(np.arange(4), np.arange(4) + 8, np.ones(4))
+    return scene, [ur10_found, ur5_found], [ur10, ur5], [matches, ur5_matches], [source, PointCloud(ur5.vertices)], \
+        [target, target]
+
+
+def test_several_models_and_correspondence_lines_are_valid_foxglove(scenes):
+    scene, found, models, matches, sources, targets = _two_models_with_matches(scenes)
+    files = export_sim(ExportSimConfig(), registrations=found, scene=scene, model=models, correspondences=matches,
+                       correspondence_source=sources, correspondence_target=targets)["files"].files
+    assert {"model_ur10.stl", "model_ur5.stl", "scene.xml", "scene.mcap"} <= set(files)
+    document = read_ours(files["scene.mcap"])
+    topics = {}
+    for message in document["messages"]:
+        official_validator(message["schema"]).validate(message["payload"])
+        jsonschema.validate(message["payload"], message["schema_data"])
+        topics.setdefault(message["topic"], []).append(message)
+    assert set(topics) == {"/scan", "/tf", "/models", "/correspondences/putative",
+                           "/correspondences/putative/ur10", "/correspondences/putative/ur5"}
+    assert [m["payload"]["child_frame_id"] for m in topics["/tf"]] == ["ur10_01", "ur10_02", "ur5_01"]
+    entities = topics["/models"][0]["payload"]["entities"]
+    # each instance draws its own model: the ur5 box is half the size
+    sizes = [np.ptp([[p["x"], p["y"], p["z"]] for p in e["triangles"][0]["points"]], axis=0) for e in entities]
+    np.testing.assert_allclose(sizes[2], sizes[0] / 2, atol=1e-6)
+    assert {"key": "model", "value": "ur5"} in entities[2]["metadata"]
+    lines = {m["payload"]["entities"][0]["id"]: m["payload"]["entities"][0] for m in topics["/correspondences/putative"]}
+    ur10_lines = lines["putative/ur10"]["lines"][0]
+    assert ur10_lines["type"] == 2 and len(ur10_lines["points"]) == 2 * 16
+    green = [c["g"] > 0.6 and c["r"] < 0.2 for c in ur10_lines["colors"][::2]]
+    assert green == [True] * 8 + [False] * 8  # the right matches agree with ur10_01, the wrong ones with nothing
+    assert dict((d["key"], d["value"]) for d in lines["putative/ur10"]["metadata"])["agreeing"] == "8"
+    # a line ends at its scan point; it starts at the model point shifted beside the scan
+    shift = np.array([float(v) for v in dict((d["key"], d["value"]) for d in lines["putative/ur10"]["metadata"])[
+        "model_shift_m"].split()])
+    start, end = (np.array([ur10_lines["points"][i][k] for k in "xyz"]) for i in (0, 1))
+    np.testing.assert_allclose(end, targets[0].points[0], atol=1e-4)
+    np.testing.assert_allclose(start, sources[0].points[0] + shift, atol=1e-4)
+    assert start[0] > scene.world_points()[:, 0].max()
+    assert document["metadata"][METADATA_NAME]["model"] == "ur10,ur5"
+
+
+def test_correspondence_inputs_must_line_up(scenes):
+    scene, found, models, matches, sources, targets = _two_models_with_matches(scenes)
+    with pytest.raises(ValueError, match=r"export_sim: 2 correspondences, 1 correspondence_source"):
+        export_sim(ExportSimConfig(), registrations=found, scene=scene, model=models, correspondences=matches,
+                   correspondence_source=sources[:1], correspondence_target=targets)
+    with pytest.raises(ValueError, match=r"2 registrations inputs for 1 models"):
+        export_sim(ExportSimConfig(), registrations=found, scene=scene, model=models[:1])
+    bad = [Correspondences([0], [999], [1.0]), matches[1]]
+    with pytest.raises(ValueError, match=r"set 0 indexes past its clouds"):
+        export_sim(ExportSimConfig(), registrations=found, scene=scene, model=models, correspondences=bad,
+                   correspondence_source=sources, correspondence_target=targets)
