@@ -96,3 +96,19 @@ def test_model_is_loaded_once(checkpoint):
 def test_inference_fields_exist_in_the_network_config():
     names = {f.name for f in dataclasses.fields(tiny_config())}
     assert set(mrg_stage.INFERENCE_FIELDS) <= names and set(mrg_stage.SWITCH_FIELDS) <= names
+
+
+def test_experiment_mrg_drops_fpfh_and_draws_the_networks_matches(tmp_path):
+    from hydra import compose, initialize_config_dir
+
+    from mrg_pipeline.config import conf_dir, register_schemas
+    from mrg_pipeline.dag import build_pipeline
+
+    register_schemas()
+    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+        cfg = compose("config", overrides=["+experiment=mrg", f"cache.dir={tmp_path}"])
+    pipeline = build_pipeline(cfg)
+    assert "correspondences" not in pipeline.nodes
+    assert pipeline.nodes["estimator"].spec.name == "mrg_matching"
+    assert pipeline.nodes["sim"].wiring["correspondences"] == [("estimator", "correspondences")]
+    assert pipeline.nodes["sim"].config.correspondence_labels == ["dense"]
