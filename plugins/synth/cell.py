@@ -48,6 +48,18 @@ class CellConfig:
     pedestal_probability: float = 0.4
     pedestal_height_min_m: float = 0.3
     pedestal_height_max_m: float = 0.8
+    # Linear rails (7th-axis tracks, labelled background): each robot (target or
+    # distractor) is put on one with this probability, standing on a carriage
+    # plate at a random spot along it, and then gets no pedestal. The rail
+    # direction is random, the robot's yaw independent of it. A rail that finds
+    # no free spot is dropped and the robot placed as without rails. 0 draws
+    # nothing, so scenes stay those of a config without rails.
+    rail_probability: float = 0.0
+    rail_length_min_m: float = 2.5
+    rail_length_max_m: float = 5.0
+    rail_height_m: float = 0.2  # top of the track beams above the floor
+    rail_width_m: float = 0.5
+    rail_carriage_height_m: float = 0.05  # plate on the track the robot base stands on
     fences: bool = True
     fence_inset_m: float = 0.4  # floor visible outside the fence, as in a hall
     fence_height_m: float = 2.0
@@ -72,11 +84,12 @@ class CellLayout:
     Attributes:
         meshes: K meshes ``(vertices (Vk,3) float64 metres world, faces (Fk,3) int64)``.
         mesh_labels: (K,) int32; j >= 0 for the j-th target instance,
-            -1 background (floor, fence, clutter, pedestals), -2 distractor robots.
-        mesh_names: K names such as ``"floor"``, ``"instance_0"``, ``"table"``.
-        instance_poses: (J,4,4) float64, model -> world: x_world = R x_model + t.
-            Includes the pedestal height for robots on a pedestal.
-        model_vertices: (V,3) float64 metres, target robot model frame.
+            -1 background (floor, fence, clutter, pedestals, rails), -2 distractor robots.
+        mesh_names: K names such as ``"floor"``, ``"instance_0"``, ``"table"``, ``"rail"``.
+        instance_poses: (J,4,4) float64, model -> world: x_world = R x_model + t,
+            where the model is ``instance_model(j)``. Includes the pedestal
+            height, or rail height plus carriage, for robots standing on one.
+        model_vertices: (V,3) float64 metres, main target robot model frame.
         model_faces: (F,3) int64.
         instance_radii: (J,) float64, bounding-circle radius of each instance (metres).
         distractor_poses: (D,4,4) float64 model -> world of distractor robots.
@@ -85,6 +98,12 @@ class CellLayout:
             posts); a scanner tripod must stay outside them.
         fence_xy: (4,) float64 ``(xmin, xmax, ymin, ymax)`` of the fenced area
             (the floor area if there are no fences).
+        instance_models: (J,) int64, model of each target instance: 0 the main
+            target (``model_vertices``/``model_faces``), m >= 1 ``extra_models[m-1]``.
+            Instances are ordered main target first, then each extra model in turn.
+            Defaults to all 0.
+        extra_models: the extra target models ``(vertices (V,3) float64, faces (F,3) int64)``,
+            model frame, as passed to :func:`build_cell`.
     """
 
     meshes: list[Mesh]
@@ -97,6 +116,22 @@ class CellLayout:
     distractor_poses: np.ndarray
     footprints: np.ndarray
     fence_xy: np.ndarray = field(default_factory=lambda: np.zeros(4))
+    instance_models: np.ndarray | None = None
+    extra_models: list[Mesh] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        if self.instance_models is None:
+            self.instance_models = np.zeros(len(self.instance_poses), np.int64)
+        self.instance_models = np.asarray(self.instance_models, np.int64)
+
+    @property
+    def models(self) -> list[Mesh]:
+        """All target models: index 0 the main target, then ``extra_models``."""
+        return [(self.model_vertices, self.model_faces), *self.extra_models]
+
+    def instance_model(self, j: int) -> Mesh:
+        """Model ``(vertices, faces)`` of target instance j, in its model frame."""
+        return self.models[int(self.instance_models[j])]
 
 
 # ----------------------------------------------------------------------------
@@ -445,6 +480,27 @@ def _cable_tray(length: float, height: float) -> Mesh:
     return _boxes(c, s)
 
 
+def _rail(cfg: CellConfig, length: float, offset: float, carriage_len: float) -> Mesh:
+    """Linear track along local x (centred at the origin) with a carriage at ``offset``.
+
+    Sleepers across the width carry two beams whose tops are at ``rail_height_m``;
+    the carriage plate lies on the beams, its top at rail height + carriage height.
+    """
+    W, H, ch = cfg.rail_width_m, cfg.rail_height_m, cfg.rail_carriage_height_m
+    hs = 0.3 * H  # sleeper height
+    n = max(2, int(np.ceil(length / 0.6)) + 1)
+    xs = np.linspace(-length / 2 + 0.05, length / 2 - 0.05, n)
+    bw = min(0.12, W / 4)
+    c = list(np.c_[xs, np.zeros(n), np.full(n, hs / 2)])
+    s = [[0.1, W, hs]] * n
+    for sy in (-1, 1):
+        c.append([0, sy * (W / 2 - bw / 2), hs + (H - hs) / 2])
+        s.append([length, bw, H - hs])
+    c.append([offset, 0, H + ch / 2])
+    s.append([carriage_len, W + 0.06, ch])
+    return _boxes(c, s)
+
+
 # ----------------------------------------------------------------------------
 
 
@@ -460,25 +516,43 @@ def build_cell(
     target: Mesh,
     distractors: list[Mesh],
     rng: np.random.Generator,
+    extra_targets: list[Mesh] | None = None,
+    extra_counts: list[int] | None = None,
 ) -> CellLayout:
     """Lay out a robot cell.
 
     Args:
         cfg: layout parameters.
         target: target robot model ``(vertices (V,3) float64 metres, faces (F,3) int64)``,
-            base at the origin, z up.
+            base at the origin, z up; ``cfg.n_instances`` instances are placed.
         distractors: other robot models, each as ``target``; ``cfg.n_distractors``
             robots are placed, cycling through this list, and labelled -2.
         rng: the only source of randomness.
+        extra_targets: further target models, each as ``target``. Their instances
+            are target instances too: labels j >= 0 count over all targets, the
+            main target's instances first, then each extra model's in order
+            (see ``CellLayout.instance_models``).
+        extra_counts: instances of each extra target (same length as
+            ``extra_targets``); None places ``cfg.n_instances`` of each.
 
     Returns:
         :class:`CellLayout` in world coordinates (floor centre at origin).
 
     Raises:
-        ValueError: the target instances do not fit on the floor.
+        ValueError: the target instances do not fit on the floor, or
+            ``extra_counts`` does not match ``extra_targets``.
     """
     tv = np.asarray(target[0], np.float64)
     tf = np.asarray(target[1], np.int64)
+    extras = [(np.asarray(v, np.float64), np.asarray(f, np.int64)) for v, f in (extra_targets or [])]
+    if extra_counts is None:
+        extra_counts = [cfg.n_instances] * len(extras)
+    extra_counts = [int(n) for n in extra_counts]
+    if len(extra_counts) != len(extras) or any(n < 0 for n in extra_counts):
+        raise ValueError(
+            f"extra_counts {extra_counts} must give one count >= 0 per extra target ({len(extras)})"
+        )
+    n_targets = cfg.n_instances + sum(extra_counts)
     hx, hy = cfg.floor_x_m / 2, cfg.floor_y_m / 2
     fence = np.array([-hx, hx, -hy, hy], float)
     if cfg.fences:
@@ -503,11 +577,14 @@ def build_cell(
         emit(_fence(cfg, fence, rng), LABEL_BACKGROUND, "fence")
 
     # robots: targets first so that they get space before distractors
-    robot_models = [(tv, tf, k, "instance") for k in range(cfg.n_instances)]
+    # (vertices, faces, label, kind, model index)
+    robot_models = [(tv, tf, k, "instance", 0) for k in range(cfg.n_instances)]
+    for m, ((ev, ef), n) in enumerate(zip(extras, extra_counts), start=1):
+        robot_models += [(ev, ef, len(robot_models) + k, "instance", m) for k in range(n)]
     if distractors:
         robot_models += [(np.asarray(distractors[i % len(distractors)][0], float),
                           np.asarray(distractors[i % len(distractors)][1], np.int64),
-                          LABEL_DISTRACTOR, "distractor") for i in range(cfg.n_distractors)]
+                          LABEL_DISTRACTOR, "distractor", -1) for i in range(cfg.n_distractors)]
     robot_inside = inner + [cfg.wall_margin_m, -cfg.wall_margin_m, cfg.wall_margin_m, -cfg.wall_margin_m]
 
     # The workpiece goes first, near the middle, so robots end up around it;
@@ -528,30 +605,52 @@ def build_cell(
                     occ.add(circ)
                     placed.append(((_rigid(mesh[0], yaw, [*xy, 0]), mesh[1]), LABEL_BACKGROUND, "car_body", circ))
         robots: list[tuple[np.ndarray, float, float]] = []  # (xy, hard radius, top z)
-        inst_poses, inst_radii, distr_poses = [], [], []
+        inst_poses, inst_radii, inst_models, distr_poses = [], [], [], []
         failed = None
-        for v, f, label, kind in robot_models:
+        for v, f, label, kind, model in robot_models:
             r_body, r_base, height = _robot_geometry(v)
             r_body = max(r_body, r_base + 0.2)  # covers a pedestal's anchor plate
-            got = _place(rng, occ, np.array([[0.0, 0.0, r_body]]),
-                         _uniform(robot_inside[:2], robot_inside[2:]),
-                         robot_inside, cfg.instance_clearance_m, False, tries)
-            if got is None:
-                if kind == "instance":
-                    failed = (label, r_body)
-                    break
-                continue
-            xy, yaw, circ = got
-            occ.add(circ, soft_extra=cfg.robot_envelope_margin_m)
-            z = 0.0
-            if rng.random() < cfg.pedestal_probability:
-                z = float(rng.uniform(cfg.pedestal_height_min_m, cfg.pedestal_height_max_m))
-                a = 2 * r_base + 0.1
-                ped = _merge([
-                    _boxes([[0, 0, z / 2]], [[a, a, z]]),
-                    _boxes([[0, 0, 0.01]], [[a + 0.2, a + 0.2, 0.02]]),  # anchor plate
-                ])
-                placed.append(((_rigid(ped[0], yaw, [*xy, 0]), ped[1]), LABEL_BACKGROUND, "pedestal", None))
+            got = None
+            # no draw at all without rails: scenes of rail-free configs stay as they were
+            if cfg.rail_probability > 0 and rng.random() < cfg.rail_probability:
+                carriage = 2 * r_base + 0.2
+                length = max(float(rng.uniform(cfg.rail_length_min_m, cfg.rail_length_max_m)),
+                             carriage + 0.2)
+                offset = float(rng.uniform(-(length - carriage) / 2, (length - carriage) / 2))
+                # composite footprint in the rail frame: the robot circle, then the track
+                local = np.concatenate([[[offset, 0.0, r_body]], _rect_circles(length, cfg.rail_width_m)])
+                got = _place(rng, occ, local, _uniform(robot_inside[:2], robot_inside[2:]),
+                             robot_inside, cfg.instance_clearance_m, False, tries)
+            if got is not None:
+                rail_xy, rail_yaw, rail_circ = got
+                occ.add(rail_circ[:1], soft_extra=cfg.robot_envelope_margin_m)
+                occ.add(rail_circ[1:])
+                xy, circ = rail_circ[0, :2].copy(), rail_circ[:1]
+                yaw = float(rng.uniform(-np.pi, np.pi))  # independent of the rail direction
+                z = cfg.rail_height_m + cfg.rail_carriage_height_m
+                rail = _rail(cfg, length, offset, carriage)
+                placed.append(((_rigid(rail[0], rail_yaw, [*rail_xy, 0]), rail[1]),
+                               LABEL_BACKGROUND, "rail", rail_circ[1:]))
+            else:  # no rail, or none fits: the robot stands on the floor or a pedestal
+                got = _place(rng, occ, np.array([[0.0, 0.0, r_body]]),
+                             _uniform(robot_inside[:2], robot_inside[2:]),
+                             robot_inside, cfg.instance_clearance_m, False, tries)
+                if got is None:
+                    if kind == "instance":
+                        failed = (label, r_body)
+                        break
+                    continue
+                xy, yaw, circ = got
+                occ.add(circ, soft_extra=cfg.robot_envelope_margin_m)
+                z = 0.0
+                if rng.random() < cfg.pedestal_probability:
+                    z = float(rng.uniform(cfg.pedestal_height_min_m, cfg.pedestal_height_max_m))
+                    a = 2 * r_base + 0.1
+                    ped = _merge([
+                        _boxes([[0, 0, z / 2]], [[a, a, z]]),
+                        _boxes([[0, 0, 0.01]], [[a + 0.2, a + 0.2, 0.02]]),  # anchor plate
+                    ])
+                    placed.append(((_rigid(ped[0], yaw, [*xy, 0]), ped[1]), LABEL_BACKGROUND, "pedestal", None))
             T = _pose(yaw, [*xy, z])
             placed.append(((v @ T[:3, :3].T + T[:3, 3], f), label,
                            f"{kind}_{label}" if label >= 0 else kind, circ))
@@ -559,13 +658,14 @@ def build_cell(
             if label >= 0:
                 inst_poses.append(T)
                 inst_radii.append(r_body)
+                inst_models.append(model)
             else:
                 distr_poses.append(T)
         if failed is None:
             break
         if not with_car or cfg.n_car_bodies == 0:
             raise ValueError(
-                f"could not place target instance {failed[0]} of {cfg.n_instances} (radius "
+                f"could not place target instance {failed[0]} of {n_targets} (radius "
                 f"{failed[1]:.2f} m) on a {cfg.floor_x_m} x {cfg.floor_y_m} m floor"
             )
     for mesh, label, name, circ in placed:
@@ -673,4 +773,6 @@ def build_cell(
         distractor_poses=np.asarray(distr_poses, np.float64).reshape(-1, 4, 4),
         footprints=fp,
         fence_xy=fence,
+        instance_models=np.asarray(inst_models, np.int64),
+        extra_models=extras,
     )

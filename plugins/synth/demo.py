@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from .cell import CellConfig, build_cell
-from .robots import load_robot
+from .robots import BUILTIN_ROBOTS, load_robot
 from .scanner import ScannerConfig, scan_cell
 
 __all__ = ["DemoConfig", "DemoScene", "make_demo_scene"]
@@ -22,12 +22,18 @@ class DemoConfig:
 
     Attributes:
         robot: builtin robot name (``ur10``, ``ur5``, ``xarm7``, ``panda``,
-            ``kuka_iiwa``) or a URDF path.
+            ``kuka_iiwa``) or a URDF / mesh path.
         n_instances: target robot instances; overrides ``cell.n_instances``.
         seed: the whole scene is a pure function of the config and this seed.
         distractors: builtin names (or URDF paths) the distractor robots are
-            drawn from; empty means ur5/ur10/panda/xarm7 without the target.
+            drawn from; empty means ur5/ur10/panda/xarm7 without the target
+            models. None of them may be a target model.
         n_distractors: overrides ``cell.n_distractors``.
+        extra_robots: further target models (builtin names or URDF / mesh
+            paths, as ``robot``), placed like ``robot``; their instances follow
+            the main robot's in the labels and ``gt_poses``. Names (builtin
+            name or file stem) must differ from each other and from ``robot``.
+        n_extra_instances: instances of each extra robot.
         cell, scanner: the sub-configurations.
     """
 
@@ -36,6 +42,8 @@ class DemoConfig:
     seed: int = 0
     distractors: list[str] = field(default_factory=list)
     n_distractors: int = 1
+    extra_robots: list[str] = field(default_factory=list)
+    n_extra_instances: int = 2
     cell: CellConfig = field(default_factory=CellConfig)
     scanner: ScannerConfig = field(default_factory=ScannerConfig)
 
@@ -48,14 +56,20 @@ class DemoScene:
         scene_points: (N,3) float32, metres, world frame.
         scene_labels: (N,) int32: j >= 0 target instance j, -1 background and
             outliers, -2 distractor robots.
-        model_vertices: (V,3) float64, metres, robot model frame.
+        model_vertices: (V,3) float64, metres, main target robot model frame.
         model_faces: (F,3) int64.
-        gt_poses: (J,4,4) float64 model -> world (x_world = R x_model + t).
+        gt_poses: (J,4,4) float64 model -> world (x_world = R x_model + t) of
+            the model named ``gt_model_names[j]``.
         visible_fraction: (J,) float64, see ``ScanResult.visible_fraction``.
-        robot_name: name of the target robot.
+        robot_name: name of the main target robot.
         stations: (S,3) float64, metres, scanner origins (world frame); lets
             a consumer orient normals towards the sensor as with real scans.
         station_index: (N,) int16, station that measured each point.
+        gt_model_names: J names, the model of each target instance:
+            ``robot_name`` for the main robot's instances (first), then the
+            name of each extra robot for its instances, in ``extra_robots`` order.
+        extra_models: ``(name, vertices (V,3) float64, faces (F,3) int64)`` of
+            each extra robot, model frame, in ``extra_robots`` order.
     """
 
     scene_points: np.ndarray
@@ -67,6 +81,8 @@ class DemoScene:
     robot_name: str
     stations: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     station_index: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int16))
+    gt_model_names: list[str] = field(default_factory=list)
+    extra_models: list[tuple[str, np.ndarray, np.ndarray]] = field(default_factory=list)
 
 
 def _as_dataclass(cls, value):
@@ -76,29 +92,61 @@ def _as_dataclass(cls, value):
     return cls(**{k: value[k] for k in value.keys()})
 
 
+def robot_name(spec: str) -> str:
+    """Display name of a robot given as ``DemoConfig.robot``: the builtin name or the file stem."""
+    return spec if spec in BUILTIN_ROBOTS else Path(spec).stem
+
+
+def _model_key(spec: str) -> str:
+    """Identity of a robot model: the builtin name, or the resolved file path."""
+    return spec if spec in BUILTIN_ROBOTS else str(Path(spec).expanduser().resolve())
+
+
 def make_demo_scene(cfg: DemoConfig) -> DemoScene:
     """Build a cell around ``cfg.robot``, scan it, and return the merged cloud with ground truth.
 
     Deterministic: equal configs give bit-identical arrays.
 
     Raises:
-        ValueError: unknown robot or a layout that does not fit.
+        ValueError: unknown robot, repeated target robot names, a distractor
+            that is a target model, or a layout that does not fit.
     """
+    name = robot_name(cfg.robot)
+    extra_specs = list(cfg.extra_robots)
+    extra_names = [robot_name(r) for r in extra_specs]
+    target_names = [name, *extra_names]
+    for k, n in enumerate(extra_names):
+        if n in target_names[: k + 1]:
+            what = "the main robot" if n == name else "an earlier extra robot"
+            raise ValueError(
+                f"extra robot {extra_specs[k]!r} (name {n!r}) repeats {what}; "
+                "target robot names must be unique"
+            )
+    target_keys = {_model_key(r) for r in [cfg.robot, *extra_specs]}
+    bad = [d for d in cfg.distractors if _model_key(d) in target_keys]
+    if bad:
+        raise ValueError(f"distractors {bad} are target models {target_names}; a distractor must not be one")
     rng = np.random.default_rng(cfg.seed)
     target = load_robot(cfg.robot)
+    extras = [load_robot(r) for r in extra_specs]
     distractors = []
     if cfg.n_distractors > 0:
         # A fixed pool (not "whatever is installed") keeps a seed's scene the
         # same on machines with and without the optional pybullet models.
-        pool = list(cfg.distractors) or [n for n in _DISTRACTOR_POOL if n != cfg.robot]
+        pool = list(cfg.distractors) or [n for n in _DISTRACTOR_POOL if n not in target_keys]
+        if not pool:
+            raise ValueError(
+                f"no distractor models left: the default pool {list(_DISTRACTOR_POOL)} are all "
+                f"targets {target_names}; set distractors or n_distractors=0"
+            )
         # only the drawn models are loaded: URDF parsing dominates small demos
         distractors = [load_robot(pool[i]) for i in rng.integers(len(pool), size=cfg.n_distractors)]
     cell_cfg = replace(
         _as_dataclass(CellConfig, cfg.cell), n_instances=cfg.n_instances, n_distractors=cfg.n_distractors
     )
-    layout = build_cell(cell_cfg, target, distractors, rng)
+    layout = build_cell(cell_cfg, target, distractors, rng, extra_targets=extras,
+                        extra_counts=[cfg.n_extra_instances] * len(extras))
     scan = scan_cell(layout, _as_dataclass(ScannerConfig, cfg.scanner), rng)
-    name = cfg.robot if "/" not in cfg.robot and not cfg.robot.endswith(".urdf") else Path(cfg.robot).stem
     return DemoScene(
         scene_points=scan.points,
         scene_labels=scan.labels,
@@ -109,4 +157,6 @@ def make_demo_scene(cfg: DemoConfig) -> DemoScene:
         robot_name=name,
         stations=scan.stations,
         station_index=scan.station_index,
+        gt_model_names=[target_names[m] for m in layout.instance_models],
+        extra_models=[(n, np.array(v, np.float64), np.array(f, np.int64)) for n, (v, f) in zip(extra_names, extras)],
     )

@@ -83,15 +83,15 @@ class ScanResult:
     Attributes:
         points: (N,3) float32, metres, world frame.
         labels: (N,) int32, ``mesh_labels`` of the mesh each beam hit: j >= 0
-            target instance j, -1 background, -2 distractor robot; mixed
-            pixels and stray returns are -1.
+            target instance j (of model ``layout.instance_models[j]``), -1
+            background, -2 distractor robot; mixed pixels and stray returns are -1.
         station_index: (N,) int16, station that measured each point.
         range_sigma: (N,) float32, metres, standard deviation of the range
             noise applied to each point (along its beam); 0 for outliers.
         stations: (S,3) float64, metres, scanner origins in the world frame.
         visible_fraction: (J,) float64. For target instance j: the fraction of
-            ``cfg.visibility_samples`` area-uniform random samples of the model
-            surface, mapped to the world by ``instance_poses[j]``, that lie
+            ``cfg.visibility_samples`` area-uniform random samples of its model's
+            surface (``layout.instance_model(j)``), mapped to the world by ``instance_poses[j]``, that lie
             within ``cfg.visibility_radius_m`` (Euclidean) of at least one
             scan point labelled j. Surface that no station can see (inside
             joints, the base plate on the floor) counts as not observed, so
@@ -149,13 +149,14 @@ def visible_fraction(
     out = np.zeros(J)
     if J == 0:
         return out
-    samples = sample_surface(layout.model_vertices, layout.model_faces, n_samples, rng)
+    # one sample set per model, main target first (the only draw without extra models)
+    samples = [sample_surface(v, f, n_samples, rng) for v, f in layout.models]
     for j in range(J):
         pj = points[labels == j]
         if len(pj) == 0:
             continue
         T = layout.instance_poses[j]
-        sw = samples @ T[:3, :3].T + T[:3, 3]
+        sw = samples[int(layout.instance_models[j])] @ T[:3, :3].T + T[:3, 3]
         d, _ = cKDTree(pj).query(sw, k=1, distance_upper_bound=radius)
         out[j] = np.mean(np.isfinite(d))
     return out
@@ -202,8 +203,9 @@ def place_stations(
         return origins[idx]
 
     # aim at each robot's vertical middle
-    mid_z = 0.5 * (layout.model_vertices[:, 2].min() + layout.model_vertices[:, 2].max())
-    targets = layout.instance_poses[:, :3, 3] + [0.0, 0.0, mid_z]
+    mid = np.array([0.5 * (v[:, 2].min() + v[:, 2].max()) for v, _ in layout.models])
+    mid_z = mid[layout.instance_models]
+    targets = layout.instance_poses[:, :3, 3] + np.c_[np.zeros((J, 2)), mid_z]
     vec = targets[None] - origins[:, None]  # (C,J,3)
     dist = np.linalg.norm(vec, axis=-1)
     dxy = np.linalg.norm(vec[..., :2], axis=-1)
