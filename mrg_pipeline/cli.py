@@ -150,6 +150,10 @@ def summary(result: RunResult, model_name: str = "instance") -> str:
 def _hydra_main(cfg: DictConfig) -> float:
     output_dir = Path(HydraConfig.get().runtime.output_dir)
     try:
+        if cfg.get("compare") is not None:  # +experiment=compare_methods: every estimator (mrg_pipeline/compare.py)
+            from .compare import run_compare_cli
+
+            return run_compare_cli(cfg, output_dir)
         if cfg.get("benchmark") is not None:  # +experiment=benchmark: a whole split (mrg_pipeline/benchmark.py)
             return run_benchmark_cli(cfg, output_dir)
         result = execute(cfg, output_dir)

@@ -9,7 +9,7 @@
 #   python -m mrg_pipeline.compare +experiment=compare_methods compare.trials=15 compare.trial_scenes=100 \
 #       benchmark.dataset.n_scenes=500                                                 # the paper's Fig. 12
 #
-# (`python -m mrg_pipeline +experiment=compare_methods` once the CLI dispatches `compare:` configs.)
+# `python -m mrg_pipeline +experiment=compare_methods ...` runs the same (the CLI dispatches `compare:`).
 defaults:
   - benchmark
   - _self_

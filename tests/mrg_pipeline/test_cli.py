@@ -113,6 +113,12 @@ def test_multirun_over_theta_reuses_cached_stages(warm, tmp_path):
         assert statuses["estimator"] == "cached" and statuses["preprocess"] == "cached"
         assert statuses["filter"] == "ran"
         assert (run / "instances.json").exists()
+    # Downstream tooling: the sweep as one table, one row per job, its override a typed column.
+    from mrg_pipeline.api import Sweep
+
+    table = Sweep(sweep).table()
+    assert list(table["filter.theta"]) == [0.6, 0.7, 0.9] and set(table["status"]) == {"ok"}
+    assert (table["cache_hits"] >= 2).all() and table["recall_o2o"].notna().all()
 
 
 def test_file_contract_and_unreadable_file(warm, tmp_path):

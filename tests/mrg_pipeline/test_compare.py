@@ -110,3 +110,24 @@ def test_two_methods_on_two_scenes_share_the_correspondences(tmp_path):
                  "fig12_trials.png", "table10_theta.png"):
         assert (tmp_path / "out" / name).stat().st_size > 0
     assert "| RansaCov + filter_optimize |" in (tmp_path / "out" / "compare.md").read_text()
+
+
+def test_the_main_command_dispatches_compare_configs(tmp_path, monkeypatch):
+    """`python -m mrg_pipeline +experiment=compare_methods` runs the comparison, not one pipeline."""
+    import sys
+
+    import mrg_pipeline.compare as compare_module
+    from mrg_pipeline import cli
+
+    seen = {}
+
+    def fake_compare(cfg, output_dir):
+        seen["methods"], seen["output_dir"] = list(cfg.compare.methods), output_dir
+        return 0.5
+
+    monkeypatch.setattr(compare_module, "run_compare_cli", fake_compare)
+    monkeypatch.setattr(cli, "execute", lambda *a, **k: pytest.fail("ran a single pipeline"))
+    monkeypatch.setattr(sys, "argv", ["mrg_pipeline", "+experiment=compare_methods", f"cache.dir={tmp_path / 'c'}",
+                                      f"hydra.run.dir={tmp_path / 'run'}", "compare.methods=[ecc,ppf]"])
+    cli.main()
+    assert seen == {"methods": ["ecc", "ppf"], "output_dir": tmp_path / "run"}
