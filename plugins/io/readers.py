@@ -7,10 +7,13 @@ float32's millimetre precision) and handed to the caller as float64.
 from __future__ import annotations
 
 import json
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+log = logging.getLogger(__name__)
 
 SCENE_FORMATS = (".ply", ".pcd", ".xyz", ".xyzn", ".xyzrgb", ".pts", ".txt", ".las", ".laz", ".e57")
 MESH_FORMATS = (".stl", ".obj", ".ply", ".glb", ".gltf", ".off")
@@ -58,8 +61,8 @@ def read_scene(path: str) -> RawCloud:
         elif suffix == ".e57":
             cloud = _read_e57(file)
         elif suffix == ".ply" and _ply_has_faces(file):
-            mesh = read_model(path)
-            cloud = RawCloud(mesh.vertices)
+            # a meshed scan: only its vertices are points, so its faces need no checking
+            cloud = RawCloud(_load_mesh(file, path, "scene").vertices)
         else:
             cloud = _read_open3d_cloud(file)
     except InputError:
@@ -92,26 +95,80 @@ def _read_open3d_cloud(file: Path) -> RawCloud:
 
 
 def _read_ascii_cloud(file: Path) -> RawCloud:
-    """x y z [...] per line (XYZ, PTS with an optional count header, TXT); commas or spaces."""
+    """x y z [...] per line (XYZ, PTS with point-count lines, TXT); commas or spaces.
+
+    Extra columns are attributes: "x y z r g b", "x y z nx ny nz", both in either order, or the
+    PTS "x y z intensity r g b"; anything else past x y z is ignored.
+    """
     text = file.read_text(errors="strict")
-    rows = [line.replace(",", " ").split() for line in text.splitlines() if line.strip() and not line.startswith("#")]
-    if rows and len(rows[0]) == 1 and file.suffix.lower() == ".pts":
-        rows = rows[1:]  # PTS files start with the point count
+    numbers, rows = [], []
+    for number, line in enumerate(text.splitlines(), 1):
+        stripped = line.strip()
+        if not stripped or stripped.startswith(("#", "//")):  # "//X,Y,Z,R,G,B" is CloudCompare's header
+            continue
+        row = stripped.replace(",", " ").split()
+        # a PTS file is sections, each after a line with its point count
+        if len(row) == 1 and file.suffix.lower() == ".pts" and row[0].isdigit():
+            continue
+        numbers.append(number)
+        rows.append(row)
     if not rows:
         return RawCloud(np.zeros((0, 3)))
-    width = min(len(r) for r in rows)
-    if width < 3:
-        raise InputError(f"scene file '{file}': each line needs at least x y z, found {width} column(s)")
+    widths = np.array([len(r) for r in rows])
+    if widths.min() < 3:
+        bad = int(np.argmax(widths < 3))
+        raise InputError(f"scene file '{file}' line {numbers[bad]}: each line needs at least x y z, found "
+                         f"{widths[bad]} value(s); the line is cut short or the file is not a point list")
+    width = int(widths[0])
+    if (widths != width).any():
+        # Mixed widths are a cut or merged line (or two files joined): reading on would shift
+        # colours or normals onto the wrong points, or lose points, without anyone noticing.
+        bad = int(np.argmax(widths != width))
+        raise InputError(f"scene file '{file}' line {numbers[bad]} has {widths[bad]} values where line "
+                         f"{numbers[0]} has {width}: every line must have the same columns; the file is "
+                         "truncated or corrupt there: repair or remove that line, or export the scan again")
     try:
-        table = np.array([r[:width] for r in rows], dtype=np.float64)
+        table = np.array(rows, dtype=np.float64)
     except ValueError as error:
-        raise InputError(f"scene file '{file}' has a non-numeric value: {error}") from error
-    colors = None
-    if width >= 6 and file.suffix.lower() != ".xyz":
-        rgb = table[:, -3:] if width == 7 else table[:, 3:6]
-        if np.all((rgb >= 0) & (rgb <= 255)):
-            colors = rgb.round().astype(np.uint8)
-    return RawCloud(table[:, :3], colors)
+        bad = next((i for i, row in enumerate(rows) if not _all_numbers(row)), 0)
+        raise InputError(f"scene file '{file}' line {numbers[bad]} has a non-numeric value ({error}); "
+                         "remove header lines or comment them out with '#'") from error
+    colors, normals = None, None
+    if width == 7:
+        colors = _as_colors(table[:, 4:7])  # PTS: x y z intensity r g b
+    else:
+        for start in (3, 6):
+            if width >= start + 3:
+                triple = table[:, start:start + 3]
+                if normals is None and _are_normals(triple):
+                    normals = triple
+                elif colors is None:
+                    colors = _as_colors(triple)
+    return RawCloud(table[:, :3], colors, normals)
+
+
+def _all_numbers(row: list[str]) -> bool:
+    try:
+        [float(value) for value in row]
+    except ValueError:
+        return False
+    return True
+
+
+def _are_normals(triple: np.ndarray) -> bool:
+    """Unit vectors on every row (to the precision of a six-decimal export)."""
+    return bool(np.isfinite(triple).all() and np.allclose(np.linalg.norm(triple, axis=1), 1.0, atol=1e-3))
+
+
+def _as_colors(triple: np.ndarray) -> np.ndarray | None:
+    """(N, 3) uint8 from integer 0-255 or fractional 0-1 columns; None when they are no colours."""
+    if not np.isfinite(triple).all() or triple.min() < 0:
+        return None
+    if triple.max() <= 1.0 and not np.all(triple == np.round(triple)):
+        return np.round(triple * 255).astype(np.uint8)  # 0-1 floats, as open3d writes them
+    if triple.max() <= 255:
+        return np.round(triple).astype(np.uint8)
+    return None
 
 
 def _read_las(file: Path) -> RawCloud:
@@ -218,23 +275,85 @@ def _declared_point_count(file: Path) -> int | None:
 
 
 def read_model(path: str) -> RawMesh:
-    """A CAD model as a mesh, or as a point cloud (faces (0, 3)) for point formats."""
+    """A CAD model as a mesh, or as a point cloud (faces (0, 3)) for point formats.
+
+    Degenerate faces (repeated vertices, zero area) and duplicated faces (the same three corner
+    positions, either winding) are dropped with a warning: they add nothing to the surface, and a
+    duplicate would count its area twice when the surface is sampled. Non-manifold edges (three or
+    more faces on one edge) are kept: CAD exports have them legitimately (fins, touching parts)
+    and the surface sampling needs no manifold. Out-of-range face indices and a mesh whose faces
+    are all degenerate raise :class:`InputError`.
+    """
     file = _check_file(path, "model", tuple(sorted(set(MESH_FORMATS) | set(SCENE_FORMATS))))
     suffix = file.suffix.lower()
     if suffix not in MESH_FORMATS or (suffix == ".ply" and not _ply_has_faces(file)):
         cloud = read_scene(path)
         return RawMesh(cloud.points, np.zeros((0, 3), np.int64))
+    mesh = _load_mesh(file, path, "model")
+    return RawMesh(mesh.vertices, clean_faces(mesh.vertices, mesh.faces, path))
+
+
+def _load_mesh(file: Path, path: str, what: str) -> RawMesh:
     import trimesh
 
+    suffix = file.suffix.lower()
     try:
         loaded = trimesh.load(str(file), force="mesh", process=False)
     except Exception as error:
-        raise InputError(f"model file '{path}' could not be read as {suffix}: {error}") from error
+        raise InputError(f"{what} file '{path}' could not be read as {suffix}: {error}") from error
     vertices = np.asarray(getattr(loaded, "vertices", np.zeros((0, 3))), dtype=np.float64)
     faces = np.asarray(getattr(loaded, "faces", np.zeros((0, 3))), dtype=np.int64).reshape(-1, 3)
     if len(vertices) == 0:
-        raise InputError(f"model file '{path}' contains no vertices (is it truncated or not a {suffix} file?)")
+        raise InputError(f"{what} file '{path}' contains no triangles (is it truncated, not a {suffix} file, or "
+                         "a point cloud? point-cloud models are read from .ply, .pcd, .xyz, .txt or .pts)")
     return RawMesh(vertices, faces)
+
+
+# Twice a face's area below this fraction of its longest edge squared: collinear corners, to the
+# rounding of float64 coordinates (a real sliver of 1e-4 m on a 1 m edge is 1e-4, far above).
+DEGENERATE_AREA_RATIO = 1e-10
+
+
+def clean_faces(vertices: np.ndarray, faces: np.ndarray, path: str) -> np.ndarray:
+    """``faces`` without degenerate and duplicated faces, in their file order (see :func:`read_model`).
+
+    vertices (V, 3) float64, faces (F, 3) int. Raises InputError naming ``path`` for indices outside
+    [0, V) and for a mesh with faces of which none has an area.
+    """
+    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    if len(faces) == 0:
+        return faces
+    if not np.isfinite(vertices).all():
+        # said here, before the faces touching them would all read as degenerate
+        raise InputError(f"model file '{path}' has NaN or Inf coordinates; repair the model")
+    outside = (faces < 0) | (faces >= len(vertices))
+    if outside.any():
+        row = int(np.flatnonzero(outside.any(axis=1))[0])
+        raise InputError(f"model file '{path}': face {row} refers to vertex {int(faces[row][outside[row]][0])} but "
+                         f"the file holds {len(vertices)} vertices (0-based): it is corrupt; export it again")
+    # Compare corners by position, not index: STL (and process=False) keeps one vertex per corner,
+    # so a duplicated STL triangle has new indices, and two indices can name the same point.
+    _, position = np.unique(vertices, axis=0, return_inverse=True)
+    corners = position.reshape(-1)[faces]
+    repeated = (corners[:, 0] == corners[:, 1]) | (corners[:, 1] == corners[:, 2]) | (corners[:, 0] == corners[:, 2])
+    triangles = vertices[faces]
+    edges = triangles[:, [1, 2, 0]] - triangles
+    twice_area = np.linalg.norm(np.cross(edges[:, 0], edges[:, 1]), axis=1)
+    longest = np.max(np.einsum("fij,fij->fi", edges, edges), axis=1)
+    # not (area > ...) so NaN areas count as degenerate too
+    degenerate = repeated | ~(twice_area > DEGENERATE_AREA_RATIO * longest)
+    if degenerate.all():
+        raise InputError(
+            f"model file '{path}': all {len(faces)} faces are degenerate (repeated vertices or zero area), so the "
+            "model has no surface to match; repair the mesh (or export it again), or give the model as a point "
+            "cloud (.ply without faces, .pcd, .xyz)")
+    _, first = np.unique(np.sort(corners, axis=1)[~degenerate], axis=0, return_index=True)
+    keep = np.flatnonzero(~degenerate)[np.sort(first)]
+    dropped_degenerate, dropped_duplicate = int(degenerate.sum()), int((~degenerate).sum() - len(keep))
+    if dropped_degenerate or dropped_duplicate:
+        log.warning("model file '%s': dropped %d degenerate and %d duplicated faces of %d", path,
+                    dropped_degenerate, dropped_duplicate, len(faces))
+    return faces[keep]
 
 
 def read_poses(path: str) -> np.ndarray:

@@ -11,11 +11,13 @@ hypotheses. All poses are source -> target in the batch's local frames.
 
 from __future__ import annotations
 
+import dataclasses
+
 import torch
 from torch import nn
 
 from .backbone import KPConvFPN
-from .config import MRGConfig, check_config
+from .config import ARCHITECTURE_FIELDS, EMBEDDINGS, MRGConfig, check_config
 from .fine_matching import FineMatching
 from .ift import InstanceFocusedTransformer
 from .ihg import generate_hypotheses
@@ -85,3 +87,188 @@ class MRGNet(nn.Module):
 
 def create_model(cfg: MRGConfig) -> MRGNet:
     return MRGNet(cfg)
+
+
+# ---------------------------------------------------------------------------------------------
+# Checkpoint files: read them, and say which setting to change when they do not fit
+# ---------------------------------------------------------------------------------------------
+
+TRAIN_HINT = "a model.pt written by `python -m plugins.mrg.train` (see plugins/mrg/README.md)"
+
+
+class CheckpointError(ValueError):
+    """A checkpoint file cannot be used; the message names the file, the setting and the fix."""
+
+
+def read_checkpoint(path, field: str, device="cpu", fix: str | None = None) -> dict:
+    """The dict saved by ``train.py`` ({"model": state_dict, "config": MRGConfig as dict, ...}).
+
+    ``field`` is the setting that named the file (``mrg_matching.checkpoint``) and ``fix`` what to
+    do about a bad one (default: point the field at a trained model.pt), for the messages.
+    Raises CheckpointError for a file that is no checkpoint (random bytes, text, truncated) and for
+    bare weights without their config, whose shapes are then used to suggest the config.
+    """
+    fix = fix or f"point {field} at {TRAIN_HINT}"
+    try:
+        state = torch.load(path, map_location=device, weights_only=False)
+    except Exception as error:  # torch raises UnpicklingError, RuntimeError, EOFError, ... by file kind
+        raise CheckpointError(
+            f"{field} '{path}' is not a readable PyTorch checkpoint ({type(error).__name__}: {error}); it is "
+            f"truncated or another kind of file: {fix}") from error
+    if _is_weights(state):
+        guess, exact = fit_architecture(MRGConfig(), state)
+        if not exact:
+            raise CheckpointError(f"{field} '{path}' holds network weights that fit no MRG network (another model's "
+                                  f"weights?); {fix}")
+        raise CheckpointError(
+            f"{field} '{path}' holds bare network weights without the MRGConfig they were built with; save them as "
+            f"{{'model': weights, 'config': config_to_dict(MRGConfig({_config_hint(guess)}))}} (the values that fit "
+            f"their shapes; check them against the training run), or {fix}")
+    if not isinstance(state, dict) or not _is_weights(state.get("model")) or not isinstance(state.get("config"), dict):
+        found = sorted(map(str, state)) if isinstance(state, dict) else type(state).__name__
+        raise CheckpointError(
+            f"{field} '{path}' is not an MRG checkpoint: it needs 'model' (the weights) and 'config' (a dict), "
+            f"found {found}; {fix}")
+    return state
+
+
+def checkpoint_config(state: dict, path, field: str, fix: str | None = None) -> MRGConfig:
+    """The checkpoint's stored MRGConfig, validated; errors name the file."""
+    fix = fix or f"point {field} at {TRAIN_HINT}"
+    from .config import config_from_dict
+
+    try:
+        cfg = config_from_dict(state["config"])
+        check_config(cfg, "config")
+    except (ValueError, TypeError) as error:
+        raise CheckpointError(f"{field} '{path}' has an unusable stored config: {error}; {fix}") from error
+    return cfg
+
+
+def check_weights(cfg: MRGConfig, state: dict, path, field: str, fix: str | None = None) -> None:
+    """Raise what :func:`load_weights` would, without building the network in memory (meta device)."""
+    with torch.device("meta"):
+        expected = MRGNet(cfg).state_dict()
+    _check_fit(expected, cfg, state, path, field, fix)
+
+
+def load_weights(model: MRGNet, state: dict, path, field: str, fix: str | None = None) -> None:
+    """``model.load_state_dict(state["model"])``, or a CheckpointError naming the MRGConfig fields
+    whose values would make the weights fit (the stored config then does not describe them)."""
+    fix = _check_fit(model.state_dict(), model.cfg, state, path, field, fix)
+    try:
+        model.load_state_dict(state["model"])
+    except RuntimeError as error:  # same shapes, so this is a dtype or storage problem of the file
+        raise CheckpointError(f"{field} '{path}': its weights cannot be loaded ({error}); {fix}") from error
+
+
+def _check_fit(expected: dict, cfg: MRGConfig, state: dict, path, field: str, fix: str | None) -> str:
+    """Raise a CheckpointError when ``state["model"]`` has other tensors or shapes than ``expected``
+    (the state_dict of MRGNet(cfg)); returns the fix text."""
+    fix = fix or f"point {field} at {TRAIN_HINT}"
+    weights = state["model"]
+    if _signature_of(expected) == _signature_of(weights):
+        return fix
+    changed, exact = fit_architecture(cfg, weights)
+    stored = state.get("config", {})
+    said = ", ".join(f"{name}={getattr(cfg, name)!r}" + ("" if name in stored else " (absent: the default)")
+                     for name in changed)
+    if changed and exact:
+        raise CheckpointError(
+            f"{field} '{path}': its weights were trained with {_config_hint(changed)}, but the config stored "
+            f"with them says {said}, so they do not fit the network it describes (the config was edited, or "
+            f"saved from another run); save the checkpoint again with the training run's config, e.g. "
+            f"state['config'].update({_config_hint(changed)}), or {fix}")
+    raise CheckpointError(
+        f"{field} '{path}': its weights do not fit the network its stored config describes "
+        f"({_first_mismatch(expected, weights)})"
+        + (f"; the closest fit changes {_config_hint(changed)}" if changed else "")
+        + f"; the fields that shape the weights are {', '.join(ARCHITECTURE_FIELDS)}: save the checkpoint "
+        f"again with the training run's config, or {fix}")
+
+
+def fit_architecture(cfg: MRGConfig, weights: dict, sweeps: int = 3) -> tuple[dict, bool]:
+    """({field: value} to change in ``cfg`` so MRGNet's parameter shapes fit ``weights``, exact?).
+
+    Coordinate descent over ARCHITECTURE_FIELDS (a change is kept when fewer tensors mismatch),
+    then changes that turn out unneeded are undone, so the answer names only the fields that
+    differ. Networks are built on the meta device (no memory, ~20 ms each); widths are tried at
+    the sizes that occur in the weights' shapes, which is where a width shows up.
+    """
+    target = _signature_of(weights)
+    sizes = sorted({int(size) for shape in target.values() for size in shape if size > 0})
+    cache: dict = {}
+
+    def misfit(candidate: MRGConfig) -> float:
+        key = tuple(getattr(candidate, name) for name in ARCHITECTURE_FIELDS)
+        if key not in cache:
+            try:
+                check_config(candidate)
+            except ValueError:
+                cache[key] = float("inf")
+            else:
+                with torch.device("meta"):
+                    signature = _signature_of(MRGNet(candidate).state_dict())
+                cache[key] = sum(signature.get(name) != target.get(name) for name in set(signature) | set(target))
+        return cache[key]
+
+    current, best = cfg, misfit(cfg)
+    for _ in range(sweeps):
+        before = best
+        for name, options in _candidates(cfg, sizes):
+            for value in options:
+                trial = dataclasses.replace(current, **{name: value})
+                score = misfit(trial)
+                if score < best:
+                    current, best = trial, score
+                if best == 0:
+                    break
+            if best == 0:
+                break
+        if best == 0 or best == before:
+            break
+    for name in ARCHITECTURE_FIELDS:  # undo changes the fit does not need
+        if getattr(current, name) != getattr(cfg, name):
+            trial = dataclasses.replace(current, **{name: getattr(cfg, name)})
+            if misfit(trial) <= best:
+                current = trial
+    changed = {name: getattr(current, name) for name in ARCHITECTURE_FIELDS
+               if getattr(current, name) != getattr(cfg, name)}
+    return changed, best == 0
+
+
+def _candidates(cfg: MRGConfig, sizes: list[int]):
+    """(field, values to try) for every architecture field that can change parameter shapes."""
+    for name in ARCHITECTURE_FIELDS:
+        value = getattr(cfg, name)
+        if isinstance(value, bool):
+            yield name, [value, not value]
+        elif isinstance(value, str):
+            yield name, list(EMBEDDINGS)
+        elif isinstance(value, int):
+            yield name, sizes if name.endswith("_dim") else list(range(0 if name == "coarse_level" else 1, 9))
+        # float fields (voxel_size, radius_factor, ...) scale geometry, not parameter shapes
+
+
+def _is_weights(value) -> bool:
+    return isinstance(value, dict) and bool(value) and all(isinstance(v, torch.Tensor) for v in value.values())
+
+
+def _signature_of(weights: dict) -> dict:
+    return {name: tuple(tensor.shape) for name, tensor in weights.items()}
+
+
+def _first_mismatch(expected: dict, found: dict) -> str:
+    for name in list(expected) + [n for n in found if n not in expected]:
+        if name not in found:
+            return f"it lacks '{name}'"
+        if name not in expected:
+            return f"it has an extra tensor '{name}'"
+        if tuple(expected[name].shape) != tuple(found[name].shape):
+            return (f"'{name}' is {tuple(found[name].shape)} in the file but {tuple(expected[name].shape)} "
+                    "in the network")
+    return "no tensor differs"
+
+
+def _config_hint(values: dict) -> str:
+    return ", ".join(f"{name}={value!r}" for name, value in values.items())

@@ -69,10 +69,7 @@ _MODELS: dict = {}  # (path, mtime, size, device) -> (model, config): the model 
 
 def load_model(path: str, device: str = "cpu"):
     """(MRGNet in eval mode, MRGConfig) from a checkpoint written by ``train.py``; cached per process."""
-    import torch
-
-    from .config import config_from_dict
-    from .model import MRGNet
+    from .model import MRGNet, checkpoint_config, load_weights, read_checkpoint
 
     file = Path(path)
     if not file.is_file():
@@ -83,12 +80,10 @@ def load_model(path: str, device: str = "cpu"):
     stat = file.stat()
     key = (str(file.resolve()), stat.st_mtime_ns, stat.st_size, device)
     if key not in _MODELS:
-        state = torch.load(file, map_location=device, weights_only=False)
-        if "model" not in state or "config" not in state:
-            raise ValueError(f"mrg_matching.checkpoint '{path}' is not an MRG checkpoint (no 'model'/'config')")
-        cfg = config_from_dict(state["config"])
+        state = read_checkpoint(path, "mrg_matching.checkpoint", device)
+        cfg = checkpoint_config(state, path, "mrg_matching.checkpoint")
         model = MRGNet(cfg).to(device)
-        model.load_state_dict(state["model"])
+        load_weights(model, state, path, "mrg_matching.checkpoint")
         model.eval()
         _MODELS.clear()  # one model at a time: a sweep over checkpoints must not pile them up
         _MODELS[key] = (model, cfg)

@@ -44,10 +44,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .config import MRGConfig, check_config, config_to_dict
+from .config import ARCHITECTURE_FIELDS, MRGConfig, check_config, config_to_dict
 from .data import augment, build_inputs
 from .loss import MRGLoss
-from .model import MRGNet
+from .model import CheckpointError, MRGNet, check_weights, checkpoint_config, load_weights, read_checkpoint
 
 LOG_FIELDS = ("step", "epoch", "lr", "total", "circle", "nll", "mask", "seconds")
 VAL_FIELDS = ("step", "epoch", "recall", "coarse_inlier_ratio", "grown", "hypotheses", "seconds")
@@ -313,6 +313,27 @@ def _checkpoint(path: Path, model, optimizer, scheduler, step: int, cfg: TrainCo
                  path.parent / "model.pt")
 
 
+def _resume_state(path: Path, cfg: TrainConfig, device) -> dict:
+    """The checkpoint a run resumes from, checked against the run's model config."""
+    field = "train: resume checkpoint"
+    fix = "move it out of train.out_dir to start afresh, or give another train.out_dir"
+    state = read_checkpoint(path, field, device, fix)
+    missing = [key for key in ("optimizer", "scheduler", "step", "rng") if key not in state]
+    if missing:
+        raise CheckpointError(f"{field} '{path}' lacks {missing}: it is no training checkpoint (a model.pt?); {fix}")
+    stored = checkpoint_config(state, path, field, fix)
+    differ = [name for name in ARCHITECTURE_FIELDS if getattr(stored, name) != getattr(cfg.model, name)]
+    if differ:
+        was = ", ".join(f"model.{name}={getattr(stored, name)!r}" for name in differ)
+        now = ", ".join(f"model.{name}={getattr(cfg.model, name)!r}" for name in differ)
+        raise CheckpointError(
+            f"{field} '{path}' was written by a run with {was}, but this run sets {now}: set them back to resume "
+            "that run, or give another train.out_dir to train the new network from scratch (resume=false "
+            "does that in place, overwriting that run's checkpoint)")
+    check_weights(stored, state, path, field, fix)
+    return state
+
+
 def train(cfg: TrainConfig, samples: list[Path] | None = None, stop_after: int | None = None) -> dict:
     """Train (or resume) and return {"step", "losses": list of per-step dicts, "out_dir"}.
 
@@ -333,9 +354,12 @@ def train(cfg: TrainConfig, samples: list[Path] | None = None, stop_after: int |
 def _train(cfg: TrainConfig, samples: list[Path] | None, stop_after: int | None) -> dict:
     out_dir = Path(cfg.out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    checkpoint_path = out_dir / "checkpoint.pt"
+    device = torch.device(cfg.device)
+    # Read before the samples are built (minutes), so a checkpoint that cannot resume fails at once.
+    resume_state = _resume_state(checkpoint_path, cfg, device) if cfg.resume and checkpoint_path.is_file() else None
     samples = samples if samples is not None else prepare_samples(cfg)
     val_samples = prepare_samples(cfg, "val") if cfg.val_scenes > 0 else []
-    device = torch.device(cfg.device)
 
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed % 2**32)
@@ -346,10 +370,9 @@ def _train(cfg: TrainConfig, samples: list[Path] | None, stop_after: int | None)
                                  weight_decay=cfg.weight_decay)
     scheduler = torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=cfg.lr_decay)
     step = 0
-    checkpoint_path = out_dir / "checkpoint.pt"
-    if cfg.resume and checkpoint_path.is_file():
-        state = torch.load(checkpoint_path, map_location=device, weights_only=False)
-        model.load_state_dict(state["model"])
+    if resume_state is not None:
+        state = resume_state
+        load_weights(model, state, checkpoint_path, "train: resume checkpoint")  # shapes checked above
         optimizer.load_state_dict(state["optimizer"])
         scheduler.load_state_dict(state["scheduler"])
         step = int(state["step"])

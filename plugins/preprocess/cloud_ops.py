@@ -62,13 +62,51 @@ def voxel_downsample(
     return centroids, out_colors, out_labels
 
 
+def unique_rows(points: np.ndarray) -> np.ndarray:
+    """Ascending indices of the first occurrence of every distinct row of ``points`` (N, 3) float.
+
+    Rows are compared by value (0.0 == -0.0); NaN rows compare by bit pattern. A 64-bit hash of
+    the rows is sorted instead of the rows themselves (np.unique(axis=0) is several times slower
+    on a multi-million-point scan); a hash collision is detected and falls back to the exact way.
+    """
+    points = np.ascontiguousarray(points)
+    if len(points) < 2:
+        return np.arange(len(points))
+    canonical = points + points.dtype.type(0)  # -0.0 + 0.0 is +0.0: equal values get equal bits
+    bits = canonical.view(np.uint32 if points.dtype.itemsize == 4 else np.uint64).astype(np.uint64)
+    with np.errstate(over="ignore"):
+        hashed = (bits[:, 0] * np.uint64(0x9E3779B97F4A7C15)) ^ (bits[:, 1] * np.uint64(0xC2B2AE3D27D4EB4F)) \
+            ^ (bits[:, 2] * np.uint64(0x165667B19E3779F9))
+    order = np.argsort(hashed)
+    sorted_hash = hashed[order]
+    starts = np.flatnonzero(np.r_[True, sorted_hash[1:] != sorted_hash[:-1]])
+    if len(starts) == len(points):  # distinct hashes are distinct rows: the usual scan ends here
+        return np.arange(len(points))
+    first = np.minimum.reduceat(order, starts)
+    # Rows sharing a hash must be equal to their group's first row, else the hash collided.
+    representative = np.repeat(first, np.diff(np.r_[starts, len(points)]))
+    shared = representative != order
+    if not np.array_equal(bits[order[shared]], bits[representative[shared]]):
+        _, first = np.unique(canonical, axis=0, return_index=True)
+    return np.sort(first)
+
+
 def point_resolution(points: np.ndarray, max_points: int = 20000) -> float:
-    """Median nearest-neighbour spacing (metres) of a cloud, on a fixed subsample for speed."""
+    """Median nearest-neighbour spacing (metres) of a cloud, on a fixed subsample for speed.
+
+    Exact duplicate points do not count as neighbours: a scan exported with every point twice
+    would otherwise have a resolution of 0 and every radius derived from it would be empty.
+    """
     points = np.asarray(points, dtype=np.float64)
     if len(points) < 2:
         return 0.0
     probe = points[np.linspace(0, len(points) - 1, min(max_points, len(points))).astype(np.int64)]
     distances, _ = cKDTree(points).query(probe, k=2)
+    if (distances[:, 1] == 0).any():
+        distinct = points[unique_rows(points)]
+        if len(distinct) < 2:
+            return 0.0
+        distances, _ = cKDTree(distinct).query(np.unique(probe, axis=0), k=2)
     return float(np.median(distances[:, 1]))
 
 
@@ -172,16 +210,34 @@ def fit_horizontal_plane(
     return normal, float(offset), mask
 
 
+def triangle_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(F,) float64 area (m^2) of every face; 0 for degenerate faces and for faces with a non-finite corner."""
+    triangles = np.asarray(vertices, np.float64)[np.asarray(faces, np.int64).reshape(-1, 3)]
+    with np.errstate(invalid="ignore"):
+        areas = 0.5 * np.linalg.norm(np.cross(triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0]),
+                                     axis=1)
+    return np.where(np.isfinite(areas), areas, 0.0)
+
+
+def surface_faces(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """The faces with a positive finite area (a mesh may still hold degenerate ones when it did not
+    come through the io readers, which drop them)."""
+    faces = np.asarray(faces).reshape(-1, 3)
+    return faces[triangle_areas(vertices, faces) > 0]
+
+
 def sample_mesh_surface(vertices: np.ndarray, faces: np.ndarray, count: int, rng: np.random.Generator) -> np.ndarray:
     """``count`` points uniformly over the mesh surface (area-weighted triangles, uniform barycentrics).
 
-    Returns (count, 3) float64 in the vertices' frame.
+    Degenerate faces get no samples. Returns (count, 3) float64 in the vertices' frame.
     """
+    faces = np.asarray(faces).reshape(-1, 3)
     triangles = np.asarray(vertices, np.float64)[faces]
-    areas = 0.5 * np.linalg.norm(np.cross(triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0]), axis=1)
+    areas = triangle_areas(vertices, faces)
     total = areas.sum()
-    if total <= 0:
-        raise ValueError("model mesh has zero surface area; check model.faces or give the model as a point cloud")
+    if not total > 0:
+        raise ValueError("model mesh has zero surface area (every face is degenerate); repair the model mesh "
+                         "or give the model as a point cloud")
     chosen = rng.choice(len(faces), size=count, p=areas / total)
     u, v = rng.random(count), rng.random(count)
     # Reflect samples from the far half of the unit square back into the triangle.
@@ -192,6 +248,5 @@ def sample_mesh_surface(vertices: np.ndarray, faces: np.ndarray, count: int, rng
 
 
 def mesh_area(vertices: np.ndarray, faces: np.ndarray) -> float:
-    """Total surface area (m^2) of a triangle mesh."""
-    triangles = np.asarray(vertices, np.float64)[faces]
-    return float(0.5 * np.linalg.norm(np.cross(triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0]), axis=1).sum())
+    """Total surface area (m^2) of a triangle mesh (degenerate faces add nothing)."""
+    return float(triangle_areas(vertices, faces).sum())

@@ -86,7 +86,11 @@ def _cloud(points, normals, colors, labels, origin) -> PointCloud:
 
 
 def _scene(config: PreprocessConfig, scene: PointCloud, rng: np.random.Generator) -> tuple[PointCloud, PointCloud]:
-    keep = ops.finite_rows(scene.points)  # input normals are recomputed, so only points must be finite
+    keep = np.flatnonzero(ops.finite_rows(scene.points))  # input normals are recomputed: only points must be finite
+    # Exact duplicates (a scan exported twice over, overlapping tiles merged) would weight their
+    # voxels' centroids and, at full resolution, collapse every normal's neighbourhood to one spot;
+    # the first occurrence of each point gives the same clouds as a scan without them.
+    keep = keep[ops.unique_rows(scene.points[keep])]
     points = scene.points[keep].astype(np.float64)
     if len(points) < 10:
         raise ValueError(
@@ -157,13 +161,19 @@ def _scene(config: PreprocessConfig, scene: PointCloud, rng: np.random.Generator
 def _model(config: PreprocessConfig, model: TriangleMesh, rng: np.random.Generator) -> tuple[PointCloud, PointCloud]:
     vertices = model.vertices.astype(np.float64)
     has_faces = len(model.faces) > 0
+    faces = ops.surface_faces(vertices, model.faces)  # degenerate faces neither get samples nor orient normals
     if has_faces:
+        if len(faces) == 0:
+            raise ValueError(
+                f"preprocess: all {len(model.faces)} faces of the model mesh are degenerate (zero area), so it has no "
+                "surface to sample; repair the model mesh or give the model as a point cloud")
         fine_spacing = config.fine_voxel_size if config.fine_voxel_size > 0 else config.voxel_size / 4
-        area = ops.mesh_area(vertices, model.faces)
+        area = ops.mesh_area(vertices, faces)
         count = int(np.clip(area / fine_spacing**2 * config.model_samples_per_voxel_area, 1000, config.max_model_samples))
-        samples = ops.sample_mesh_surface(vertices, model.faces, count, rng)
+        samples = ops.sample_mesh_surface(vertices, faces, count, rng)
     else:
         samples = vertices[ops.finite_rows(vertices)]
+        samples = samples[ops.unique_rows(samples)]  # duplicated model points, as for the scene
     if len(samples) < 10:
         raise ValueError(
             f"preprocess: the model has {len(samples)} usable points; give a mesh with faces or a denser model cloud"
@@ -175,7 +185,7 @@ def _model(config: PreprocessConfig, model: TriangleMesh, rng: np.random.Generat
         coarse = coarse[ops.statistical_outliers(coarse, config.outlier_neighbors, config.outlier_std_ratio, config.workers)]
     coarse_normals = _normals(coarse, config.voxel_size, config)
     if config.orientation == "viewpoint" and has_faces:
-        coarse_normals = _outward(coarse, coarse_normals, vertices, model.faces)
+        coarse_normals = _outward(coarse, coarse_normals, vertices, faces)
     else:
         coarse_normals = _orient(coarse, coarse_normals, config)
     fine_voxel = config.fine_voxel_size if config.fine_voxel_size > 0 else max(ops.point_resolution(fine), 1e-6)
