@@ -13,9 +13,20 @@ defaults:
   - override hydra/launcher: joblib
   - _self_
 
-# The nodes that run once per model when the run has several (input.model=[a.stl,b.stl]);
-# export, sim, report and evaluate then gather every model's instances (mrg_pipeline/models.py).
-per_model: [preprocess, correspondences, estimator, filter]
+# A run with several models (input.model=[a.stl,b.stl], or input.demo.extra_robots=[...]):
+# the per_model nodes run once per model, then one `gather` node joins every model's instances
+# and whatever read `gather.replaces` reads it instead (mrg_pipeline/models.py).
+multi_model:
+  per_model: [preprocess, correspondences, estimator, filter]
+  gather:
+    name: instances
+    replaces: filter.registrations
+    node:
+      stage: resolve_models
+      inputs:
+        registrations: filter.registrations
+        model: preprocess.model_fine
+        scene: preprocess.scene_fine
 
 cache:
   dir: runs/cache        # relative to the directory you run from; share one across a cluster sweep

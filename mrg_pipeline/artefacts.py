@@ -214,6 +214,9 @@ class Registrations(Artefact):
     overlap:       (J,) float64 fraction of model points within the inlier distance of the scene.
     rmse:          (J,) float64 metres, RMS distance of the inlier pairs.
     inlier_counts: (J,) int64 number of inlier model points.
+    model_index:   (J,) int64 which of the run's models each instance is (an index into the
+                   run's model list), for registrations gathering several models; None when
+                   all are of one model.
     """
 
     transforms: np.ndarray
@@ -221,6 +224,7 @@ class Registrations(Artefact):
     overlap: np.ndarray
     rmse: np.ndarray
     inlier_counts: np.ndarray
+    model_index: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.transforms = _check_transforms("Registrations", self.transforms)
@@ -232,6 +236,11 @@ class Registrations(Artefact):
             "Registrations", len(self.transforms),
             scores=self.scores, overlap=self.overlap, rmse=self.rmse, inlier_counts=self.inlier_counts,
         )
+        if self.model_index is not None:
+            self.model_index = np.ascontiguousarray(self.model_index, dtype=np.int64).reshape(-1)
+            _check_rows("Registrations", len(self.transforms), model_index=self.model_index)
+            if len(self.model_index) and self.model_index.min() < 0:
+                raise ValueError("Registrations: model_index must be >= 0 (an index into the run's models)")
 
     def __len__(self) -> int:
         return len(self.transforms)

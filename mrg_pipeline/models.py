@@ -1,16 +1,19 @@
 """Runs with several models: the per-model part of the pipeline, repeated once per model.
 
 A cell often holds more than one robot type. The matching chain (preprocess, correspondences,
-estimator, filter) is written for one model, and stays that way: the config's top-level
-``per_model`` list names those nodes, and when the run has several models
-:func:`expand_models` rewrites the config before the DAG is built:
+estimator, filter) is written for one model, and stays that way: the config's ``multi_model``
+section names those nodes (``per_model``) and a node that joins their results (``gather``), and
+when the run has several models :func:`expand_models` rewrites the config before the DAG is built:
 
 * one source node ``model_<name>`` (stage ``load_model``) per model;
 * each per-model node ``N`` becomes ``N_<name>`` per model, wired to that model's nodes
   (``input.model`` -> ``model_<name>.model``, ``preprocess.x`` -> ``preprocess_<name>.x``);
-* every other node that read a per-model output (or ``input.model``) reads the list of all
-  models' outputs instead, model after model: its stage declares those ports ``fan_in``
-  (export, sim, report, evaluate gather every model's instances into one scene).
+* the gather node (``resolve_models``: every model's instances in one Registrations, conflicts
+  between look-alike models resolved) is added, its per-model inputs as lists;
+* every other node that read ``gather.replaces`` (``filter.registrations``) reads the gather
+  node's output instead, and any other per-model output (or ``input.model``) as the list of all
+  models' outputs, model after model: its stage declares those ports ``fan_in`` (export, sim,
+  report, evaluate draw every model's instances in one scene).
 
 Each copy is an ordinary node with its own cache key, so adding a model to a run reuses the
 cached chain of the others, and a single-model run's DAG is exactly the config as written.
@@ -26,7 +29,7 @@ import copy
 from pathlib import Path
 from typing import Any
 
-PER_MODEL_KEY = "per_model"
+SECTION_KEY = "multi_model"
 INPUT_NODE = "input"
 MODEL_NODE_PREFIX = "model_"
 
@@ -78,18 +81,24 @@ def expand_models(config: dict) -> dict:
     config: the resolved config as plain containers; it is not modified.
     """
     models = run_models(config)
-    per_model = [n for n in (config.get(PER_MODEL_KEY) or []) if isinstance(config.get(n), dict)]
     if not models:
         return config
+    section = config.get(SECTION_KEY) or {}
+    per_model = [n for n in (section.get("per_model") or []) if isinstance(config.get(n), dict)]
     if not per_model:
-        raise ModelsError(f"the run has {len(models)} models but the config's '{PER_MODEL_KEY}' list names no "
-                          "node; list the nodes that run once per model (e.g. [preprocess, correspondences, "
+        raise ModelsError(f"the run has {len(models)} models but {SECTION_KEY}.per_model names no node of the "
+                          "config; list the nodes that run once per model (e.g. [preprocess, correspondences, "
                           "estimator, filter])")
+    gather = section.get("gather") or {}
+    gather_name, replaces = gather.get("name"), gather.get("replaces")
+    if gather and not (gather_name and replaces and isinstance(gather.get("node"), dict)):
+        raise ModelsError(f"{SECTION_KEY}.gather needs name, replaces (the '<node>.<port>' it stands in for) "
+                          "and node (the gathering stage's node)")
     names = [m["name"] for m in models]
-    for node in per_model:
-        for name in names:
-            if f"{node}_{name}" in config:
-                raise ModelsError(f"node '{node}_{name}' exists already; rename it or the model '{name}'")
+    taken = [f"{node}_{name}" for node in per_model for name in names] + ([gather_name] if gather else [])
+    for node in taken:
+        if node in config:
+            raise ModelsError(f"node '{node}' exists already; rename it (or the model, or {SECTION_KEY}.gather.name)")
 
     def for_model(source: str, name: str) -> str:
         node, _, port = source.partition(".")
@@ -102,6 +111,20 @@ def expand_models(config: dict) -> dict:
     def per_model_source(source: str) -> bool:
         node = source.partition(".")[0]
         return source == f"{INPUT_NODE}.model" or node in per_model
+
+    def rewire(inputs: dict) -> dict:
+        rewired = {}
+        for port, source in (inputs or {}).items():
+            if gather and source == replaces:
+                rewired[port] = f"{gather_name}.{replaces.partition('.')[2]}"
+                continue
+            sources = source if isinstance(source, (list, tuple)) else [source]
+            if source is None or not any(isinstance(s, str) and per_model_source(s) for s in sources):
+                rewired[port] = source
+                continue
+            # Model after model: the i-th model's sources, in the order the port lists them.
+            rewired[port] = [for_model(s, name) for name in names for s in sources]
+        return rewired
 
     expanded: dict[str, Any] = {}
     for key, value in config.items():
@@ -126,22 +149,23 @@ def expand_models(config: dict) -> dict:
                 node["inputs"] = {port: _map(source, lambda s: for_model(s, name))
                                   for port, source in (node.get("inputs") or {}).items()}
                 expanded[f"{key}_{name}"] = node
+            if gather and key == replaces.partition(".")[0]:
+                node = copy.deepcopy(gather["node"])
+                node["inputs"] = {port: [for_model(s, name) for name in names for s in _as_list(source)]
+                                  for port, source in (node.get("inputs") or {}).items()}
+                expanded[gather_name] = node
             continue
         if isinstance(value, dict) and "stage" in value:
             node = copy.deepcopy(value)
-            inputs = {}
-            for port, source in (node.get("inputs") or {}).items():
-                sources = source if isinstance(source, (list, tuple)) else [source]
-                if source is None or not any(isinstance(s, str) and per_model_source(s) for s in sources):
-                    inputs[port] = source
-                    continue
-                # Model after model: the i-th model's sources, in the order the port lists them.
-                inputs[port] = [for_model(s, name) for name in names for s in sources]
-            node["inputs"] = inputs
+            node["inputs"] = rewire(node.get("inputs"))
             expanded[key] = node
             continue
         expanded[key] = value
     return expanded
+
+
+def _as_list(source: Any) -> list:
+    return list(source) if isinstance(source, (list, tuple)) else [source]
 
 
 def _map(source: Any, function) -> Any:

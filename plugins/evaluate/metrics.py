@@ -89,7 +89,10 @@ def evaluate(config: EvaluateConfig, registrations: list[Registrations], ground_
             raise ValueError(f"evaluate: {name} must be a non-negative number, got {getattr(config, name)}")
     registrations = list(registrations) if isinstance(registrations, (list, tuple)) else [registrations]
     models = (list(model) if isinstance(model, (list, tuple)) else [model]) if model is not None else None
-    if models is not None and len(models) != len(registrations):
+    gathered = len(registrations) == 1 and registrations[0].model_index is not None
+    if gathered and models is None:
+        raise ValueError("evaluate: registrations of several models need the model input (evaluate.inputs.model)")
+    if models is not None and len(models) != len(registrations) and not gathered:
         raise ValueError(f"evaluate: {len(registrations)} registrations inputs for {len(models)} models; "
                          "wire them aligned, one registrations source per model")
     if models is None and (len(registrations) > 1 or ground_truth.model_names is not None):
@@ -101,7 +104,10 @@ def evaluate(config: EvaluateConfig, registrations: list[Registrations], ground_
 
     predicted = np.concatenate([r.transforms for r in registrations])
     model_names = [m.name or "model" for m in models] if models is not None else ["model"]
-    predicted_model = np.concatenate([np.full(len(r), i) for i, r in enumerate(registrations)]).astype(np.int64)
+    if gathered:
+        predicted_model = registrations[0].model_index
+    else:
+        predicted_model = np.concatenate([np.full(len(r), i) for i, r in enumerate(registrations)]).astype(np.int64)
     # Only the ground truth of the models this run looks for; rows map back to ground_truth's.
     rows_gt = ground_truth.target_rows(model_names)
     truth = ground_truth.transforms[rows_gt]

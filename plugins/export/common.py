@@ -64,20 +64,22 @@ def as_list(value) -> list:
 
 
 def gather_instances(stage_name: str, registrations, models) -> PlacedInstances:
-    """Check the aligned fan-in lists and concatenate them; raises ValueError naming the mismatch."""
+    """Every model's instances in one list: from registrations that carry ``model_index`` (what
+    resolve_models gathers), or from aligned per-model lists, concatenated model after model.
+    Raises ValueError naming the mismatch."""
     registrations, models = as_list(registrations), as_list(models)
-    if len(registrations) != len(models):
-        raise ValueError(f"{stage_name}: {len(registrations)} registrations inputs for {len(models)} models; "
-                         "wire one registrations source per model, in the same order as the model sources")
     model_names = [model.name or "model" for model in models]
     repeated = sorted({name for name in model_names if model_names.count(name) > 1})
     if repeated:
         raise ValueError(f"{stage_name}: several models are named {repeated}; give each model its own name "
                          "(input.model_name, or the model file stem)")
-    names, model_index = [], []
-    for index, (found, name) in enumerate(zip(registrations, model_names)):
-        names += [f"{name}_{k + 1:02d}" for k in range(len(found))]
-        model_index += [index] * len(found)
+    if len(registrations) == 1 and registrations[0].model_index is not None:
+        return _gathered(stage_name, registrations[0], models)
+    if len(registrations) != len(models):
+        raise ValueError(f"{stage_name}: {len(registrations)} registrations inputs for {len(models)} models; "
+                         "wire one registrations source per model, in the same order as the model sources")
+    model_index = np.concatenate([np.full(len(r), i, np.int64) for i, r in enumerate(registrations)]) \
+        if registrations else np.zeros(0, np.int64)
     merged = Registrations(
         np.concatenate([r.transforms for r in registrations]) if registrations else np.zeros((0, 4, 4)),
         np.concatenate([r.scores for r in registrations]) if registrations else np.zeros(0),
@@ -85,7 +87,22 @@ def gather_instances(stage_name: str, registrations, models) -> PlacedInstances:
         np.concatenate([r.rmse for r in registrations]) if registrations else np.zeros(0),
         np.concatenate([r.inlier_counts for r in registrations]) if registrations else np.zeros(0, np.int64),
     )
-    return PlacedInstances(merged, np.asarray(model_index, np.int64), names, models)
+    return _gathered(stage_name, Registrations(merged.transforms, merged.scores, merged.overlap, merged.rmse,
+                                               merged.inlier_counts, model_index=model_index), models)
+
+
+def _gathered(stage_name: str, registrations: Registrations, models: list) -> PlacedInstances:
+    """Name the instances of registrations that carry their model_index (``<model>_<k>`` within each model)."""
+    model_names = [model.name or "model" for model in models]
+    if len(registrations) and registrations.model_index.max() >= len(models):
+        raise ValueError(f"{stage_name}: registrations name model {int(registrations.model_index.max())} of "
+                         f"{len(models)} models; wire every model the registrations were gathered from, in order")
+    counts = [0] * len(models)
+    names = []
+    for index in registrations.model_index.tolist():
+        counts[index] += 1
+        names.append(f"{model_names[index]}_{counts[index]:02d}")
+    return PlacedInstances(registrations, registrations.model_index.copy(), names, models)
 
 
 def instance_colors(count: int) -> np.ndarray:

@@ -32,7 +32,13 @@ def _config(model="a.stl", **input_fields) -> dict:
                            "correspondences": "correspondences.correspondences",
                            "correspondence_source": "preprocess.model_coarse",
                            "correspondence_target": "preprocess.scene_coarse"}},
-        "per_model": ["preprocess", "correspondences", "estimator", "filter"],
+        "multi_model": {
+            "per_model": ["preprocess", "correspondences", "estimator", "filter"],
+            "gather": {"name": "instances", "replaces": "filter.registrations",
+                       "node": {"stage": "resolve_models",
+                                "inputs": {"registrations": "filter.registrations", "model": "preprocess.model_fine",
+                                           "scene": "preprocess.scene_fine"}}},
+        },
         "cache": {"dir": "runs/cache"},
     }
 
@@ -56,9 +62,14 @@ def test_two_models_repeat_the_chain_and_fan_in_the_exports():
     assert "preprocess" not in expanded and "filter" not in expanded
     assert expanded["preprocess_ur5"]["inputs"] == {"scene": "input.scene", "model": "model_ur5.model"}
     assert expanded["filter_ur5"]["inputs"]["hypotheses"] == "estimator_ur5.hypotheses"
+    # the exports read the gathered instances, and every model
     assert expanded["export"]["inputs"] == {
-        "registrations": ["filter_ur10.registrations", "filter_ur5.registrations"],
+        "registrations": "instances.registrations",
         "scene": "input.scene", "model": ["model_ur10.model", "model_ur5.model"]}
+    assert expanded["instances"]["inputs"] == {
+        "registrations": ["filter_ur10.registrations", "filter_ur5.registrations"],
+        "model": ["preprocess_ur10.model_fine", "preprocess_ur5.model_fine"],
+        "scene": ["preprocess_ur10.scene_fine", "preprocess_ur5.scene_fine"]}
     # model after model, every port in the same order
     assert expanded["sim"]["inputs"]["correspondences"] == ["correspondences_ur10.correspondences",
                                                           "correspondences_ur5.correspondences"]
@@ -69,8 +80,9 @@ def test_two_models_repeat_the_chain_and_fan_in_the_exports():
 def test_the_expanded_config_is_a_valid_dag():
     load_plugins()
     pipeline = build_pipeline(_config(model=["ur10.stl", "ur5.stl"]))
-    assert {"model_ur10", "model_ur5", "filter_ur10", "filter_ur5", "export"} <= set(pipeline.nodes)
-    assert set(pipeline.nodes["export"].upstream()) == {"filter_ur10", "filter_ur5", "input", "model_ur10", "model_ur5"}
+    assert {"model_ur10", "model_ur5", "filter_ur10", "filter_ur5", "instances", "export"} <= set(pipeline.nodes)
+    assert set(pipeline.nodes["export"].upstream()) == {"instances", "input", "model_ur10", "model_ur5"}
+    assert pipeline.nodes["instances"].spec.name == "resolve_models"
     assert pipeline.nodes["export"].config.model_path == ["ur10.stl", "ur5.stl"]
 
 
@@ -109,6 +121,14 @@ def test_demo_extra_robots_become_built_in_models():
 
 def test_no_per_model_nodes_is_an_error():
     config = _config(model=["a.stl", "b.stl"])
-    config["per_model"] = []
-    with pytest.raises(ModelsError, match=r"'per_model' list names no node"):
+    config["multi_model"]["per_model"] = []
+    with pytest.raises(ModelsError, match=r"multi_model.per_model names no node"):
         expand_models(config)
+
+
+def test_without_a_gather_node_the_exports_take_every_models_registrations():
+    config = _config(model=["ur10.stl", "ur5.stl"])
+    del config["multi_model"]["gather"]
+    expanded = expand_models(config)
+    assert "instances" not in expanded
+    assert expanded["export"]["inputs"]["registrations"] == ["filter_ur10.registrations", "filter_ur5.registrations"]

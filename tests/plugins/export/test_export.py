@@ -297,3 +297,23 @@ def test_csv_angles_at_gimbal_lock_still_reproduce_the_rotation(pitch):
     row = next(csv.DictReader(io.StringIO(files["instances.csv"].decode())))
     angles = np.radians([float(row[k]) for k in ("roll_deg", "pitch_deg", "yaw_deg")])
     np.testing.assert_allclose(rotation_xyz(*angles), transform[:3, :3], atol=1e-9)
+
+
+def test_gathered_registrations_name_instances_by_their_model():
+    from plugins.export.common import gather_instances
+
+    plain = make_registrations()
+    gathered = Registrations(plain.transforms, plain.scores, plain.overlap, plain.rmse, plain.inlier_counts,
+                             model_index=[1, 0])
+    box = box_model()
+    models = [box, TriangleMesh(box.vertices, box.faces, name="ur5")]
+    placed = gather_instances("export_scene", [gathered], models)
+    assert placed.names == ["ur5_01", "ur10_01"] and placed.model_index.tolist() == [1, 0]
+    document = json.loads(export_scene(ExportConfig(model_path=["a.stl", "b.stl"]), registrations=[gathered],
+                                       scene=make_scene()[0], model=models)["files"].files["instances.json"])
+    assert [(i["name"], i["model"]) for i in document["instances"]] == [("ur5_01", "ur5"), ("ur10_01", "ur10")]
+    assert document["models"] == [{"name": "ur10", "path": "a.stl"}, {"name": "ur5", "path": "b.stl"}]
+    with pytest.raises(ValueError, match=r"name model 1 of 1 models"):
+        gather_instances("export_scene", [gathered], models[:1])
+    with pytest.raises(ValueError, match=r"several models are named \['ur10'\]"):
+        gather_instances("export_scene", [gathered], [models[0], models[0]])
