@@ -11,7 +11,8 @@ from mrg_pipeline.artefacts import GroundTruth, PointCloud, TriangleMesh
 from mrg_pipeline.registry import stage
 from plugins.synth.demo import DemoConfig
 
-from .readers import UNIT_SCALE, InputError, model_name_from_path, read_model, read_poses, read_scene
+from .readers import (UNIT_SCALE, InputError, model_name_from_path, read_model, read_pose_models, read_poses,
+                      read_scene)
 
 # Coordinates beyond this (metres) are georeferenced: keep them in a float64 origin so the
 # float32 points that stages compute on keep sub-millimetre precision.
@@ -66,7 +67,10 @@ def load_inputs(config: InputConfig) -> dict:
     model = _mesh(model_vertices, raw_model.faces, config.model_name or model_name_from_path(config.model))
     if config.ground_truth:
         transforms = read_poses(config.ground_truth)
-        ground_truth = GroundTruth(transforms, np.full(len(transforms), np.nan))
+        # Instances that name their model ("model": "ur5", as our own instances.json writes) make a
+        # ground truth for a cell with several models; evaluate then matches within each model.
+        ground_truth = GroundTruth(transforms, np.full(len(transforms), np.nan),
+                                   model_names=read_pose_models(config.ground_truth))
     else:
         ground_truth = GroundTruth.unknown()
     return {"scene": scene, "model": model, "ground_truth": ground_truth}

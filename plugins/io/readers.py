@@ -356,6 +356,16 @@ def clean_faces(vertices: np.ndarray, faces: np.ndarray, path: str) -> np.ndarra
     return faces[keep]
 
 
+def read_pose_models(path: str) -> list[str] | None:
+    """The ``model`` name of every instance of an instances.json-style file, or None when not every
+    instance names one (a single-model ground truth). Call after :func:`read_poses` validated the file."""
+    instances = json.loads(Path(path).read_text())["instances"]
+    names = [instance.get("model") if isinstance(instance, dict) else None for instance in instances]
+    if not instances or any(not isinstance(name, str) or not name for name in names):
+        return None
+    return names
+
+
 def read_poses(path: str) -> np.ndarray:
     """Ground-truth poses from a JSON file in the instances.json schema -> (G, 4, 4) float64."""
     file = Path(path)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 
+import numpy as np
 import pytest
 
 from mrg_pipeline.dag import PipelineError, build_pipeline
@@ -132,3 +133,55 @@ def test_without_a_gather_node_the_exports_take_every_models_registrations():
     expanded = expand_models(config)
     assert "instances" not in expanded
     assert expanded["export"]["inputs"]["registrations"] == ["filter_ur10.registrations", "filter_ur5.registrations"]
+
+
+@pytest.mark.slow
+def test_two_robot_types_in_one_scan_end_to_end(tmp_path):
+    """input.model=[ur5.stl, panda.stl] on a scan of two of each: every output holds both models."""
+    import json
+
+    import trimesh
+    from hydra import compose, initialize_config_dir
+
+    from mrg_pipeline.cli import execute
+    from mrg_pipeline.config import conf_dir, register_schemas
+    from mrg_pipeline.geometry import make_transform, yaw_rotation
+    from plugins.synth.robots import load_robot
+
+    rng = np.random.default_rng(3)
+    layout = {"ur5": [(0.3, 1.0, 1.0), (2.0, 4.0, 1.5)], "panda": [(1.0, 1.5, 4.0), (-0.7, 4.5, 4.2)]}
+    parts, truth = [], []
+    for name, places in layout.items():
+        mesh = trimesh.Trimesh(*load_robot(name), process=False)
+        mesh.export(tmp_path / f"{name}.stl")
+        for yaw, x, y in places:
+            pose = make_transform(yaw_rotation(yaw), [x, y, 0.0])
+            truth.append({"T": pose.tolist(), "score": 1.0, "model": name})
+            points, _ = trimesh.sample.sample_surface(mesh, 20000, seed=int(rng.integers(1 << 30)))
+            parts.append(points @ pose[:3, :3].T + pose[:3, 3])
+    parts.append(np.c_[rng.uniform(-1, 6, (30000, 2)), np.zeros(30000)])
+    scan = np.concatenate(parts)
+    trimesh.PointCloud(scan + rng.normal(0, 0.002, scan.shape)).export(tmp_path / "scan.ply")
+    (tmp_path / "truth.json").write_text(json.dumps({"units": "m", "instances": truth}))
+
+    register_schemas()
+    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+        cfg = compose("config", overrides=[
+            f"input.scene={tmp_path / 'scan.ply'}", f"input.model=[{tmp_path / 'ur5.stl'},{tmp_path / 'panda.stl'}]",
+            f"input.ground_truth={tmp_path / 'truth.json'}", f"cache.dir={tmp_path / 'cache'}", "progress=false"])
+    out = tmp_path / "out"
+    result = execute(cfg, out)
+    assert {"preprocess_ur5", "filter_panda", "instances"} <= set(result.records)
+    document = json.loads((out / "instances.json").read_text())
+    assert [m["name"] for m in document["models"]] == ["ur5", "panda"]
+    assert sorted(i["name"] for i in document["instances"]) == ["panda_01", "panda_02", "ur5_01", "ur5_02"]
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["n_gt"] == 4 and metrics["recall_o2o_strict"] == 1.0 and metrics["precision_o2o"] == 1.0
+    assert {"model_ur5.stl", "model_panda.stl"} <= {p.name for p in out.iterdir()}
+    import mujoco
+
+    world = mujoco.MjModel.from_xml_path(str(out / "scene.xml"))
+    assert sorted(world.body(i).name for i in range(1, world.nbody)) == ["panda_01", "panda_02", "ur5_01", "ur5_02"]
+    csv_models = [line.split(",")[1] for line in (out / "instances.csv").read_text().splitlines()[1:]]
+    assert sorted(csv_models) == ["panda", "panda", "ur5", "ur5"]
+    assert "| model | panda:" in (out / "report.md").read_text()
