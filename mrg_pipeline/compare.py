@@ -1,10 +1,9 @@
 """The method comparison: the benchmark once per estimator on the same correspondences.
 
-``python -m mrg_pipeline.compare +experiment=compare_methods`` (or ``python -m mrg_pipeline
-+experiment=compare_methods`` once the CLI dispatches ``compare:`` configs to
-:func:`run_compare_cli`) composes the usual benchmark config (``conf/experiment/benchmark.yaml``)
-plus a top-level ``compare:`` section (:class:`CompareConfig`, defaults in
-``conf/experiment/compare_methods.yaml``), then:
+``python -m mrg_pipeline +experiment=compare_methods`` (the CLI dispatches ``compare:`` configs
+to :func:`run_compare_cli`; ``python -m mrg_pipeline.compare`` is the same) composes the usual
+benchmark config (``conf/experiment/benchmark.yaml``) plus a top-level ``compare:`` section
+(:class:`CompareConfig`, defaults in ``conf/experiment/compare_methods.yaml``), then:
 
 1. runs :func:`mrg_pipeline.benchmark.run_benchmark` once per method and variant, with the
    ``estimator`` node replaced by ``conf/estimator/<method>.yaml`` (plus ``compare.overrides``)
@@ -20,7 +19,9 @@ plus a top-level ``compare:`` section (:class:`CompareConfig`, defaults in
    ``compare.trial_scenes`` scenes (Fig. 12), MR/MP/MF against the filter's theta on
    ``compare.theta_scenes`` scenes (Table 10, also as a markdown table).
 
-Seeds and thetas equal to the main run's reuse its cached results. Each benchmark run also
+With ``compare.rows`` the rows are settings of one estimator instead of methods (the paper's
+ablation tables: ``conf/experiment/ablation_*.yaml``). Seeds and thetas equal to the main run's
+reuse its cached results. Each benchmark run also
 writes its own ``benchmark.json``/``benchmark.md`` under ``runs/<method>_<variant>/``.
 """
 
@@ -70,6 +71,10 @@ class CompareConfig:
     alone_overrides: Dict[str, Dict[str, Any]] = field(default_factory=dict)
     # Pipeline nodes replaced for every method (Table 8: {correspondences: <MRG matching node>}).
     nodes: Dict[str, Any] = field(default_factory=dict)
+    # Ablation rows instead of methods: label -> {method: <estimator config>, estimator: {field: value},
+    # filter: {field: value}} (the paper's Tables 3-7, 9: one estimator, settings varied per row).
+    # Non-empty: one row per label, `methods` ignored.
+    rows: Dict[str, Any] = field(default_factory=dict)
     # Rows listed as not implemented (method -> reason); never scored.
     not_implemented: Dict[str, str] = field(default_factory=dict)
     # A note per method shown in the table.
@@ -98,8 +103,13 @@ def compare_config(value: Any) -> CompareConfig:
         raise ValueError(f"compare.variants must be a non-empty subset of {list(VARIANTS)}, got {config.variants}")
     if config.trial_variant not in VARIANTS:
         raise ValueError(f"compare.trial_variant must be one of {list(VARIANTS)}, got {config.trial_variant}")
-    if not config.methods:
+    if not config.methods and not config.rows:
         raise ValueError("compare.methods is empty; name estimator configs, e.g. [sequential_ransac, ecc]")
+    for name, row in config.rows.items():
+        unknown = sorted(set(row or {}) - {"method", "estimator", "filter"})
+        if not isinstance(row, dict) or not row.get("method") or unknown:
+            raise ValueError(f"compare.rows.{name} must be {{method: <estimator config>, estimator: {{...}}, "
+                             f"filter: {{...}}}}" + (f"; unknown keys {unknown}" if unknown else ""))
     if config.trials < 0 or config.trial_scenes < 0 or config.theta_scenes < 0:
         raise ValueError("compare.trials, trial_scenes and theta_scenes must be >= 0")
     return config
@@ -153,7 +163,13 @@ def method_config(cfg: DictConfig, compare: CompareConfig, method: str, variant:
         overrides.update(compare.alone_overrides.get(method, {}))
     if seed is not None:
         overrides["seed"] = seed
-    plain["estimator"] = estimator_node(method, overrides)
+    row = compare.rows.get(method)
+    if row is not None:
+        overrides = {**dict(row.get("estimator") or {}), **{k: v for k, v in overrides.items() if k == "seed"}}
+        plain["estimator"] = estimator_node(row["method"], overrides)
+        plain["filter"] = {**plain.get("filter", {}), **dict(row.get("filter") or {})}
+    else:
+        plain["estimator"] = estimator_node(method, overrides)
     if variant == "alone":
         plain["filter"] = direct_node(plain.get("filter") or {})
     elif theta is not None:
@@ -400,7 +416,8 @@ def run_comparison(cfg: DictConfig, output_dir: str | Path) -> dict:
     output_dir = Path(output_dir)
     runs_dir = output_dir / "runs"
     rows, documents, curves = [], {}, {}
-    for method in compare.methods:
+    methods = list(compare.rows) or list(compare.methods)
+    for method in methods:
         for variant in compare.variants:
             run_cfg = method_config(cfg, compare, method, variant)
             log.info("compare: %s (%s)", method, variant)
@@ -412,7 +429,7 @@ def run_comparison(cfg: DictConfig, output_dir: str | Path) -> dict:
 
     trial_rows = []
     if compare.trials > 0 and compare.trial_scenes > 0:
-        for method in compare.methods:
+        for method in methods:
             values = []
             for seed in range(compare.trials):
                 run_cfg = method_config(cfg, compare, method, compare.trial_variant, seed=seed,
@@ -426,7 +443,7 @@ def run_comparison(cfg: DictConfig, output_dir: str | Path) -> dict:
 
     theta_rows = []
     if compare.thetas and compare.theta_scenes > 0 and "filtered" in compare.variants:
-        for method in compare.methods:
+        for method in methods:
             for theta in compare.thetas:
                 run_cfg = method_config(cfg, compare, method, "filtered", theta=theta, max_scenes=compare.theta_scenes)
                 document = _run(run_cfg, runs_dir / f"theta/{method}_theta{theta:.2f}")

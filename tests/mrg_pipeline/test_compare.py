@@ -131,3 +131,40 @@ def test_the_main_command_dispatches_compare_configs(tmp_path, monkeypatch):
                                       f"hydra.run.dir={tmp_path / 'run'}", "compare.methods=[ecc,ppf]"])
     cli.main()
     assert seen == {"methods": ["ecc", "ppf"], "output_dir": tmp_path / "run"}
+
+
+@pytest.mark.parametrize("experiment, rows", [
+    ("ablation_ihg", {"MRG, IHG": {"use_ihg": True}, "MRG, top-N_l": {"use_ihg": False}}),
+    ("ablation_k", {f"k={k}": {"k": k} for k in (4, 8, 16, 32, 48, 64)}),
+    ("ablation_modules", {"NMM only": {"use_ram": False}, "no IFT": {"use_ift": False}}),
+    ("ablation_embedding", {"None & AGE": {"embedding_ram": "none"}}),
+])
+def test_ablation_experiments_vary_the_mrg_estimator_per_row(tmp_path, experiment, rows):
+    _register()
+    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+        cfg = compose("config", overrides=[f"+experiment={experiment}", f"cache.dir={tmp_path}"])
+    compare = compare_config(cfg.compare)
+    assert set(rows) <= set(compare.rows) and compare.variants == ["filtered"] and compare.trials == 0
+    for label, fields in rows.items():
+        row_cfg = method_config(cfg, compare, label, "filtered")
+        assert row_cfg.estimator.stage == "mrg_matching"
+        for name, value in fields.items():
+            assert row_cfg.estimator[name] == value
+        assert "compare" not in row_cfg and row_cfg.filter.stage == "filter_optimize"
+    from mrg_pipeline.dag import build_pipeline
+
+    assert "estimator" in build_pipeline(method_config(cfg, compare, next(iter(rows)), "filtered")).nodes
+
+
+def test_ablation_rows_can_change_the_filter(tmp_path):
+    _register()
+    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+        cfg = compose("config", overrides=["+experiment=ablation_icp", f"cache.dir={tmp_path}"])
+    compare = compare_config(cfg.compare)
+    assert method_config(cfg, compare, "point-to-point", "filtered").filter.icp == "point_to_point"
+    assert method_config(cfg, compare, "no ICP", "filtered").filter.icp == "none"
+    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+        theta = compose("config", overrides=["+experiment=ablation_theta", f"cache.dir={tmp_path}"])
+    assert list(compare_config(theta.compare).thetas) == [0.4, 0.5, 0.6, 0.7, 0.8, 0.9]
+    with pytest.raises(ValueError, match=r"compare.rows.bad must be"):
+        compare_config({"rows": {"bad": {"estimator": {"k": 4}}}})
