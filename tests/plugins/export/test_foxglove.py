@@ -287,3 +287,16 @@ def test_correspondence_inputs_must_line_up(scenes):
     with pytest.raises(ValueError, match=r"set 0 indexes past its clouds"):
         export_sim(ExportSimConfig(), registrations=found, scene=scene, model=models, correspondences=bad,
                    correspondence_source=sources, correspondence_target=targets)
+
+
+def test_official_typescript_reader_reads_several_models_and_lines(scenes, tmp_path, mcap_js_modules):
+    scene, found, models, matches, sources, targets = _two_models_with_matches(scenes)
+    data = export_sim(ExportSimConfig(), registrations=found, scene=scene, model=models, correspondences=matches,
+                      correspondence_source=sources, correspondence_target=targets)["files"].files["scene.mcap"]
+    path = tmp_path / "scene.mcap"
+    path.write_bytes(data)
+    theirs, ours = read_typescript(path, mcap_js_modules), read_ours(data)
+    assert [(m["topic"], m["payload"]) for m in theirs["messages"]] == [(m["topic"], m["payload"])
+                                                                      for m in ours["messages"]]
+    assert {"/correspondences/putative", "/correspondences/putative/ur5"} <= set(theirs["channels"])
+    assert theirs["streamRecords"]["Message"] == len(ours["messages"])
