@@ -3,4 +3,4 @@ scoring they share; ``sequential_ransac`` is the learning-free default, the othe
 paper's comparison methods (T-linkage, RansaCov, ECC, PointCLM, PPF voting, direct)."""
 
 from . import sequential_ransac  # noqa: F401  (each import registers its stage)
-from . import direct, ecc, pointclm, ppf, ransacov, tlinkage  # noqa: F401,E401
+from . import direct, ecc, pointclm, ppf, ransacov, tlinkage, union  # noqa: F401,E401

@@ -1,0 +1,29 @@
+# @package _global_
+# Paper Table 8: MRG's matching (its dense correspondences, from the trained checkpoint) followed
+# by each estimator in place of MRG's own hypotheses, and MRG's hypotheses themselves (row "mrg").
+# The rest is the comparison of compare_methods.yaml on the same test split.
+#
+#   python -m mrg_pipeline +experiment=compare_mrg_matching
+#   python -m mrg_pipeline +experiment=compare_mrg_matching estimator.checkpoint=runs/mrg/train/model.pt
+defaults:
+  - compare_methods
+  - _self_
+
+compare:
+  methods: [mrg, sequential_ransac, tlinkage, ransacov, ecc, pointclm]
+  nodes:
+    correspondences:
+      stage: mrg_matching
+      inputs:
+        source: preprocess.model_coarse
+        target: preprocess.scene_coarse
+  notes:
+    mrg: "MRG's own hypotheses (no correspondences)"
+    sequential_ransac: "on MRG's dense correspondences"
+    tlinkage: "on MRG's dense correspondences"
+    ransacov: "on MRG's dense correspondences"
+    ecc: "on MRG's dense correspondences"
+    pointclm: "on MRG's dense correspondences"
+  not_implemented: {}
+  trials: 0
+  thetas: []
