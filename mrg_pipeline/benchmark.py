@@ -215,7 +215,10 @@ def metrics_subgraph(cfg: DictConfig) -> tuple[dict[str, dict], list[str]]:
         name = stack.pop()
         if name in raw and name not in needed:
             needed.add(name)
-            stack.extend(str(source).partition(".")[0] for source in (raw[name].get("inputs") or {}).values() if source)
+            for source in (raw[name].get("inputs") or {}).values():
+                for one in (source if isinstance(source, list) else [source]):  # fan-in ports list several
+                    if one:
+                        stack.append(str(one).partition(".")[0])
     entries = {name: OmegaConf.to_container(cfg[name], resolve=True) for name in raw if name in needed}
     return entries, targets
 

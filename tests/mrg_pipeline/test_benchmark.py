@@ -124,3 +124,15 @@ def test_table_renders_undefined_means_as_dashes():
                         "seconds": None, "status": "ok"}])
     table = markdown_table({"all": empty})
     assert table.splitlines()[-1].startswith("| all | 0 | 0 | 0 | - |")
+
+
+def test_metrics_subgraph_follows_fan_in_ports(tmp_path):
+    from mrg_pipeline.benchmark import metrics_subgraph
+
+    register_schemas()
+    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+        cfg = compose("config", overrides=["+experiment=[benchmark,ransac_ppf]", f"cache.dir={tmp_path}"])
+    entries, targets = metrics_subgraph(cfg)
+    assert targets == ["evaluate"]
+    assert {"estimator", "ppf_estimator", "hypotheses", "filter", "correspondences"} <= set(entries)
+    assert "export" not in entries
