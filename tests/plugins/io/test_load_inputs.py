@@ -197,3 +197,37 @@ def test_laz(tmp_path):
     las.x, las.y, las.z = points[:, 0], points[:, 1], points[:, 2]
     las.write(str(tmp_path / "scan.laz"))
     np.testing.assert_allclose(read_scene(str(tmp_path / "scan.laz")).points, points, atol=2e-4)
+
+
+def test_load_model_reads_one_model_per_node(tmp_path):
+    from plugins.io import ModelConfig, load_model
+
+    path = tmp_path / "bracket arm.stl"
+    _box_mesh(path, scale=1000.0)
+    before = path.read_bytes()
+    model = load_model(ModelConfig(path=str(path), units="mm", name="arm"))["model"]
+    assert model.name == "arm" and np.ptp(model.vertices, axis=0).max() < 10
+    assert path.read_bytes() == before
+    assert load_model(ModelConfig(path=str(path), units="mm"))["model"].name == "bracket_arm"
+    with pytest.raises(InputError, match=r"almost certainly in millimetres: set input.model_units=mm"):
+        load_model(ModelConfig(path=str(path)))
+    with pytest.raises(InputError, match=r"exactly one of path .* and robot"):
+        load_model(ModelConfig())
+    with pytest.raises(InputError, match=r"exactly one of path"):
+        load_model(ModelConfig(path=str(path), robot="ur5"))
+
+
+def test_a_list_of_models_outside_the_cli_is_a_clear_error(tmp_path):
+    with pytest.raises(InputError, match=r"input.model is a list.*built for one model"):
+        load_inputs(InputConfig(scene="a.ply", model=["a.stl", "b.stl"]))
+
+
+def test_ground_truth_naming_its_models(tmp_path):
+    from plugins.io.readers import read_pose_models
+
+    path = tmp_path / "truth.json"
+    path.write_text(json.dumps({"instances": [{"T": np.eye(4).tolist(), "model": "ur5"},
+                                              {"T": np.eye(4).tolist(), "model": "ur10"}]}))
+    assert read_pose_models(str(path)) == ["ur5", "ur10"]
+    path.write_text(json.dumps({"instances": [{"T": np.eye(4).tolist(), "model": "ur5"}, {"T": np.eye(4).tolist()}]}))
+    assert read_pose_models(str(path)) is None
