@@ -84,7 +84,8 @@ def expand_models(config: dict) -> dict:
     if not models:
         return config
     section = config.get(SECTION_KEY) or {}
-    per_model = [n for n in (section.get("per_model") or []) if isinstance(config.get(n), dict)]
+    per_model = _per_model_closure(config, [n for n in (section.get("per_model") or [])
+                                            if isinstance(config.get(n), dict)])
     if not per_model:
         raise ModelsError(f"the run has {len(models)} models but {SECTION_KEY}.per_model names no node of the "
                           "config; list the nodes that run once per model (e.g. [preprocess, correspondences, "
@@ -162,6 +163,42 @@ def expand_models(config: dict) -> dict:
             continue
         expanded[key] = value
     return expanded
+
+
+def _per_model_closure(config: dict, listed: list[str]) -> list[str]:
+    """The listed nodes plus every node between ``input.model`` and them, in config order.
+
+    A node that a listed node reads (directly or not) and that itself reads the model, or a
+    listed node's output, is part of the per-model chain even when the list does not name it:
+    an estimator group that adds helper nodes (estimator_sac, estimator_ppf) works unchanged.
+    """
+    nodes = {name: value for name, value in config.items() if isinstance(value, dict) and "stage" in value}
+
+    def sources(name: str) -> list[str]:
+        found = []
+        for source in (nodes[name].get("inputs") or {}).values():
+            for one in _as_list(source):
+                if isinstance(one, str):
+                    found.append(one)
+        return found
+
+    upstream_of_listed, stack = set(), list(listed)
+    while stack:
+        name = stack.pop()
+        for source in sources(name):
+            node = source.partition(".")[0]
+            if node in nodes and node not in upstream_of_listed and node != INPUT_NODE:
+                upstream_of_listed.add(node)
+                stack.append(node)
+    chain = set(listed)
+    changed = True
+    while changed:  # a fixpoint: reading the model or a chain node puts a node on the chain
+        changed = False
+        for name in upstream_of_listed - chain:
+            if any(s == f"{INPUT_NODE}.model" or s.partition(".")[0] in chain for s in sources(name)):
+                chain.add(name)
+                changed = True
+    return [name for name in config if name in chain]
 
 
 def _as_list(source: Any) -> list:

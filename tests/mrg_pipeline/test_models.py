@@ -185,3 +185,22 @@ def test_two_robot_types_in_one_scan_end_to_end(tmp_path):
     csv_models = [line.split(",")[1] for line in (out / "instances.csv").read_text().splitlines()[1:]]
     assert sorted(csv_models) == ["panda", "panda", "ur5", "ur5"]
     assert "| model | panda:" in (out / "report.md").read_text()
+
+
+def test_nodes_between_the_model_and_a_listed_node_are_per_model_too():
+    config = _config(model=["ur10.stl", "ur5.stl"])
+    config["estimator_ppf"] = {"stage": "ppf", "inputs": {"correspondences": None, "source": "preprocess.model_coarse",
+                                                          "target": "preprocess.scene_coarse"}}
+    config["estimator"] = {"stage": "union_hypotheses",
+                           "inputs": {"hypotheses": ["estimator_sac.hypotheses", "estimator_ppf.hypotheses"]}}
+    config["estimator_sac"] = {"stage": "sequential_ransac",
+                               "inputs": {"correspondences": "correspondences.correspondences",
+                                          "source": "preprocess.model_coarse", "target": "preprocess.scene_coarse"}}
+    config["unrelated"] = {"stage": "preprocess", "inputs": {"scene": "input.scene", "model": "input.model"}}
+    expanded = expand_models(config)
+    assert {"estimator_ppf_ur5", "estimator_sac_ur10", "estimator_ur5"} <= set(expanded)
+    assert expanded["estimator_ur5"]["inputs"]["hypotheses"] == ["estimator_sac_ur5.hypotheses",
+                                                               "estimator_ppf_ur5.hypotheses"]
+    # a node no per-model node reads stays one node (and reads every model)
+    assert "unrelated_ur5" not in expanded and expanded["unrelated"]["inputs"]["model"] == ["model_ur10.model",
+                                                                                           "model_ur5.model"]

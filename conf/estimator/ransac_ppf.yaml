@@ -1,0 +1,19 @@
+# @package _global_
+# Two estimators, one set of hypotheses: sequential RANSAC on the FPFH correspondences
+# (estimator_sac, as estimator=sequential_ransac) and PPF voting on the clouds (estimator_ppf, as
+# estimator=ppf), joined by union_hypotheses in the `estimator` node that filter_optimize reads.
+# They miss different robots (FPFH starves robots in clutter of correct matches; PPF votes on the
+# clouds), and the filter verifies every hypothesis, so the union recalls more. On the synthetic
+# val split (10 scenes, 51 UR10s): MF 90.0 against 87.2 for sequential RANSAC alone, hard tier
+# 64.7 against 58.3, at about twice the estimator time (docs/BENCHMARKS.md).
+#
+#   python -m mrg_pipeline estimator=ransac_ppf
+defaults:
+  - /estimator@estimator_sac: sequential_ransac
+  - /estimator@estimator_ppf: ppf
+  - _self_
+
+estimator:
+  stage: union_hypotheses
+  inputs:
+    hypotheses: [estimator_sac.hypotheses, estimator_ppf.hypotheses]
