@@ -4,7 +4,7 @@ defaults:
   - input: default
   - preprocess: default
   - correspondences: fpfh
-  - estimator: sequential_ransac
+  - estimator: ransac_ppf        # sequential RANSAC + PPF hypotheses (conf/estimator/ransac_ppf.yaml)
   - filter: default
   - export: default
   - evaluate: default
