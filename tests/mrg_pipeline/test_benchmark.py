@@ -82,8 +82,12 @@ def test_cli_entry_returns_the_overall_f_score(warm, tmp_path):
 def test_theta_sweep_reruns_only_filter_and_evaluate(warm, tmp_path):
     root, _ = warm
     shutil.copytree(root / "cache", tmp_path / "cache")
-    swept = run_benchmark(_compose(tmp_path / "cache", ["filter.theta=0.7"]), tmp_path / "run")
-    assert all(s["stages_ran"] == 2 and s["stages_cached"] == 3 for s in swept["scenes"])
+    cfg = _compose(tmp_path / "cache", ["filter.theta=0.7"])
+    from mrg_pipeline.benchmark import metrics_subgraph
+
+    upstream = len(metrics_subgraph(cfg)[0]) - 3  # every node but the source, filter and evaluate
+    swept = run_benchmark(cfg, tmp_path / "run")
+    assert all(s["stages_ran"] == 2 and s["stages_cached"] == upstream for s in swept["scenes"])
 
 
 def test_failed_scenes_count_as_no_predictions(warm, tmp_path):
