@@ -74,8 +74,10 @@ def test_changing_theta_reruns_only_filter_and_downstream(warm, tmp_path):
     statuses = _statuses(tmp_path / "run")
     assert {name for name, status in statuses.items() if status == "ran"} == {
         "filter", "export", "evaluate", "sim", "report"}
-    assert {name for name, status in statuses.items() if status == "cached"} == {
-        "input", "preprocess", "correspondences", "estimator"}
+    # everything upstream of the filter (the default estimator's helper nodes included) is reused
+    assert {name for name, status in statuses.items() if status == "cached"} == set(statuses) - {
+        "filter", "export", "evaluate", "sim", "report"}
+    assert {"input", "preprocess", "correspondences", "estimator"} <= set(statuses)
 
 
 def test_truncated_entry_is_recovered_with_the_same_result(warm, tmp_path):
