@@ -12,6 +12,9 @@ real neighbours so sparse and dense regions give comparable responses.
 Source and target are processed as one stacked batch (GeoTransformer's practice): the group
 normalisation then uses statistics shared by both clouds, so the same geometry gives the same
 feature in the CAD model and in the scan.
+
+At inference (no autograd) the convolutions, the max-pool and the group norms take chunked forms of
+the same computation (``KernelGeometry``, ``INFERENCE_CHUNK``); training runs the whole-level forms.
 """
 
 from __future__ import annotations
@@ -20,10 +23,19 @@ import math
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 from scipy.spatial import cKDTree
 from torch import nn
 
 SHADOW_DISTANCE = 1e6
+# Rows per chunk of the (M, K, .) work at inference: a (256, 24, 32) gather, the (256, 24, 15)
+# influences and the (256, 15, 32) kernel responses stay in the L2 cache; whole-level tensors
+# (tens of MB on a scan) stream every intermediate through main memory instead.
+INFERENCE_CHUNK = 256
+
+
+def _chunks(n: int, size: int = INFERENCE_CHUNK):
+    return [slice(start, min(start + size, n)) for start in range(0, n, size)]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -60,13 +72,15 @@ def grid_subsample(points: np.ndarray, voxel: float, labels: np.ndarray | None =
 
 
 def radius_neighbours(queries: np.ndarray, supports: np.ndarray, radius: float, limit: int,
-                      workers: int = 1) -> np.ndarray:
+                      workers: int = 1, tree: cKDTree | None = None) -> np.ndarray:
     """(M, limit) int64: the up-to-``limit`` nearest supports within ``radius`` of each query,
-    nearest first, padded with the shadow index ``len(supports)``."""
+    nearest first, padded with the shadow index ``len(supports)``. ``tree``: a cKDTree of
+    ``supports`` already built (the same query, without building it again)."""
     if len(supports) == 0:
         return np.zeros((len(queries), limit), np.int64)
     k = min(limit, len(supports))
-    _, index = cKDTree(supports).query(queries, k=k, distance_upper_bound=radius, workers=workers)
+    tree = cKDTree(supports) if tree is None else tree
+    _, index = tree.query(queries, k=k, distance_upper_bound=radius, workers=workers)
     index = np.asarray(index, np.int64).reshape(len(queries), k)
     if k < limit:
         index = np.concatenate([index, np.full((len(queries), limit - k), len(supports), np.int64)], axis=1)
@@ -84,25 +98,31 @@ def build_pyramid(points: np.ndarray, voxel_size: float, num_levels: int, radius
       neighbours[l]  (N_l, K) int64 radius neighbours within level l (shadow N_l)
       subsampling[l] (N_{l+1}, K) int64 neighbours in level l of the level-(l+1) points (shadow N_l)
       upsampling[l]  (N_l,) int64 nearest level-(l+1) point of each level-l point
+      upsampling_distance[l] (N_l,) float64 its distance
+      trees[l]       cKDTree of points[l] (one per level, reused by every query on the level)
       labels0        (N_0,) int64 majority input label per level-0 voxel, or None
       input_index0   (N_0,) int64 input row nearest to each level-0 point (to report correspondences)
     """
-    pyramid = {"points": [], "neighbours": [], "subsampling": [], "upsampling": []}
+    pyramid = {"points": [], "neighbours": [], "subsampling": [], "upsampling": [], "upsampling_distance": []}
     current, labels0, _ = grid_subsample(points, voxel_size, labels)
     _, input_index0 = cKDTree(np.asarray(points, np.float64)).query(current, k=1, workers=workers)
     levels = [current]
     for level in range(1, num_levels):
         coarser, _, _ = grid_subsample(levels[-1], voxel_size * 2**level)
         levels.append(coarser)
+    trees = [cKDTree(level_points) for level_points in levels]
     for level, level_points in enumerate(levels):
         radius = radius_factor * voxel_size * 2**level
         pyramid["points"].append(level_points)
-        pyramid["neighbours"].append(radius_neighbours(level_points, level_points, radius, neighbour_limit, workers))
+        pyramid["neighbours"].append(radius_neighbours(level_points, level_points, radius, neighbour_limit, workers,
+                                                       trees[level]))
         if level + 1 < num_levels:
             pyramid["subsampling"].append(radius_neighbours(levels[level + 1], level_points, radius, neighbour_limit,
-                                                            workers))
-            _, nearest = cKDTree(levels[level + 1]).query(level_points, k=1, workers=workers)
+                                                            workers, trees[level]))
+            distance, nearest = trees[level + 1].query(level_points, k=1, workers=workers)
             pyramid["upsampling"].append(np.asarray(nearest, np.int64))
+            pyramid["upsampling_distance"].append(np.asarray(distance, np.float64))
+    pyramid["trees"] = trees
     pyramid["labels0"] = labels0
     pyramid["input_index0"] = np.asarray(input_index0, np.int64)
     return pyramid
@@ -148,21 +168,51 @@ def kernel_points(radius: float) -> torch.Tensor:
     return torch.tensor(layout, dtype=torch.float32)
 
 
+class KernelGeometry:
+    """Kernel influences of one neighbourhood, computed per row chunk on demand.
+
+    queries (M, 3), supports (N, 3), neighbours (M, K) int64 (shadow N), kernel (Kp, 3).
+    ``influence(rows)`` is the (rows, K, Kp) linear influence max(0, 1 - |y - x_k| / sigma) of
+    every neighbour y of the query x on every kernel point; ``counts`` (M,) float32 the number of
+    real neighbours (>= 1). At inference the convolutions take influences chunk by chunk from
+    here, so no whole-level (M, K, Kp) tensor is ever stored (hundreds of MB on a scan, every
+    page of it a page fault on first touch, then a trip through main memory).
+    """
+
+    def __init__(self, queries: torch.Tensor, supports: torch.Tensor, neighbours: torch.Tensor,
+                 kernel: torch.Tensor, sigma: float) -> None:
+        self.queries, self.neighbours, self.sigma = queries, neighbours, sigma
+        self.padded = torch.cat([supports, supports.new_full((1, 3), SHADOW_DISTANCE)])
+        self.kernel_sq = kernel.square().sum(-1)                                     # (Kp,)
+        self.twice_kernel_t = (2.0 * kernel).T.contiguous()                          # (3, Kp)
+        self.counts = (neighbours < len(supports)).sum(dim=1).clamp_min(1).to(supports.dtype)
+
+    def __len__(self) -> int:
+        return len(self.neighbours)
+
+    @torch.no_grad()
+    def influence(self, rows: slice = slice(None), out: torch.Tensor | None = None) -> torch.Tensor:
+        """(rows, K, Kp) influences; in-place steps, each the same floating-point operation as
+        relu(1 - sqrt(clamp(|y - x|^2, 0)) / sigma) written out."""
+        relative = self.padded[self.neighbours[rows]] - self.queries[rows, None, :]      # (c, K, 3)
+        # |y - x|^2 = |y|^2 + |x|^2 - 2 y.x keeps the largest temporary at (c, K, Kp).
+        squared = torch.add(relative.square().sum(-1, keepdim=True), self.kernel_sq, out=out)
+        squared.sub_(relative @ self.twice_kernel_t).clamp_min_(0.0).sqrt_().div_(self.sigma)
+        return squared.neg_().add_(1.0).relu_()                                      # 1 - d / sigma, floored at 0
+
+
 def kernel_influence(queries: torch.Tensor, supports: torch.Tensor, neighbours: torch.Tensor,
                      kernel: torch.Tensor, sigma: float) -> tuple[torch.Tensor, torch.Tensor]:
-    """Linear kernel influence of every neighbour on every kernel point.
+    """Linear kernel influence of every neighbour on every kernel point (KernelGeometry, whole).
 
     queries (M, 3), supports (N, 3), neighbours (M, K) int64 (shadow N), kernel (Kp, 3).
     Returns influence (M, K, Kp) float32 and (M,) float32 number of real neighbours (>= 1).
     """
-    padded = torch.cat([supports, supports.new_full((1, 3), SHADOW_DISTANCE)])
-    relative = padded[neighbours] - queries[:, None, :]                          # (M, K, 3)
-    # |y - x|^2 = |y|^2 + |x|^2 - 2 y.x keeps the largest temporary at (M, K, Kp).
-    squared = (relative.square().sum(-1, keepdim=True) + kernel.square().sum(-1)
-               - 2.0 * relative @ kernel.T).clamp_min(0.0)
-    influence = torch.relu(1.0 - squared.sqrt() / sigma)
-    counts = (neighbours < len(supports)).sum(dim=1).clamp_min(1).to(influence.dtype)
-    return influence, counts
+    geometry = KernelGeometry(queries, supports, neighbours, kernel, sigma)
+    influence = supports.new_empty((len(neighbours), neighbours.shape[1], len(kernel)))
+    for rows in _chunks(len(neighbours)):  # cache-sized steps
+        geometry.influence(rows, out=influence[rows])
+    return influence, geometry.counts
 
 
 class KPConv(nn.Module):
@@ -173,14 +223,28 @@ class KPConv(nn.Module):
         self.weight = nn.Parameter(torch.empty(num_kernel_points, in_channels, out_channels))
         nn.init.kaiming_uniform_(self.weight.view(num_kernel_points * in_channels, out_channels).T, a=math.sqrt(5))
 
-    def forward(self, support_feats: torch.Tensor, neighbours: torch.Tensor, influence: torch.Tensor,
-                counts: torch.Tensor) -> torch.Tensor:
-        """support_feats (N, C), neighbours (M, K), influence (M, K, Kp), counts (M,) -> (M, C_out)."""
+    def forward(self, support_feats: torch.Tensor, neighbours: torch.Tensor,
+                influence: "torch.Tensor | KernelGeometry", counts: torch.Tensor) -> torch.Tensor:
+        """support_feats (N, C), neighbours (M, K), influence (M, K, Kp) (or, at inference, the
+        KernelGeometry that computes it chunk by chunk), counts (M,) -> (M, C_out)."""
         padded = torch.cat([support_feats, support_feats.new_zeros((1, support_feats.shape[1]))])
-        gathered = torch.index_select(padded, 0, neighbours.reshape(-1)).view(*neighbours.shape, -1)  # (M, K, C)
-        weighted = influence.transpose(1, 2) @ gathered                            # (M, Kp, C)
-        out = weighted.reshape(len(weighted), -1) @ self.weight.reshape(-1, self.weight.shape[-1])
-        return out / counts[:, None]
+        weight = self.weight.reshape(-1, self.weight.shape[-1])                     # (Kp * C, C_out)
+        if torch.is_grad_enabled():
+            gathered = torch.index_select(padded, 0, neighbours.reshape(-1)).view(*neighbours.shape, -1)  # (M, K, C)
+            weighted = influence.transpose(1, 2) @ gathered                        # (M, Kp, C)
+            out = weighted.reshape(len(weighted), -1) @ weight
+            return out / counts[:, None]
+        # Inference: the same per-row computation in cache-sized chunks (no (M, K, C) and
+        # (M, Kp, C) whole-level temporaries).
+        out = support_feats.new_empty((len(neighbours), weight.shape[1]))
+        on_demand = isinstance(influence, KernelGeometry)
+        for rows in _chunks(len(neighbours)):
+            index = neighbours[rows]
+            gathered = torch.index_select(padded, 0, index.reshape(-1)).view(*index.shape, -1)
+            weights = influence.influence(rows) if on_demand else influence[rows]      # (c, K, Kp)
+            weighted = weights.transpose(1, 2) @ gathered
+            torch.mm(weighted.reshape(len(weighted), -1), weight, out=out[rows])
+        return out.div_(counts[:, None])
 
 
 def _group_norm(channels: int) -> nn.GroupNorm:
@@ -195,7 +259,17 @@ class _Norm(nn.Module):
         self.norm = _group_norm(channels)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.norm(x.T.unsqueeze(0)).squeeze(0).T
+        if torch.is_grad_enabled():
+            return self.norm(x.T.unsqueeze(0)).squeeze(0).T
+        # Inference: the same statistics on the (N, C) layout (GroupNorm on the transposed view
+        # copies the tensor in and out). Every channel has N values, so a group's mean is the mean
+        # of its channel means; the variance is taken about it (two passes, no cancellation).
+        n, c = x.shape
+        groups = self.norm.num_groups
+        mean = x.mean(dim=0).view(groups, -1).mean(dim=1).repeat_interleave(c // groups)     # (C,)
+        var = (x - mean).square_().mean(dim=0).view(groups, -1).mean(dim=1).repeat_interleave(c // groups)
+        scale = self.norm.weight * torch.rsqrt(var + self.norm.eps)
+        return torch.addcmul(self.norm.bias - mean * scale, x, scale)
 
 
 class UnaryBlock(nn.Module):
@@ -239,7 +313,15 @@ class ResidualBlock(nn.Module):
         shortcut = feats
         if self.strided:
             padded = torch.cat([feats, feats.new_full((1, feats.shape[1]), -1e9)])
-            shortcut = torch.index_select(padded, 0, neighbours.reshape(-1)).view(*neighbours.shape, -1).max(dim=1).values
+            if torch.is_grad_enabled():
+                gathered = torch.index_select(padded, 0, neighbours.reshape(-1)).view(*neighbours.shape, -1)
+                shortcut = gathered.max(dim=1).values
+            else:  # the max-pool in cache-sized chunks
+                shortcut = feats.new_empty((len(neighbours), feats.shape[1]))
+                for rows in _chunks(len(neighbours)):
+                    index = neighbours[rows]
+                    torch.amax(torch.index_select(padded, 0, index.reshape(-1)).view(*index.shape, -1), dim=1,
+                               out=shortcut[rows])
         return self.activation(x + self.shortcut(shortcut))
 
 
@@ -283,13 +365,32 @@ class KPConvFPN(nn.Module):
     def forward(self, batch: dict) -> tuple[torch.Tensor, torch.Tensor]:
         """batch: stacked pyramid (``stack_pyramids``). Returns coarse (N_c, coarse_dim) and fine (N_0, fine_dim)."""
         points, neighbours, subsampling = batch["points"], batch["neighbours"], batch["subsampling"]
-        with torch.no_grad():  # geometry only: influences need no gradient and are shared by all convs of a level
-            same = [kernel_influence(points[l], points[l], neighbours[l], getattr(self, f"kernel_{l}"), self.sigmas[l])
-                    for l in range(self.num_levels)]
-            down = [kernel_influence(points[l + 1], points[l], subsampling[l], getattr(self, f"kernel_{l}"),
-                                     self.sigmas[l]) for l in range(self.num_levels - 1)]
-        feats = torch.ones((len(points[0]), 1), dtype=points[0].dtype)
-        feats = self.stem(feats, neighbours[0], *same[0])
+        kernels = [getattr(self, f"kernel_{l}") for l in range(self.num_levels)]
+        if torch.is_grad_enabled():
+            with torch.no_grad():  # geometry only: influences need no gradient and are shared by all convs of a level
+                same = [kernel_influence(points[l], points[l], neighbours[l], kernels[l], self.sigmas[l])
+                        for l in range(self.num_levels)]
+                down = [kernel_influence(points[l + 1], points[l], subsampling[l], kernels[l], self.sigmas[l])
+                        for l in range(self.num_levels - 1)]
+            feats = torch.ones((len(points[0]), 1), dtype=points[0].dtype)
+            feats = self.stem(feats, neighbours[0], *same[0])
+        else:
+            # Inference: every conv computes its influences chunk by chunk (KernelGeometry).
+            same = [(geometry, geometry.counts) for geometry in
+                    (KernelGeometry(points[l], points[l], neighbours[l], kernels[l], self.sigmas[l])
+                     for l in range(self.num_levels))]
+            down = [(geometry, geometry.counts) for geometry in
+                    (KernelGeometry(points[l + 1], points[l], subsampling[l], kernels[l], self.sigmas[l])
+                     for l in range(self.num_levels - 1))]
+            # The stem convolves constant ones: its kernel responses are the influences summed over
+            # the neighbours (the shadow neighbour has zero influence and a zero feature).
+            geometry, counts = same[0]
+            summed = points[0].new_empty((len(geometry), len(kernels[0])))
+            for rows in _chunks(len(geometry)):
+                torch.sum(geometry.influence(rows), dim=1, out=summed[rows])
+            conv = self.stem.conv
+            responses = summed @ conv.weight.reshape(-1, conv.weight.shape[-1])      # (N_0, C_0)
+            feats = self.stem.activation(self.stem.norm(responses / counts[:, None]))
         skips = []
         for level, blocks in enumerate(self.encoders):
             for index, block in enumerate(blocks):
@@ -300,7 +401,15 @@ class KPConvFPN(nn.Module):
             skips.append(feats)
         decoded = {self.num_levels - 1: feats}
         for level in range(self.num_levels - 2, -1, -1):
-            up = torch.index_select(feats, 0, batch["upsampling"][level])
-            feats = self.decoders[str(level)](torch.cat([up, skips[level]], dim=1))
+            decoder, upsampling = self.decoders[str(level)], batch["upsampling"][level]
+            if torch.is_grad_enabled():
+                up = torch.index_select(feats, 0, upsampling)
+                feats = decoder(torch.cat([up, skips[level]], dim=1))
+            else:
+                # Linear(cat(up, skip)) = (W_up feats)[upsampling] + W_skip skip + b: the upsampled
+                # half is projected on the coarser level's (fewer) rows, and no concatenation.
+                weight, width = decoder.linear.weight, feats.shape[1]
+                up = torch.index_select(F.linear(feats, weight[:, :width], decoder.linear.bias), 0, upsampling)
+                feats = decoder.activation(decoder.norm(torch.addmm(up, skips[level], weight[:, width:].T)))
             decoded[level] = feats
         return decoded[self.coarse_level], decoded[0]

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 import torch
-from scipy.sparse.csgraph import dijkstra
+from scipy.sparse.csgraph import connected_components, dijkstra
 from scipy.spatial import cKDTree
 
 from .backbone import build_pyramid, radius_neighbours, stack_pyramids
@@ -34,21 +34,27 @@ from .config import MRGConfig, check_config
 # PCA needs a handful of points to give a normal; fewer leaves the default (0, 0, 1), curvature 0.
 _MIN_PCA_POINTS = 3
 _PCA_NEIGHBOURS = 32
+# Geodesic search tiles, in search radii (see _tiled_dijkstra; 4 measured fastest on a scan).
+_TILE_FACTOR = 4.0
 
 
-def _knn(points: np.ndarray, k: int, workers: int) -> tuple[np.ndarray, np.ndarray]:
+def _knn(points: np.ndarray, k: int, workers: int, tree: cKDTree | None = None) -> tuple[np.ndarray, np.ndarray]:
     k = min(k, len(points))
-    distance, index = cKDTree(points).query(points, k=k, workers=workers)
+    tree = cKDTree(points) if tree is None else tree
+    distance, index = tree.query(points, k=k, workers=workers)
     return np.asarray(distance, np.float64).reshape(len(points), k), np.asarray(index, np.int64).reshape(len(points), k)
 
 
-def partition(fine: np.ndarray, coarse: np.ndarray, patch_size: int, workers: int = 1):
+def partition(fine: np.ndarray, coarse: np.ndarray, patch_size: int, workers: int = 1,
+              nearest: tuple[np.ndarray, np.ndarray] | None = None):
     """Point-to-node partition: every fine point joins its nearest superpoint.
 
+    ``nearest``: (distance, node) of that nearest superpoint when already queried (the pyramid's
+    upsampling of level 0 when the superpoints are level 1).
     Returns node_of_fine (N_0,) int64, patches (N_c, patch_size) int64 (the patch's points nearest
     first, shadow N_0) and (N_c,) int64 full patch sizes (before the cap).
     """
-    distance, node = cKDTree(coarse).query(fine, k=1, workers=workers)
+    distance, node = cKDTree(coarse).query(fine, k=1, workers=workers) if nearest is None else nearest
     node = np.asarray(node, np.int64)
     order = np.lexsort((distance, node))
     sorted_nodes = node[order]
@@ -61,16 +67,20 @@ def partition(fine: np.ndarray, coarse: np.ndarray, patch_size: int, workers: in
     return node, patches, sizes
 
 
-def local_shape(coarse: np.ndarray, fine: np.ndarray, radius: float, workers: int = 1):
+def local_shape(coarse: np.ndarray, fine: np.ndarray, radius: float, workers: int = 1,
+                fine_tree: cKDTree | None = None):
     """PCA of the fine points around each superpoint: (N_c, 3) unit normals, (N_c,) surface variation
-    lambda_min / sum(lambda) in [0, 1/3] (0 flat, 1/3 isotropic)."""
-    neighbours = radius_neighbours(coarse, fine, radius, _PCA_NEIGHBOURS, workers)
+    lambda_min / sum(lambda) in [0, 1/3] (0 flat, 1/3 isotropic). ``fine_tree``: a cKDTree of ``fine``."""
+    neighbours = radius_neighbours(coarse, fine, radius, _PCA_NEIGHBOURS, workers, fine_tree)
     valid = neighbours < len(fine)
     padded = np.concatenate([fine, np.zeros((1, 3), fine.dtype)]).astype(np.float64)
     gathered = padded[neighbours]                                        # (N_c, K, 3)
     counts = valid.sum(axis=1)
-    mean = (gathered * valid[..., None]).sum(axis=1) / np.maximum(counts, 1)[:, None]
-    centred = (gathered - mean[:, None]) * valid[..., None]
+    # The shadow row is zero, so the masked sum is the plain sum; the centred points are masked in
+    # place (the same values as multiplying by the mask, without the temporaries).
+    mean = gathered.sum(axis=1) / np.maximum(counts, 1)[:, None]
+    centred = np.subtract(gathered, mean[:, None], out=gathered)
+    centred[~valid] = 0.0
     covariance = np.einsum("nki,nkj->nij", centred, centred) / np.maximum(counts, 1)[:, None, None]
     eigenvalues, eigenvectors = np.linalg.eigh(covariance)              # ascending
     normals = eigenvectors[:, :, 0]
@@ -83,46 +93,83 @@ def local_shape(coarse: np.ndarray, fine: np.ndarray, radius: float, workers: in
 
 
 def geodesic_knn(coarse: np.ndarray, knn: np.ndarray, edge_radius: float, limit: float,
-                 max_entries: int = 4_000_000) -> np.ndarray:
+                 max_entries: int = 4_000_000, tree: cKDTree | None = None) -> np.ndarray:
     """(N_c, k) float32 shortest-path length along the superpoint graph (edges between superpoints
     closer than ``edge_radius``, weighted by length) from each superpoint to its k-NN; pairs with no
-    path shorter than ``limit`` read ``limit`` (another object across a gap).
+    path shorter than ``limit`` read ``limit`` (another object across a gap). ``tree``: a cKDTree
+    of ``coarse``.
 
     Exact, and local: a path no longer than ``limit`` never leaves the ball of radius ``limit``
-    around its start, so the sources of each (2 limit)^2 tile of the floor plan search only the
-    subgraph of the tile grown by ``limit`` (dense Dijkstra output per tile, not per scene).
+    around its start, so the sources of each tile of the floor plan search only the subgraph of
+    the tile grown by the search radius (dense Dijkstra output per tile, not per scene).
+
+    Two searches, because Dijkstra's work grows with the square of its radius on a surface while
+    most k-NN lie close: first every superpoint searches to ``limit / 2``, which settles each
+    neighbour at most that far along the graph (with the same value a search to ``limit`` gives);
+    neighbours in another connected component of the graph are at ``limit`` without any search;
+    only superpoints left with an unsettled neighbour of their own component search again to
+    ``limit`` (about a fifth of them on a scan).
     """
     out = np.full(knn.shape, limit, np.float32)
     if len(coarse) == 0:
         return out
-    tree = cKDTree(coarse)
+    tree = cKDTree(coarse) if tree is None else tree
     graph = tree.sparse_distance_matrix(tree, edge_radius, output_type="coo_matrix").tocsr()
-    tile = 2.0 * limit
-    cells = np.floor(coarse[:, :2] / tile).astype(np.int64)
+    _, component = connected_components(graph, directed=False)
+    connected = component[knn] == component[:, None]                                   # (N_c, k)
+    first = 0.5 * limit
+    settled = _tiled_dijkstra(coarse, graph, knn, np.arange(len(coarse)), first, limit, out, max_entries)
+    again = np.flatnonzero((connected & ~settled).any(axis=1))
+    _tiled_dijkstra(coarse, graph, knn, again, limit, limit, out, max_entries)
+    return out
+
+
+def _tiled_dijkstra(coarse: np.ndarray, graph, knn: np.ndarray, sources: np.ndarray, radius: float,
+                    limit: float, out: np.ndarray, max_entries: int) -> np.ndarray:
+    """Dijkstra from ``sources`` (S,) to their k-NN, searching to ``radius``; writes
+    min(distance, limit) into ``out`` rows of the sources (``limit`` where the search found no
+    path) and returns (N_c, k) bool: the entries it found (False for rows not searched).
+
+    Sources are grouped by square tiles of side _TILE_FACTOR * radius (each group searches the
+    subgraph of its tile grown by ``radius``): smaller tiles make smaller subgraphs (Dijkstra's
+    dense per-source arrays) but more of them to cut out.
+    """
+    found_any = np.zeros(knn.shape, bool)
+    if len(sources) == 0:
+        return found_any
+    tile = _TILE_FACTOR * radius
+    cells = np.floor(coarse[sources, :2] / tile).astype(np.int64)
     _, cell_of, = np.unique(cells, axis=0, return_inverse=True)
     cell_of = cell_of.reshape(-1)
     order = np.argsort(cell_of, kind="stable")
     bounds = np.searchsorted(cell_of[order], np.arange(cell_of.max() + 2))
+    # Regions are cut from an x-sorted copy (a binary search for the x-slab, then y inside it)
+    # instead of testing every superpoint against every tile.
+    by_x = np.argsort(coarse[:, 0], kind="stable")
+    xs = coarse[by_x, 0].astype(np.float64)  # compared in float64, like the tile bounds
     position = np.full(len(coarse), -1, np.int64)
     for cell in range(cell_of.max() + 1):
-        sources = order[bounds[cell]:bounds[cell + 1]]
-        if len(sources) == 0:
+        members = order[bounds[cell]:bounds[cell + 1]]
+        if len(members) == 0:
             continue
-        low = cells[sources[0]] * tile - limit
-        high = low + tile + 2 * limit
-        region = np.flatnonzero(np.all((coarse[:, :2] >= low) & (coarse[:, :2] <= high), axis=1))
+        low = cells[members[0]] * tile - radius
+        high = low + tile + 2 * radius
+        slab = by_x[np.searchsorted(xs, low[0], "left"):np.searchsorted(xs, high[0], "right")]
+        y = coarse[slab, 1].astype(np.float64)
+        region = np.sort(slab[(y >= low[1]) & (y <= high[1])])
         position[region] = np.arange(len(region))
         subgraph = graph[region][:, region]
         chunk = max(1, max_entries // len(region))
-        for start in range(0, len(sources), chunk):
-            rows = sources[start:start + chunk]
-            distances = dijkstra(subgraph, directed=False, indices=position[rows], limit=limit)
+        for start in range(0, len(members), chunk):
+            rows = sources[members[start:start + chunk]]
+            distances = dijkstra(subgraph, directed=False, indices=position[rows], limit=radius)
             targets = position[knn[rows]]
-            found = targets >= 0
             values = distances[np.arange(len(rows))[:, None], np.maximum(targets, 0)]
+            found = (targets >= 0) & np.isfinite(values)
             out[rows] = np.where(found, np.minimum(values, limit), limit)
+            found_any[rows] = found
         position[region] = -1
-    return out
+    return found_any
 
 
 def cloud_inputs(points: np.ndarray, cfg: MRGConfig, labels: np.ndarray | None = None, workers: int = 1):
@@ -136,10 +183,17 @@ def cloud_inputs(points: np.ndarray, cfg: MRGConfig, labels: np.ndarray | None =
     coarse = pyramid["points"][cfg.coarse_level]
     fine = pyramid["points"][0]
     coarse_voxel = cfg.voxel_size * 2**cfg.coarse_level
-    _, knn = _knn(coarse, cfg.k, workers)
-    node, patches, sizes = partition(fine, coarse, cfg.patch_size, workers)
-    normals, curvature = local_shape(coarse, fine, cfg.radius_factor * coarse_voxel, workers)
-    geodesic = geodesic_knn(coarse, knn, cfg.geodesic_edge_factor * coarse_voxel, cfg.geodesic_limit)
+    # KD-trees of the pyramid levels are reused; with superpoints on level 1 the pyramid's
+    # upsampling of level 0 already is the nearest superpoint of every fine point.
+    fine_tree, coarse_tree = pyramid["trees"][0], pyramid["trees"][cfg.coarse_level]
+    nearest = None
+    if cfg.coarse_level == 1:
+        nearest = (pyramid["upsampling_distance"][0], pyramid["upsampling"][0])
+    _, knn = _knn(coarse, cfg.k, workers, coarse_tree)
+    node, patches, sizes = partition(fine, coarse, cfg.patch_size, workers, nearest)
+    normals, curvature = local_shape(coarse, fine, cfg.radius_factor * coarse_voxel, workers, fine_tree)
+    geodesic = geodesic_knn(coarse, knn, cfg.geodesic_edge_factor * coarse_voxel, cfg.geodesic_limit,
+                            tree=coarse_tree)
     cloud = {
         "coarse_points": coarse, "knn": knn, "normals": normals, "curvature": curvature, "geodesic": geodesic,
         "fine_points": fine, "patches": patches, "node_of_fine": node, "patch_sizes": sizes,

@@ -86,11 +86,52 @@ def log_optimal_transport(scores: torch.Tensor, slack: torch.Tensor, iterations:
     zero, neg = scores.new_zeros(()), scores.new_full((), NEG)
     log_mu = torch.cat([torch.where(row_valid, zero, neg), torch.log(m_valid)[:, None]], 1) + norm[:, None]
     log_nu = torch.cat([torch.where(col_valid, zero, neg), torch.log(n_valid)[:, None]], 1) + norm[:, None]
-    u, v = torch.zeros_like(log_mu), torch.zeros_like(log_nu)
-    for _ in range(iterations):
-        u = log_mu - _logsumexp(couplings + v[:, None, :], dim=2)
-        v = log_nu - _logsumexp(couplings + u[:, :, None], dim=1)
+    scaled = None if torch.is_grad_enabled() else _sinkhorn_scaling(couplings, log_mu, log_nu, iterations)
+    if scaled is None:
+        u, v = torch.zeros_like(log_mu), torch.zeros_like(log_nu)
+        for _ in range(iterations):
+            u = log_mu - _logsumexp(couplings + v[:, None, :], dim=2)
+            v = log_nu - _logsumexp(couplings + u[:, :, None], dim=1)
+    else:
+        u, v = scaled
     return couplings + u[:, :, None] + v[:, None, :] - norm[:, None, None]
+
+
+# Below this, a row or column sum of the scaling iteration has left float32's normal range (or is
+# about to): its log would lose precision or be -inf, so the log-domain iteration takes over.
+_SCALING_FLOOR = 1e-30
+
+
+def _sinkhorn_scaling(couplings: torch.Tensor, log_mu: torch.Tensor, log_nu: torch.Tensor,
+                      iterations: int) -> tuple[torch.Tensor, torch.Tensor] | None:
+    """The log-domain Sinkhorn updates of ``log_optimal_transport`` as batched matrix-vector
+    products (inference). couplings (B, n', m'), log_mu (B, n'), log_nu (B, m') -> u, v or None.
+
+    logsumexp_j(C_ij + v_j) = a_i + b + log(sum_j exp(C_ij - a_i) exp(v_j - b)) with a_i the
+    row's largest coupling (fixed, so exp(C - a) is computed once) and b = max_j v_j per
+    iteration: both factors are <= 1 and the sum holds at least one term exp(v_j* - b) of the
+    row's best column, so the identity is exact in real arithmetic; each iteration then costs
+    two (B, n', m') bmv instead of the add/max/sub/exp/sum passes of the log-domain form.
+    Returns None when a sum gets so small that float32 would lose it (couplings or potentials
+    spread by more than ~70 nats); the caller then runs the log-domain iteration.
+    """
+    row_peak = couplings.amax(dim=2)                                                   # (B, n')
+    col_peak = couplings.amax(dim=1)                                                   # (B, m')
+    rows = (couplings - row_peak[:, :, None]).exp()                                    # (B, n', m')
+    cols = (couplings - col_peak[:, None, :]).exp().transpose(1, 2).contiguous()       # (B, m', n')
+    u, v = torch.zeros_like(log_mu), torch.zeros_like(log_nu)
+    smallest = couplings.new_ones(())
+    for _ in range(iterations):
+        v_peak = v.amax(dim=1, keepdim=True)
+        row_sums = torch.bmm(rows, (v - v_peak).exp_().unsqueeze(2)).squeeze(2)
+        u = log_mu - (row_sums.log() + row_peak + v_peak)
+        u_peak = u.amax(dim=1, keepdim=True)
+        col_sums = torch.bmm(cols, (u - u_peak).exp_().unsqueeze(2)).squeeze(2)
+        v = log_nu - (col_sums.log() + col_peak + u_peak)
+        smallest = torch.minimum(smallest, torch.minimum(row_sums.amin(), col_sums.amin()))
+    if not bool(smallest >= _SCALING_FLOOR) or not (bool(torch.isfinite(u).all()) and bool(torch.isfinite(v).all())):
+        return None
+    return u, v
 
 
 class OptimalTransportMatching(nn.Module):

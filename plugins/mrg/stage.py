@@ -134,7 +134,7 @@ def mrg_matching(config: MRGMatchingConfig, source: PointCloud, target: PointClo
     torch.set_num_threads(config.threads)
     try:
         batch = to_device(build_inputs(source.points, target.points, cfg, workers=config.workers), config.device)
-        with torch.no_grad():
+        with torch.inference_mode():  # no autograd bookkeeping; the modules take their inference paths
             out = model(batch, cfg)
     finally:
         torch.set_num_threads(threads)

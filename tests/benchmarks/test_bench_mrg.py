@@ -1,0 +1,83 @@
+"""MRG inference time (on demand: ``pytest tests/benchmarks/test_bench_mrg.py --benchmarks -s``).
+
+The ``mrg_matching`` stage at its default settings (the shipped checkpoint, one torch thread) on
+the default demo cell (seed 0, four UR10s), after the pipeline's own ``preprocess``: the workload of
+issue 4 (target 2 s per scene on the 2-core CPU). The model is loaded, and one scene run, before
+timing, so rounds measure inference alone. ``extra_info["parts"]`` splits one run into input
+building, backbone, transformer, IHG and fine matching. Figures go to docs/BENCHMARKS.md
+("MRG inference time").
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+
+import pytest
+
+
+@pytest.fixture(scope="module")
+def demo_clouds():
+    from mrg_pipeline.artefacts import PointCloud, TriangleMesh
+    from plugins.preprocess.preprocess import PreprocessConfig, preprocess
+    from plugins.synth.demo import DemoConfig, make_demo_scene
+
+    cell = make_demo_scene(DemoConfig())
+    out = preprocess(PreprocessConfig(), scene=PointCloud(cell.scene_points, labels=cell.scene_labels),
+                     model=TriangleMesh(cell.model_vertices, cell.model_faces, name=cell.robot_name))
+    return out["model_coarse"], out["scene_coarse"]
+
+
+def _parts(config, source, target) -> dict:
+    """Seconds of each part of one forward (the stage's steps, run one by one)."""
+    import torch
+
+    from plugins.mrg.data import build_inputs
+    from plugins.mrg.ihg import generate_hypotheses
+    from plugins.mrg.stage import INFERENCE_FIELDS, load_model
+
+    model, trained = load_model(config.checkpoint)
+    cfg = dataclasses.replace(trained, **{name: getattr(config, name) for name in INFERENCE_FIELDS})
+    seconds = {}
+    threads = torch.get_num_threads()
+    torch.set_num_threads(config.threads)
+    try:
+        start = time.perf_counter()
+        batch = build_inputs(source.points, target.points, cfg, workers=config.workers)
+        seconds["inputs"] = time.perf_counter() - start
+        src, tgt, lengths = batch["src"], batch["tgt"], batch["backbone"]["lengths"]
+        with torch.inference_mode():
+            start = time.perf_counter()
+            coarse, fine = model.backbone(batch["backbone"])
+            seconds["backbone"] = time.perf_counter() - start
+            n_coarse, n_fine = int(lengths[cfg.coarse_level, 0]), int(lengths[0, 0])
+            start = time.perf_counter()
+            out = model.transformer(coarse[:n_coarse], coarse[n_coarse:], src, tgt, cfg.tau)
+            seconds["transformer"] = time.perf_counter() - start
+            start = time.perf_counter()
+            seeds = generate_hypotheses(out["feats_p"], out["feats_q"], tgt["coarse_points"], tgt["knn"], out["mask"],
+                                        cfg.num_correspondences, cfg.use_ihg, cfg.grow_fraction)
+            seconds["ihg"] = time.perf_counter() - start
+            start = time.perf_counter()
+            matched = model.fine_matching.match(seeds["src"], seeds["tgt"], fine[:n_fine], fine[n_fine:], src, tgt,
+                                                out["mask"], cfg)
+            model.fine_matching.hypotheses(matched, src, tgt, cfg)
+            seconds["fine_matching"] = time.perf_counter() - start
+    finally:
+        torch.set_num_threads(threads)
+    sizes = {"fine": [int(n) for n in lengths[0]], "superpoints": [int(n) for n in lengths[cfg.coarse_level]]}
+    return {"seconds": {name: round(value, 3) for name, value in seconds.items()}, "points": sizes}
+
+
+def test_mrg_matching_demo_cell(benchmark, demo_clouds):
+    from plugins.mrg.stage import MRGMatchingConfig, mrg_matching
+
+    source, target = demo_clouds
+    config = MRGMatchingConfig()
+    mrg_matching(config, source=source, target=target)  # loads the model once (cached per process)
+    result = benchmark.pedantic(lambda: mrg_matching(config, source=source, target=target), rounds=3, iterations=1)
+    assert len(result["hypotheses"]) > 0
+    benchmark.extra_info["parts"] = _parts(config, source, target)
+    benchmark.extra_info["load_average"] = [round(value, 2) for value in os.getloadavg()]
+    print("MRG", benchmark.extra_info)
