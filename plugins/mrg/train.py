@@ -26,6 +26,11 @@ config is a Hydra structured config, so it also composes under Hydra.
   uninterrupted run. ``<out_dir>/model.pt`` holds the weights + config only (what
   ``mrg_matching.checkpoint`` loads).
 * Logs: ``loss.csv`` (one row per step) and ``loss.png`` (curves), a tqdm progress bar.
+* Several GPUs (or processes): ``torchrun --nproc_per_node=N -m plugins.mrg.train device=cuda ...``.
+  Each of the N ranks takes its own sample per step (sample ``position * N + rank`` of the epoch's
+  permutation, so an epoch is ceil(samples / N) steps), DistributedDataParallel averages the
+  gradients (nccl on CUDA, gloo on CPU), and rank 0 alone builds the samples, validates and writes
+  checkpoints and logs; resuming works as in one process.
 """
 
 from __future__ import annotations
@@ -351,20 +356,53 @@ def train(cfg: TrainConfig, samples: list[Path] | None = None, stop_after: int |
         torch.use_deterministic_algorithms(deterministic)
 
 
+def _distributed() -> tuple[int, int, int]:
+    """(rank, world size, local rank) of a process started by torchrun; (0, 1, 0) otherwise."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world <= 1:
+        return 0, 1, 0
+    return int(os.environ["RANK"]), world, int(os.environ.get("LOCAL_RANK", "0"))
+
+
 def _train(cfg: TrainConfig, samples: list[Path] | None, stop_after: int | None) -> dict:
+    rank, world, local_rank = _distributed()
+    if world == 1:
+        return _train_ranked(cfg, samples, stop_after, 0, 1, torch.device(cfg.device))
+    import torch.distributed as dist
+
+    cuda = cfg.device.startswith("cuda")
+    device = torch.device(f"cuda:{local_rank}") if cuda else torch.device(cfg.device)
+    if cuda:
+        torch.cuda.set_device(device)
+    dist.init_process_group(backend="nccl" if cuda else "gloo")
+    try:
+        if samples is None:
+            # Rank 0 builds the samples; the others wait, then find them on disk.
+            if rank == 0:
+                prepare_samples(cfg)
+            dist.barrier()
+            samples = prepare_samples(cfg)
+        return _train_ranked(cfg, samples, stop_after, rank, world, device)
+    finally:
+        dist.destroy_process_group()
+
+
+def _train_ranked(cfg: TrainConfig, samples: list[Path] | None, stop_after: int | None, rank: int, world: int,
+                  device: torch.device) -> dict:
+    lead = rank == 0  # the one process that validates and writes
     out_dir = Path(cfg.out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     checkpoint_path = out_dir / "checkpoint.pt"
-    device = torch.device(cfg.device)
     # Read before the samples are built (minutes), so a checkpoint that cannot resume fails at once.
     resume_state = _resume_state(checkpoint_path, cfg, device) if cfg.resume and checkpoint_path.is_file() else None
     samples = samples if samples is not None else prepare_samples(cfg)
-    val_samples = prepare_samples(cfg, "val") if cfg.val_scenes > 0 else []
+    val_samples = prepare_samples(cfg, "val") if cfg.val_scenes > 0 and lead else []
 
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed % 2**32)
     random.seed(cfg.seed)
-    model = MRGNet(cfg.model).to(device)
+    net = MRGNet(cfg.model).to(device)
+    model = net
     criterion = MRGLoss(cfg.model)
     optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr, betas=(cfg.adam_beta1, 0.999),
                                  weight_decay=cfg.weight_decay)
@@ -372,7 +410,7 @@ def _train(cfg: TrainConfig, samples: list[Path] | None, stop_after: int | None)
     step = 0
     if resume_state is not None:
         state = resume_state
-        load_weights(model, state, checkpoint_path, "train: resume checkpoint")  # shapes checked above
+        load_weights(net, state, checkpoint_path, "train: resume checkpoint")  # shapes checked above
         optimizer.load_state_dict(state["optimizer"])
         scheduler.load_state_dict(state["scheduler"])
         step = int(state["step"])
@@ -381,11 +419,17 @@ def _train(cfg: TrainConfig, samples: list[Path] | None, stop_after: int | None)
     rows = _read_log(log_path, step)  # rows after the checkpoint were lost with the kill: replayed now
     val_rows = _read_log(val_path, step)
 
-    per_epoch = len(samples)
+    if world > 1:
+        from torch.nn.parallel import DistributedDataParallel
+
+        # Switched-off modules (use_nmm=false, ...) leave parameters without gradients.
+        model = DistributedDataParallel(net, device_ids=[device.index] if device.type == "cuda" else None,
+                                        find_unused_parameters=True)
+    per_epoch = -(-len(samples) // world)  # steps per epoch: every rank takes one sample per step
     total_steps = cfg.epochs * per_epoch if cfg.max_steps <= 0 else min(cfg.max_steps, cfg.epochs * per_epoch)
     from tqdm import tqdm
 
-    bar = tqdm(total=total_steps, initial=step, desc="mrg train", unit="step", disable=not cfg.progress,
+    bar = tqdm(total=total_steps, initial=step, desc="mrg train", unit="step", disable=not (cfg.progress and lead),
                dynamic_ncols=True)
     done_here = 0
     losses = []
@@ -394,7 +438,8 @@ def _train(cfg: TrainConfig, samples: list[Path] | None, stop_after: int | None)
 
     while step < total_steps:
         epoch, position = divmod(step, per_epoch)
-        batch = to_device(torch.load(samples[epoch_order(cfg.seed, epoch, per_epoch)[position]], weights_only=False),
+        order = epoch_order(cfg.seed, epoch, len(samples))
+        batch = to_device(torch.load(samples[order[(position * world + rank) % len(samples)]], weights_only=False),
                           device)
         started = time.perf_counter()
         output = model(batch)
@@ -421,13 +466,13 @@ def _train(cfg: TrainConfig, samples: list[Path] | None, stop_after: int | None)
                 # evaluation runs without the torch RNG (inference draws nothing), so it cannot
                 # change the training that follows
                 tick = time.perf_counter()
-                metrics = evaluate_samples(model, val_samples, cfg, device)
+                metrics = evaluate_samples(net, val_samples, cfg, device)
                 val_rows.append({"step": step, "epoch": epoch, **{k: round(v, 4) for k, v in metrics.items()},
                                  "seconds": round(time.perf_counter() - tick, 2)})
                 bar.write(f"epoch {epoch}: " + ", ".join(f"{k} {v:.3f}" for k, v in metrics.items()))
                 _write_log(val_path, val_rows, VAL_FIELDS)
-        if end_of_epoch or step % cfg.checkpoint_every == 0 or step == total_steps:
-            _checkpoint(checkpoint_path, model, optimizer, scheduler, step, cfg)
+        if lead and (end_of_epoch or step % cfg.checkpoint_every == 0 or step == total_steps):
+            _checkpoint(checkpoint_path, net, optimizer, scheduler, step, cfg)
             _write_log(log_path, rows)
             plot_losses(rows, out_dir / "loss.png")
         if stop_after is not None and done_here >= stop_after:

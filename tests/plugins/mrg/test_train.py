@@ -101,3 +101,52 @@ def test_evaluation_counts_recalled_instances(toy_sample_files):
     expected = (len(present) - int(0 in present.tolist())) / len(present)   # instance 0 is 25 deg off
     assert metrics["recall"] == pytest.approx(expected)
     assert metrics["grown"] == 1.0 and metrics["hypotheses"] == 3
+
+
+def test_two_ranks_train_with_ddp_and_rank_0_writes(toy_sample_files, tmp_path):
+    """torchrun's contract (RANK, WORLD_SIZE, MASTER_ADDR/PORT per process), on CPU with gloo."""
+    import json
+    import os
+    import socket
+    import subprocess
+    import sys
+
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    out = tmp_path / "ddp"
+    script = (
+        "import json, sys, torch\n"
+        "torch.set_num_threads(1)\n"
+        "from plugins.mrg.train import TrainConfig, train\n"
+        "from tests.plugins.mrg.conftest import tiny_config\n"
+        "args = json.loads(sys.argv[1])\n"
+        "cfg = TrainConfig(model=tiny_config(), out_dir=args['out'], epochs=2, checkpoint_every=100, progress=False,\n"
+        "                  lr=1e-3, seed=5)\n"
+        "result = train(cfg, [__import__('pathlib').Path(p) for p in args['samples']])\n"
+        "print('RESULT', json.dumps({'step': result['step'], 'totals': [r['total'] for r in result['losses']]}))\n")
+    argument = json.dumps({"out": str(out), "samples": [str(p) for p in toy_sample_files]})
+    repo = os.path.dirname(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
+    processes = [subprocess.Popen(
+        [sys.executable, "-c", script, argument], cwd=repo, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        env={**os.environ, "RANK": str(rank), "LOCAL_RANK": str(rank), "WORLD_SIZE": "2", "MASTER_ADDR": "127.0.0.1",
+             "MASTER_PORT": str(port), "PYTHONPATH": repo, "OMP_NUM_THREADS": "1"}) for rank in (0, 1)]
+    results = []
+    for process in processes:
+        stdout, stderr = process.communicate(timeout=300)
+        assert process.returncode == 0, stderr[-3000:]
+        results.append(json.loads(stdout.split("RESULT", 1)[1]))
+    # 3 samples over 2 ranks: 2 steps per epoch, 2 epochs
+    assert [r["step"] for r in results] == [4, 4]
+    assert results[0]["totals"] != results[1]["totals"]  # each rank saw its own samples
+    assert all(torch.isfinite(torch.tensor(r["totals"])).all() for r in results)
+    written = read_rows(out / "loss.csv")
+    assert [int(row["step"]) for row in written] == [1, 2, 3, 4]
+    state = torch.load(out / "checkpoint.pt", weights_only=False)
+    assert state["step"] == 4 and not any(key.startswith("module.") for key in state["model"])
+    assert (out / "model.pt").is_file()
+
+
+def read_rows(path):
+    with open(path, newline="") as stream:
+        return list(csv.DictReader(stream))
