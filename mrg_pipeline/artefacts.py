@@ -249,6 +249,17 @@ class Registrations(Artefact):
     def empty() -> "Registrations":
         return Registrations(np.zeros((0, 4, 4)), np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0, np.int64))
 
+    @staticmethod
+    def concatenate(parts: "list[Registrations]", model_index: np.ndarray | None = None) -> "Registrations":
+        """The instances of ``parts`` in order, as one Registrations (with ``model_index`` if given)."""
+        if not parts:
+            return Registrations(np.zeros((0, 4, 4)), np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0, np.int64),
+                                 model_index=model_index)
+        return Registrations(
+            np.concatenate([p.transforms for p in parts]), np.concatenate([p.scores for p in parts]),
+            np.concatenate([p.overlap for p in parts]), np.concatenate([p.rmse for p in parts]),
+            np.concatenate([p.inlier_counts for p in parts]), model_index=model_index)
+
 
 @dataclass(eq=False)
 class GroundTruth(Artefact):

@@ -80,15 +80,7 @@ def gather_instances(stage_name: str, registrations, models) -> PlacedInstances:
                          "wire one registrations source per model, in the same order as the model sources")
     model_index = np.concatenate([np.full(len(r), i, np.int64) for i, r in enumerate(registrations)]) \
         if registrations else np.zeros(0, np.int64)
-    merged = Registrations(
-        np.concatenate([r.transforms for r in registrations]) if registrations else np.zeros((0, 4, 4)),
-        np.concatenate([r.scores for r in registrations]) if registrations else np.zeros(0),
-        np.concatenate([r.overlap for r in registrations]) if registrations else np.zeros(0),
-        np.concatenate([r.rmse for r in registrations]) if registrations else np.zeros(0),
-        np.concatenate([r.inlier_counts for r in registrations]) if registrations else np.zeros(0, np.int64),
-    )
-    return _gathered(stage_name, Registrations(merged.transforms, merged.scores, merged.overlap, merged.rmse,
-                                               merged.inlier_counts, model_index=model_index), models)
+    return _gathered(stage_name, Registrations.concatenate(registrations, model_index), models)
 
 
 def _gathered(stage_name: str, registrations: Registrations, models: list) -> PlacedInstances:

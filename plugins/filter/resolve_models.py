@@ -80,15 +80,10 @@ def resolve_models(config: ResolveModelsConfig, registrations: list[Registration
             continue
         claimed[scan_rows] = True
         keep.add((index, row))
-    parts = []
+    parts, model_index = [], []
     for index, found in enumerate(registrations):
         rows = np.array(sorted(row for i, row in keep if i == index), np.int64)
-        parts.append((index, found, rows))
-    return {"registrations": Registrations(
-        np.concatenate([f.transforms[r] for _, f, r in parts]).reshape(-1, 4, 4),
-        np.concatenate([f.scores[r] for _, f, r in parts]),
-        np.concatenate([f.overlap[r] for _, f, r in parts]),
-        np.concatenate([f.rmse[r] for _, f, r in parts]),
-        np.concatenate([f.inlier_counts[r] for _, f, r in parts]),
-        model_index=np.concatenate([np.full(len(r), i, np.int64) for i, _, r in parts]),
-    )}
+        parts.append(Registrations(found.transforms[rows].reshape(-1, 4, 4), found.scores[rows], found.overlap[rows],
+                                   found.rmse[rows], found.inlier_counts[rows]))
+        model_index.append(np.full(len(rows), index, np.int64))
+    return {"registrations": Registrations.concatenate(parts, np.concatenate(model_index))}

@@ -75,10 +75,7 @@ class GatherConfig:
        config=GatherConfig, fan_in=("registrations",), registry=TOY)
 def toy_gather(config: GatherConfig, registrations: list[Registrations]) -> dict:
     CALLS.append("toy_gather")
-    return {"registrations": Registrations(
-        np.concatenate([r.transforms for r in registrations]), np.concatenate([r.scores for r in registrations]),
-        np.concatenate([r.overlap for r in registrations]), np.concatenate([r.rmse for r in registrations]),
-        np.concatenate([r.inlier_counts for r in registrations]))}
+    return {"registrations": Registrations.concatenate(registrations)}
 
 
 def chain(offset: float = 1.0, scale: float = 1.0) -> dict:
