@@ -350,10 +350,47 @@ class FileBundle(Artefact):
                 raise TypeError(f"FileBundle file {name!r} must be bytes")
 
 
+@dataclass(eq=False)
+class NetworkWeights(Artefact):
+    """Trained weights of a network with the config that rebuilds it (a learned stage's model).
+
+    tensors:  parameter name -> array, in the network's state_dict order (float32 weights,
+              int64 counters such as batch-norm step counts).
+    config:   the network's configuration, field -> primitive (for MRG: ``MRGConfig`` as a dict).
+    metadata: provenance, name -> primitive (``source``: the checkpoint file or training run,
+              ``step``: optimiser steps, ``sha256``: digest of names, shapes, dtypes and bytes).
+    """
+
+    tensors: dict[str, np.ndarray]
+    config: dict
+    metadata: dict
+
+    def __post_init__(self) -> None:
+        for name, value in self.tensors.items():
+            if not isinstance(value, np.ndarray):
+                raise TypeError(f"NetworkWeights tensor {name!r} must be a numpy array, got {type(value).__name__}")
+        self.metadata = dict(self.metadata)
+        self.metadata.setdefault("sha256", self.digest())
+
+    def digest(self) -> str:
+        """sha256 over the tensors (names, dtypes, shapes, bytes) and the config."""
+        import hashlib
+        import json
+
+        hasher = hashlib.sha256(json.dumps(self.config, sort_keys=True, default=str).encode())
+        for name, value in self.tensors.items():
+            hasher.update(f"{name}:{value.dtype.str}:{value.shape}".encode())
+            hasher.update(np.ascontiguousarray(value).tobytes())
+        return hasher.hexdigest()
+
+    def nbytes(self) -> int:
+        return sum(value.nbytes for value in self.tensors.values())
+
+
 ARTEFACT_TYPES: dict[str, type[Artefact]] = {
     cls.__name__: cls
     for cls in (
         PointCloud, TriangleMesh, Features, Correspondences, InstanceHypotheses,
-        Registrations, GroundTruth, Metrics, FileBundle,
+        Registrations, GroundTruth, Metrics, FileBundle, NetworkWeights,
     )
 }

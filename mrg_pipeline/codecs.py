@@ -112,8 +112,9 @@ def _generic_schema(cls: type) -> dict:
 # --- array <-> JSON ---------------------------------------------------------------------------
 
 def encode_array(array: np.ndarray) -> dict:
+    shape = list(np.shape(array))  # before ascontiguousarray, which makes a 0-d array 1-d
     array = np.ascontiguousarray(array)
-    return {"dtype": array.dtype.str, "shape": list(array.shape), "data": base64.b64encode(array.tobytes()).decode()}
+    return {"dtype": array.dtype.str, "shape": shape, "data": base64.b64encode(array.tobytes()).decode()}
 
 
 def decode_array(blob: dict) -> np.ndarray:

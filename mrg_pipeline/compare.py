@@ -72,7 +72,9 @@ class CompareConfig:
     # Pipeline nodes replaced for every method (Table 8: {correspondences: <MRG matching node>}).
     nodes: Dict[str, Any] = field(default_factory=dict)
     # Ablation rows instead of methods: label -> {method: <estimator config>, estimator: {field: value},
-    # filter: {field: value}} (the paper's Tables 3-7, 9: one estimator, settings varied per row).
+    # filter: {field: value}, nodes: {node: {field: value}}} (the paper's Tables 3-7, 9: one
+    # estimator, settings varied per row; `nodes` merges into other nodes of the row's pipeline,
+    # e.g. the train_mrg node that trains the row's network).
     # Non-empty: one row per label, `methods` ignored.
     rows: Dict[str, Any] = field(default_factory=dict)
     # Rows listed as not implemented (method -> reason); never scored.
@@ -106,10 +108,10 @@ def compare_config(value: Any) -> CompareConfig:
     if not config.methods and not config.rows:
         raise ValueError("compare.methods is empty; name estimator configs, e.g. [sequential_ransac, ecc]")
     for name, row in config.rows.items():
-        unknown = sorted(set(row or {}) - {"method", "estimator", "filter"})
+        unknown = sorted(set(row or {}) - {"method", "estimator", "filter", "nodes"})
         if not isinstance(row, dict) or not row.get("method") or unknown:
             raise ValueError(f"compare.rows.{name} must be {{method: <estimator config>, estimator: {{...}}, "
-                             f"filter: {{...}}}}" + (f"; unknown keys {unknown}" if unknown else ""))
+                             f"filter: {{...}}, nodes: {{...}}}}" + (f"; unknown keys {unknown}" if unknown else ""))
     if config.trials < 0 or config.trial_scenes < 0 or config.theta_scenes < 0:
         raise ValueError("compare.trials, trial_scenes and theta_scenes must be >= 0")
     return config
@@ -137,8 +139,9 @@ def estimator_node(method: str, overrides: dict | None = None) -> dict:
         raise ValueError(f"compare: no estimator config '{method}' ({path}); known: {known}")
     node = OmegaConf.to_container(OmegaConf.load(path), resolve=False)
     node.pop("defaults", None)
-    node.update(copy.deepcopy(overrides or {}))
-    return node
+    # merged, so {inputs: {weights: ...}} adds a port and keeps the file's other inputs
+    merged = OmegaConf.merge(OmegaConf.create(node), OmegaConf.create(copy.deepcopy(overrides or {})))
+    return OmegaConf.to_container(merged, resolve=False)
 
 
 def direct_node(filter_node: dict) -> dict:
@@ -168,6 +171,9 @@ def method_config(cfg: DictConfig, compare: CompareConfig, method: str, variant:
         overrides = {**dict(row.get("estimator") or {}), **{k: v for k, v in overrides.items() if k == "seed"}}
         plain["estimator"] = estimator_node(row["method"], overrides)
         plain["filter"] = {**plain.get("filter", {}), **dict(row.get("filter") or {})}
+        for name, node in dict(row.get("nodes") or {}).items():
+            merged = OmegaConf.merge(OmegaConf.create(plain.get(name) or {}), OmegaConf.create(node))
+            plain[name] = OmegaConf.to_container(merged, resolve=False)
     else:
         plain["estimator"] = estimator_node(method, overrides)
     if variant == "alone":

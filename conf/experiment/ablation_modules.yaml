@@ -1,24 +1,27 @@
 # @package _global_
 # Paper Tables 3 and 4: the IFT's modules (RAM, NMM) on and off, and the IFT itself. These switch
-# the architecture, so each row needs its own checkpoint, trained with the same switches:
+# the architecture, so every row trains its own network in the pipeline (the train_mrg node,
+# conf/mrg_weights/train.yaml: the shipped checkpoint's recipe) with the row's switches, and
+# mrg_matching runs with the same switches on the trained weights. Each trained network is a
+# cached artefact: a second run, or the same row in another ablation, reuses it. Five trainings
+# of about 1.5 h each on a 2-core CPU; a killed run resumes the training it was in.
 #
-#   python -m plugins.mrg.train out_dir=runs/mrg/ablations/no_ram model.use_ram=false  (+ the default run's settings)
-#   python -m plugins.mrg.train out_dir=runs/mrg/ablations/no_nmm model.use_nmm=false
-#   python -m plugins.mrg.train out_dir=runs/mrg/ablations/no_ram_nmm model.use_ram=false model.use_nmm=false
-#   python -m plugins.mrg.train out_dir=runs/mrg/ablations/no_ift model.use_ift=false
 #   python -m mrg_pipeline +experiment=ablation_modules
-#
-# A row whose checkpoint is missing, or whose switches differ from its checkpoint's, stops with an
-# error naming the file and the field.
+#   python -m mrg_pipeline +experiment=ablation_modules mrg_weights.epochs=5 benchmark.max_scenes=6   # a quick look
 defaults:
   - _mrg_ablation
+  - /mrg_weights: train
   - _self_
 
 compare:
   rows:
-    "RAM + NMM (MRG)": {method: mrg}
-    "NMM only": {method: mrg, estimator: {use_ram: false, checkpoint: runs/mrg/ablations/no_ram/model.pt}}
-    "RAM only": {method: mrg, estimator: {use_nmm: false, checkpoint: runs/mrg/ablations/no_nmm/model.pt}}
-    "neither": {method: mrg, estimator: {use_ram: false, use_nmm: false,
-                                         checkpoint: runs/mrg/ablations/no_ram_nmm/model.pt}}
-    "no IFT": {method: mrg, estimator: {use_ift: false, checkpoint: runs/mrg/ablations/no_ift/model.pt}}
+    "RAM + NMM (MRG)": {method: mrg, estimator: {checkpoint: "", inputs: {weights: mrg_weights.weights}}}
+    "NMM only": {method: mrg, estimator: {use_ram: false, checkpoint: "", inputs: {weights: mrg_weights.weights}},
+                 nodes: {mrg_weights: {model: {use_ram: false}}}}
+    "RAM only": {method: mrg, estimator: {use_nmm: false, checkpoint: "", inputs: {weights: mrg_weights.weights}},
+                 nodes: {mrg_weights: {model: {use_nmm: false}}}}
+    "neither": {method: mrg, estimator: {use_ram: false, use_nmm: false, checkpoint: "",
+                                         inputs: {weights: mrg_weights.weights}},
+                nodes: {mrg_weights: {model: {use_ram: false, use_nmm: false}}}}
+    "no IFT": {method: mrg, estimator: {use_ift: false, checkpoint: "", inputs: {weights: mrg_weights.weights}},
+               nodes: {mrg_weights: {model: {use_ift: false}}}}

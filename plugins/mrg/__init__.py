@@ -2,10 +2,11 @@
 
 Modules: config (MRGConfig), backbone (KPConv pyramid), data (input builder + ground truth),
 ift (instance-focused transformer), ihg (Algorithm 1), fine_matching (Eq. 11, Sinkhorn, SVD),
-loss, model (MRGNet), train (training loop), stage (the ``mrg_matching`` pipeline stage).
+loss, model (MRGNet), train (training loop), stage (the ``mrg_weights`` and ``mrg_matching``
+pipeline stages), training_stage (``train_mrg``: training as a cached pipeline node).
 
-Importing the package registers ``mrg_matching`` and imports no torch; the network modules
-import it themselves.
+Importing the package registers the stages and imports no torch; the network modules import it
+themselves.
 """
 
-from . import stage  # noqa: F401  (registers the stage)
+from . import stage, training_stage  # noqa: F401  (register the stages)

@@ -1,4 +1,5 @@
-"""Configuration of the MRG network: one flat dataclass of primitives (a Hydra structured config).
+"""Configuration of the MRG network (one flat dataclass of primitives, a Hydra structured config)
+and of its training (``TrainConfig``, also the config of the ``train_mrg`` pipeline stage).
 
 The same object drives the input builder (``data.py``: voxel sizes, neighbourhoods, ground truth),
 the network (``model.py``: widths, switches) and the losses (``loss.py``), and it is saved inside
@@ -11,7 +12,9 @@ Default: sized for a 2-core CPU (about an hour of training to useful accuracy; s
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+
+from mrg_pipeline.registry import non_key
 
 EMBEDDINGS = ("none", "geo", "gde", "age")
 
@@ -153,3 +156,55 @@ def config_from_dict(values: dict) -> MRGConfig:
     if unknown:
         raise ValueError(f"checkpoint config has unknown MRG fields {unknown}; it was written by another version")
     return MRGConfig(**values)
+
+
+# Training (train.py). Fields marked non_key cannot change the trained weights (where files go,
+# threads, the progress bar; resuming gives the same weights as an uninterrupted run), so the
+# train_mrg stage leaves them out of its cache key.
+@dataclass
+class TrainConfig:
+    model: MRGConfig = field(default_factory=MRGConfig)
+    out_dir: str = non_key("runs/mrg/train")
+    data_dir: str = non_key("runs/mrg/samples")
+    # ---- data ---------------------------------------------------------------------------------
+    source: str = "demo"                  # demo | dataset
+    dataset_root: str = ""                # for source=dataset: a root made by plugins.dataset
+    dataset_voxel: float = 0.02           # the dataset loader's grid before preprocess (0 = raw scans)
+    scenes: int = 8                       # demo: seeds scene_seed .. scene_seed + scenes - 1; dataset: first N
+    scene_seed: int = 0
+    robot: str = "ur10"
+    min_instances: int = 2                # demo cells draw their instance count in this range
+    max_instances: int = 5
+    demo_angular_step_deg: float = 0.3    # demo scanner resolution (0.15 = the demo's default)
+    demo_stations: int = 3
+    augmentations: int = 4                # samples per scene
+    crop_radius: float = 3.0              # metres around a random instance; 0 keeps the whole scan
+    noise_sigma: float = 0.0              # metres of Gaussian jitter
+    preprocess_voxel: float = 0.04        # the pipeline's preprocess.voxel_size
+    # Validation after every epoch on other scenes (demo seeds val_seed.., or the dataset's val
+    # split), one crop each: GT instance recall of the hypotheses and the coarse inlier ratio.
+    val_scenes: int = 0
+    val_seed: int = 10_000
+    val_rotation_deg: float = 15.0        # a GT instance is recalled by a hypothesis within these
+    val_translation_m: float = 0.2        # (the paper's Welding-Station thresholds)
+    # ---- optimisation -------------------------------------------------------------------------
+    epochs: int = 20
+    max_steps: int = 0                    # > 0 stops after this many steps in total
+    lr: float = 1e-4
+    weight_decay: float = 1e-6
+    adam_beta1: float = 0.98
+    lr_decay: float = 0.95
+    grad_clip: float = 10.0               # max gradient norm (0 = off): one odd crop must not derail Adam
+    seed: int = 0
+    checkpoint_every: int = non_key(50)
+    resume: bool = non_key(True)
+    # Warm start: the weights of this checkpoint (a model.pt or a training checkpoint.pt; its
+    # architecture fields must equal model.*) instead of a random initialisation; the optimiser,
+    # schedule and step start afresh. Ignored when out_dir holds a checkpoint to resume.
+    init_weights: str = ""
+    device: str = non_key("cpu")
+    # On a shared CPU one thread per process is several times faster than two: OpenMP threads of
+    # small ops spin against the other processes.
+    threads: int = non_key(1)
+    workers: int = non_key(2)                      # KD-tree threads while building samples
+    progress: bool = non_key(True)

@@ -9,8 +9,12 @@
   overlap), unmatched rows to the slack column, unmatched columns to the slack row. Averaged over
   the terms of a pair, then over pairs, so candidates of different sizes weigh the same.
 * Neighbour mask loss: BCE + Dice with Laplace smoothing, 1 - (2 m.g + 1) / (|m| + |g| + 1) (the
-  smoothed Dice of V-Net; it is 0 for a perfect mask, also for an all-empty one), per superpoint,
-  averaged over superpoints and over the IFT blocks (every block's mask feeds the next block).
+  smoothed Dice of V-Net; 0 for a perfect mask), averaged over the IFT blocks (every block's mask
+  feeds the next block). The Dice is taken over the whole (N_Q, k) mask of a sample, not per
+  superpoint row: in a scan most superpoints are background, whose rows are all "other instance",
+  and a per-row Dice (0 for an empty row predicted empty) then rewards the all-empty mask as much
+  as BCE does. That collapse was measured: a network trained 25 epochs with the per-row Dice
+  predicted 0.0 % positive entries where the ground truth has 1-4 %, so region growing never ran.
 """
 
 from __future__ import annotations
@@ -78,14 +82,16 @@ def nll_loss(log_assignment: torch.Tensor, labels: torch.Tensor) -> torch.Tensor
 
 
 def mask_loss(logits: list[torch.Tensor], gt_mask: torch.Tensor) -> torch.Tensor:
-    """BCE + smoothed Dice per superpoint row, averaged over rows and over blocks."""
+    """BCE (mean over entries) + smoothed Dice over all entries, averaged over blocks.
+
+    logits: list of (N_Q, k) float per block; gt_mask (N_Q, k) bool -> scalar."""
     target = gt_mask.to(torch.float32)
     losses = []
     for block_logits in logits:
-        bce = F.binary_cross_entropy_with_logits(block_logits, target, reduction="none").mean(1)
+        bce = F.binary_cross_entropy_with_logits(block_logits, target)
         probability = torch.sigmoid(block_logits)
-        dice = 1.0 - (2.0 * (probability * target).sum(1) + 1.0) / (probability.sum(1) + target.sum(1) + 1.0)
-        losses.append((bce + dice).mean())
+        dice = 1.0 - (2.0 * (probability * target).sum() + 1.0) / (probability.sum() + target.sum() + 1.0)
+        losses.append(bce + dice)
     return torch.stack(losses).mean()
 
 

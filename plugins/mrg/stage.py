@@ -1,8 +1,12 @@
-"""The ``mrg_matching`` stage: the trained MRG network from a checkpoint, as a pipeline stage.
+"""The MRG network as pipeline stages.
 
-Ports: source (the CAD model's coarse cloud, ``preprocess.model_coarse``) and target (the scan's
-coarse cloud, ``preprocess.scene_coarse``) -> hypotheses (one pose per candidate instance, for
-``filter_optimize``) and correspondences (the dense matches they came from).
+* ``mrg_weights``: a checkpoint file (``python -m plugins.mrg.train``'s model.pt) -> weights
+  (NetworkWeights), keyed by the file's content. ``train_mrg`` (training_stage.py) makes the same
+  artefact by training, keyed by its config, the data's code and the samples it trains on.
+* ``mrg_matching``: source (the CAD model's coarse cloud, ``preprocess.model_coarse``), target
+  (the scan's coarse cloud, ``preprocess.scene_coarse``) and optionally weights -> hypotheses (one
+  pose per candidate instance, for ``filter_optimize``) and correspondences (the dense matches
+  they came from). Without a wired ``weights`` port it reads ``checkpoint`` itself.
 
 torch is imported when the stage runs, not when the plugins are loaded, so listing stages or
 running learning-free pipelines does not pay for it.
@@ -16,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mrg_pipeline.artefacts import Correspondences, InstanceHypotheses, PointCloud
+from mrg_pipeline.artefacts import Correspondences, InstanceHypotheses, NetworkWeights, PointCloud
 from mrg_pipeline.geometry import local_to_world
 from mrg_pipeline.registry import non_key, stage
 
@@ -28,8 +32,9 @@ _DEFAULTS = MRGConfig()
 
 @dataclass
 class MRGMatchingConfig:
-    # Trained weights (train.py writes them; its config is stored inside). Its content hash is
-    # part of the cache key, so retraining invalidates cached results.
+    # Trained weights (train.py writes them; its config is stored inside), used when the weights
+    # port is not wired. Its content hash is part of the cache key, so retraining invalidates
+    # cached results. With weights wired (an ``mrg_weights`` or ``train_mrg`` node) leave it "".
     checkpoint: str = DEFAULT_CHECKPOINT
     # Inference-time settings (the checkpoint's values are replaced by these):
     k: int = _DEFAULTS.k                                    # superpoint k-NN of IFT, mask and IHG
@@ -64,30 +69,76 @@ INFERENCE_FIELDS = ("k", "tau", "use_ihg", "num_correspondences", "grow_fraction
 SWITCH_FIELDS = ("use_ift", "use_ram", "use_nmm", "embedding_ram", "embedding_nmm")
 assert set(SWITCH_FIELDS) <= set(ARCHITECTURE_FIELDS)
 
-_MODELS: dict = {}  # (path, mtime, size, device) -> (model, config): the model is loaded once per process
+_MODELS: dict = {}  # weights digest + device -> (model, config): the model is built once per process
 
 
-def load_model(path: str, device: str = "cpu"):
-    """(MRGNet in eval mode, MRGConfig) from a checkpoint written by ``train.py``; cached per process."""
-    from .model import MRGNet, checkpoint_config, load_weights, read_checkpoint
+def weights_from_checkpoint(path: str, field: str = "mrg_weights.checkpoint") -> NetworkWeights:
+    """NetworkWeights of a checkpoint written by ``train.py`` (checked: a readable MRG checkpoint
+    whose weights fit its stored config; CheckpointError naming ``field`` otherwise)."""
+    from .model import check_weights, checkpoint_config, read_checkpoint
 
     file = Path(path)
     if not file.is_file():
         raise FileNotFoundError(
-            f"mrg_matching.checkpoint: no file '{path}'; train one with `python -m plugins.mrg.train` "
+            f"{field}: no file '{path}'; train one with `python -m plugins.mrg.train` "
             "(see plugins/mrg/README.md) or point the field at an existing checkpoint"
         )
-    stat = file.stat()
-    key = (str(file.resolve()), stat.st_mtime_ns, stat.st_size, device)
+    state = read_checkpoint(path, field)
+    cfg = checkpoint_config(state, path, field)
+    check_weights(cfg, state, path, field)
+    return weights_from_state(state["model"], dataclasses.asdict(cfg),
+                              {"source": file.name, "step": int(state.get("step", 0))})
+
+
+def weights_from_state(state_dict: dict, config: dict, metadata: dict) -> NetworkWeights:
+    """NetworkWeights of a torch state_dict (tensors -> numpy, order kept)."""
+    return NetworkWeights({name: tensor.detach().cpu().numpy().copy() for name, tensor in state_dict.items()},
+                          dict(config), dict(metadata))
+
+
+def model_from_weights(weights: NetworkWeights, field: str, device: str = "cpu"):
+    """(MRGNet in eval mode, MRGConfig) rebuilt from NetworkWeights; built once per process and digest."""
+    import torch
+
+    from .model import MRGNet, checkpoint_config, check_weights, load_weights
+
+    key = (weights.digest(), device)
     if key not in _MODELS:
-        state = read_checkpoint(path, "mrg_matching.checkpoint", device)
-        cfg = checkpoint_config(state, path, "mrg_matching.checkpoint")
+        tensors = {name: torch.from_numpy(value.copy(order="C")) for name, value in weights.tensors.items()}
+        state = {"model": tensors, "config": weights.config}
+        origin = weights.metadata.get("source", "the weights artefact")
+        cfg = checkpoint_config(state, origin, field)
+        check_weights(cfg, state, origin, field)
         model = MRGNet(cfg).to(device)
-        load_weights(model, state, path, "mrg_matching.checkpoint")
+        load_weights(model, state, origin, field)
         model.eval()
         _MODELS.clear()  # one model at a time: a sweep over checkpoints must not pile them up
         _MODELS[key] = (model, cfg)
     return _MODELS[key]
+
+
+def load_model(path: str, device: str = "cpu"):
+    """(MRGNet in eval mode, MRGConfig) from a checkpoint written by ``train.py``; built once per process."""
+    return model_from_weights(weights_from_checkpoint(path, "mrg_matching.checkpoint"), "mrg_matching.checkpoint",
+                              device)
+
+
+@dataclass
+class MRGWeightsConfig:
+    checkpoint: str = DEFAULT_CHECKPOINT  # a model.pt or checkpoint.pt written by plugins.mrg.train
+
+
+@stage(
+    "mrg_weights",
+    version="1",
+    inputs={},
+    outputs={"weights": NetworkWeights},
+    config=MRGWeightsConfig,
+    source_files=("checkpoint",),
+)
+def mrg_weights(config: MRGWeightsConfig) -> dict:
+    """weights: the checkpoint's tensors and MRGConfig (NetworkWeights), checked to fit each other."""
+    return {"weights": weights_from_checkpoint(config.checkpoint)}
 
 
 def _check(config: MRGMatchingConfig) -> None:
@@ -100,12 +151,14 @@ def _check(config: MRGMatchingConfig) -> None:
 @stage(
     "mrg_matching",
     version="1",
-    inputs={"source": PointCloud, "target": PointCloud},
+    inputs={"source": PointCloud, "target": PointCloud, "weights": NetworkWeights},
     outputs={"hypotheses": InstanceHypotheses, "correspondences": Correspondences},
     config=MRGMatchingConfig,
     source_files=("checkpoint",),
+    optional_inputs=("weights",),
 )
-def mrg_matching(config: MRGMatchingConfig, source: PointCloud, target: PointCloud) -> dict:
+def mrg_matching(config: MRGMatchingConfig, source: PointCloud, target: PointCloud,
+                 weights: NetworkWeights | None = None) -> dict:
     """The MRG network (backbone, instance-focused transformer, IHG, fine matching, weighted SVD).
 
     hypotheses: (H, 4, 4) world-frame model -> scene poses (x_scene = R x_model + t, origins
@@ -120,12 +173,20 @@ def mrg_matching(config: MRGMatchingConfig, source: PointCloud, target: PointClo
     from .data import build_inputs, to_device
 
     _check(config)
-    model, trained = load_model(config.checkpoint, config.device)
+    if weights is not None:
+        model, trained = model_from_weights(weights, "mrg_matching.weights", config.device)
+        origin = f"weights '{weights.metadata.get('source', 'input')}'"
+    elif config.checkpoint:
+        model, trained = load_model(config.checkpoint, config.device)
+        origin = f"checkpoint '{config.checkpoint}'"
+    else:
+        raise ValueError("mrg_matching: no network: wire its weights input (an mrg_weights or train_mrg node) "
+                         "or set mrg_matching.checkpoint to a model.pt")
     for name in SWITCH_FIELDS:
         if getattr(config, name) != getattr(trained, name):
             raise ValueError(
-                f"mrg_matching.{name}={getattr(config, name)!r} but checkpoint '{config.checkpoint}' was trained "
-                f"with {name}={getattr(trained, name)!r}; set the field to match or use a checkpoint trained so"
+                f"mrg_matching.{name}={getattr(config, name)!r} but the {origin} was trained "
+                f"with {name}={getattr(trained, name)!r}; set the field to match or use a network trained so"
             )
     cfg = dataclasses.replace(trained, **{name: getattr(config, name) for name in INFERENCE_FIELDS})
     check_config(cfg, "mrg_matching")

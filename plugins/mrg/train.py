@@ -43,67 +43,22 @@ import os
 import random
 import sys
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from .config import ARCHITECTURE_FIELDS, MRGConfig, check_config, config_to_dict
+from .config import ARCHITECTURE_FIELDS, MRGConfig, TrainConfig, check_config, config_to_dict  # noqa: F401
 from .data import augment, build_inputs
 from .loss import MRGLoss
 from .model import CheckpointError, MRGNet, check_weights, checkpoint_config, load_weights, read_checkpoint
 
 LOG_FIELDS = ("step", "epoch", "lr", "total", "circle", "nll", "mask", "seconds")
-VAL_FIELDS = ("step", "epoch", "recall", "coarse_inlier_ratio", "grown", "hypotheses", "seconds")
+VAL_FIELDS = ("step", "epoch", "recall", "coarse_inlier_ratio", "grown", "hypotheses", "mask_precision",
+              "mask_recall", "seconds")
 # Fields of MRGConfig that change the samples (the rest only changes the network or the losses).
 DATA_FIELDS = ("voxel_size", "num_levels", "coarse_level", "radius_factor", "neighbour_limit", "k", "patch_size",
                "geodesic_edge_factor", "geodesic_limit", "matching_radius", "background_is_instance")
-
-
-@dataclass
-class TrainConfig:
-    model: MRGConfig = field(default_factory=MRGConfig)
-    out_dir: str = "runs/mrg/train"
-    data_dir: str = "runs/mrg/samples"
-    # ---- data ---------------------------------------------------------------------------------
-    source: str = "demo"                  # demo | dataset
-    dataset_root: str = ""                # for source=dataset: a root made by plugins.dataset
-    dataset_voxel: float = 0.02           # the dataset loader's grid before preprocess (0 = raw scans)
-    scenes: int = 8                       # demo: seeds scene_seed .. scene_seed + scenes - 1; dataset: first N
-    scene_seed: int = 0
-    robot: str = "ur10"
-    min_instances: int = 2                # demo cells draw their instance count in this range
-    max_instances: int = 5
-    demo_angular_step_deg: float = 0.3    # demo scanner resolution (0.15 = the demo's default)
-    demo_stations: int = 3
-    augmentations: int = 4                # samples per scene
-    crop_radius: float = 3.0              # metres around a random instance; 0 keeps the whole scan
-    noise_sigma: float = 0.0              # metres of Gaussian jitter
-    preprocess_voxel: float = 0.04        # the pipeline's preprocess.voxel_size
-    # Validation after every epoch on other scenes (demo seeds val_seed.., or the dataset's val
-    # split), one crop each: GT instance recall of the hypotheses and the coarse inlier ratio.
-    val_scenes: int = 0
-    val_seed: int = 10_000
-    val_rotation_deg: float = 15.0        # a GT instance is recalled by a hypothesis within these
-    val_translation_m: float = 0.2        # (the paper's Welding-Station thresholds)
-    # ---- optimisation -------------------------------------------------------------------------
-    epochs: int = 20
-    max_steps: int = 0                    # > 0 stops after this many steps in total
-    lr: float = 1e-4
-    weight_decay: float = 1e-6
-    adam_beta1: float = 0.98
-    lr_decay: float = 0.95
-    grad_clip: float = 10.0               # max gradient norm (0 = off): one odd crop must not derail Adam
-    seed: int = 0
-    checkpoint_every: int = 50
-    resume: bool = True
-    device: str = "cpu"
-    # On a shared CPU one thread per process is several times faster than two: OpenMP threads of
-    # small ops spin against the other processes.
-    threads: int = 1
-    workers: int = 2                      # KD-tree threads while building samples
-    progress: bool = True
 
 
 # ---------------------------------------------------------------------------------------------
@@ -225,7 +180,7 @@ def evaluate_samples(model: MRGNet, samples: list[Path], cfg: TrainConfig, devic
 
     was_training = model.training
     model.eval()
-    recall, inliers, grown, hypotheses = [], [], [], []
+    recall, inliers, grown, hypotheses, mask_hits, mask_predicted, mask_true = [], [], [], [], 0, 0, 0
     try:
         for path in samples:
             batch = to_device(torch.load(path, weights_only=False), device)
@@ -247,11 +202,18 @@ def evaluate_samples(model: MRGNet, samples: list[Path], cfg: TrainConfig, devic
             inliers.append((batch["gt"]["overlap"][coarse["tgt"], coarse["src"]] > 0).float().mean().item())
             grown.append(float(coarse["grown"]))
             hypotheses.append(len(out["transforms"]))
+            if out.get("mask") is not None:
+                truth_mask = batch["tgt"]["gt_mask"]
+                mask_hits += int((out["mask"] & truth_mask).sum())
+                mask_predicted += int(out["mask"].sum())
+                mask_true += int(truth_mask.sum())
     finally:
         model.train(was_training)
     mean = lambda values: float(np.mean(values)) if values else float("nan")  # noqa: E731
+    ratio = lambda hits, total: hits / total if total else float("nan")  # noqa: E731
     return {"recall": mean(recall), "coarse_inlier_ratio": mean(inliers), "grown": mean(grown),
-            "hypotheses": mean(hypotheses)}
+            "hypotheses": mean(hypotheses), "mask_precision": ratio(mask_hits, mask_predicted),
+            "mask_recall": ratio(mask_hits, mask_true)}
 
 
 def _check(cfg: TrainConfig) -> None:
@@ -261,6 +223,9 @@ def _check(cfg: TrainConfig) -> None:
     for name in ("epochs", "scenes", "augmentations", "checkpoint_every", "threads"):
         if getattr(cfg, name) < 1:
             raise ValueError(f"train.{name} must be >= 1, got {getattr(cfg, name)}")
+    if cfg.init_weights and not Path(cfg.init_weights).is_file():
+        raise ValueError(f"train.init_weights '{cfg.init_weights}' is not a file: give a model.pt written by a training "
+                         "run (e.g. plugins/mrg/checkpoints/mrg_default.pt), or leave it empty to start from random weights")
     if cfg.lr <= 0 or not 0 < cfg.lr_decay <= 1:
         raise ValueError(f"train.lr must be > 0 and train.lr_decay in (0, 1], got {cfg.lr} and {cfg.lr_decay}")
     if cfg.min_instances < 1 or cfg.max_instances < cfg.min_instances:
@@ -339,6 +304,21 @@ def _resume_state(path: Path, cfg: TrainConfig, device) -> dict:
     return state
 
 
+def _warm_start_state(path: Path, cfg: TrainConfig, device) -> dict:
+    """The checkpoint of train.init_weights, its architecture checked against the run's model config."""
+    field = "train.init_weights"
+    fix = "give a checkpoint of the same architecture, or set the model.* fields it names"
+    state = read_checkpoint(path, field, device, fix)
+    stored = checkpoint_config(state, path, field, fix)
+    differ = [name for name in ARCHITECTURE_FIELDS if getattr(stored, name) != getattr(cfg.model, name)]
+    if differ:
+        was = ", ".join(f"model.{name}={getattr(stored, name)!r}" for name in differ)
+        raise CheckpointError(f"{field} '{path}' was written with {was}; this run sets "
+                              + ", ".join(f"model.{name}={getattr(cfg.model, name)!r}" for name in differ) + f": {fix}")
+    check_weights(stored, state, path, field, fix)
+    return state
+
+
 def train(cfg: TrainConfig, samples: list[Path] | None = None, stop_after: int | None = None) -> dict:
     """Train (or resume) and return {"step", "losses": list of per-step dicts, "out_dir"}.
 
@@ -395,6 +375,8 @@ def _train_ranked(cfg: TrainConfig, samples: list[Path] | None, stop_after: int 
     checkpoint_path = out_dir / "checkpoint.pt"
     # Read before the samples are built (minutes), so a checkpoint that cannot resume fails at once.
     resume_state = _resume_state(checkpoint_path, cfg, device) if cfg.resume and checkpoint_path.is_file() else None
+    warm_state = _warm_start_state(Path(cfg.init_weights), cfg, device) if resume_state is None and cfg.init_weights \
+        else None
     samples = samples if samples is not None else prepare_samples(cfg)
     val_samples = prepare_samples(cfg, "val") if cfg.val_scenes > 0 and lead else []
 
@@ -408,6 +390,8 @@ def _train_ranked(cfg: TrainConfig, samples: list[Path] | None, stop_after: int 
                                  weight_decay=cfg.weight_decay)
     scheduler = torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=cfg.lr_decay)
     step = 0
+    if warm_state is not None:
+        load_weights(net, warm_state, cfg.init_weights, "train.init_weights")  # shapes checked above
     if resume_state is not None:
         state = resume_state
         load_weights(net, state, checkpoint_path, "train: resume checkpoint")  # shapes checked above

@@ -168,3 +168,40 @@ def test_ablation_rows_can_change_the_filter(tmp_path):
     assert list(compare_config(theta.compare).thetas) == [0.4, 0.5, 0.6, 0.7, 0.8, 0.9]
     with pytest.raises(ValueError, match=r"compare.rows.bad must be"):
         compare_config({"rows": {"bad": {"estimator": {"k": 4}}}})
+
+
+@pytest.mark.parametrize("experiment", ["ablation_modules", "ablation_embedding"])
+def test_architecture_rows_train_their_own_network_with_the_rows_switches(tmp_path, experiment):
+    _register()
+    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+        cfg = compose("config", overrides=[f"+experiment={experiment}", f"cache.dir={tmp_path}"])
+    compare = compare_config(cfg.compare)
+    from mrg_pipeline.dag import build_pipeline
+
+    weights_keys = set()
+    for label in compare.rows:
+        row_cfg = method_config(cfg, compare, label, "filtered")
+        pipeline = build_pipeline(row_cfg)
+        estimator, trainer = pipeline.nodes["estimator"], pipeline.nodes["mrg_weights"]
+        assert trainer.spec.name == "train_mrg"
+        assert estimator.wiring["weights"] == ("mrg_weights", "weights")
+        # the file inputs stay as the estimator config wrote them (inputs merged, not replaced)
+        assert estimator.wiring["source"] == ("preprocess", "model_coarse")
+        assert estimator.config.checkpoint == ""
+        for name in ("use_ift", "use_ram", "use_nmm", "embedding_ram", "embedding_nmm"):
+            assert getattr(estimator.config, name) == getattr(trainer.config.model, name), (label, name)
+        weights_keys.add(json.dumps(trainer.key_config(), sort_keys=True))
+    assert len(weights_keys) == len(compare.rows)  # one trained network per row
+
+
+def test_mrg_train_experiment_feeds_the_trained_weights_to_the_matcher(tmp_path):
+    _register()
+    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+        cfg = compose("config", overrides=["+experiment=mrg_train", f"cache.dir={tmp_path}"])
+    from mrg_pipeline.dag import build_pipeline
+
+    pipeline = build_pipeline(cfg)
+    assert pipeline.nodes["mrg_weights"].spec.name == "train_mrg"
+    assert pipeline.nodes["estimator"].wiring["weights"] == ("mrg_weights", "weights")
+    assert "correspondences" not in pipeline.nodes
+    assert pipeline.nodes["mrg_weights"].config.epochs == 25

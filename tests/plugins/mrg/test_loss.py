@@ -45,6 +45,18 @@ def test_mask_loss_is_zero_for_a_perfect_mask_and_counts_dice():
     assert torch.isclose(mask_loss([perfect, wrong], gt), (mask_loss([perfect], gt) + mask_loss([wrong], gt)) / 2)
 
 
+def test_mask_loss_does_not_reward_an_empty_mask_on_a_mostly_background_scan():
+    # 1 instance row among 99 background rows (all "other instance"): predicting every entry
+    # negative must cost about as much as missing the instance alone would, not 1 % of it
+    # (a per-row Dice averaged over rows gives ~0.01 here and the trained mask collapsed to empty).
+    gt = torch.zeros(100, 8, dtype=torch.bool)
+    gt[0, :6] = True
+    empty = torch.full((100, 8), -30.0)
+    assert mask_loss([empty], gt) > 0.8
+    perfect = torch.where(gt, 30.0, -30.0)
+    assert mask_loss([perfect], gt) < 1e-6
+
+
 def _losses(model, criterion, batch, seed=123):
     torch.manual_seed(seed)  # the same GT superpoint pairs for the NLL before and after
     with torch.no_grad():

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from mrg_pipeline.artefacts import Correspondences, InstanceHypotheses, PointCloud
+from mrg_pipeline.artefacts import Correspondences, InstanceHypotheses, NetworkWeights, PointCloud
 from mrg_pipeline.geometry import world_to_local
 from mrg_pipeline.registry import REGISTRY, key_fields, load_plugins
 from plugins.mrg import stage as mrg_stage
@@ -36,7 +36,8 @@ def _config(checkpoint, **overrides) -> MRGMatchingConfig:
 def test_stage_is_registered_with_its_ports():
     load_plugins()
     spec = REGISTRY.get("mrg_matching")
-    assert spec.inputs == {"source": PointCloud, "target": PointCloud}
+    assert spec.inputs == {"source": PointCloud, "target": PointCloud, "weights": NetworkWeights}
+    assert spec.optional_inputs == ("weights",)
     assert spec.outputs == {"hypotheses": InstanceHypotheses, "correspondences": Correspondences}
     assert spec.source_files == ("checkpoint",)
     keys = key_fields(MRGMatchingConfig)
