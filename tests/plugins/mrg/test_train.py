@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 
+import numpy as np
 import pytest
 import torch
 
@@ -80,6 +81,23 @@ def test_config_errors_name_the_field(tmp_path, capsys):
     assert "checkpoint_every" in capsys.readouterr().out
 
 
+def test_warm_start_takes_the_weights_not_the_optimiser(toy_sample_files, tmp_path):
+    trained = train(_config(tmp_path / "a", max_steps=2), toy_sample_files)
+    source = tmp_path / "a" / "model.pt"
+    warm = train(_config(tmp_path / "b", max_steps=2, init_weights=str(source)), toy_sample_files)
+    again = train(_config(tmp_path / "c", max_steps=2, init_weights=str(source)), toy_sample_files)
+    cold = train(_config(tmp_path / "d", max_steps=2), toy_sample_files)
+    assert _totals(warm) == _totals(again) and _totals(warm) != _totals(cold)
+    assert _totals(cold) == _totals(trained)
+    assert warm["step"] == 2  # steps count from 0: the optimiser and schedule start afresh
+    with pytest.raises(ValueError, match="train.init_weights .* is not a file"):
+        train(_config(tmp_path / "e", init_weights=str(tmp_path / "missing.pt")), toy_sample_files)
+    from plugins.mrg.model import CheckpointError
+
+    with pytest.raises(CheckpointError, match=r"train.init_weights .*init_dim"):
+        train(_config(tmp_path / "f", model=tiny_config(init_dim=16), init_weights=str(source)), toy_sample_files)
+
+
 def test_evaluation_counts_recalled_instances(toy_sample_files):
     from plugins.mrg.model import MRGNet
     from plugins.mrg.train import evaluate_samples
@@ -101,6 +119,8 @@ def test_evaluation_counts_recalled_instances(toy_sample_files):
     expected = (len(present) - int(0 in present.tolist())) / len(present)   # instance 0 is 25 deg off
     assert metrics["recall"] == pytest.approx(expected)
     assert metrics["grown"] == 1.0 and metrics["hypotheses"] == 3
+    # the oracle predicts no mask: its precision and recall are undefined, not 0 or 1
+    assert np.isnan(metrics["mask_precision"]) and np.isnan(metrics["mask_recall"])
 
 
 def test_two_ranks_train_with_ddp_and_rank_0_writes(toy_sample_files, tmp_path):
