@@ -3,8 +3,11 @@
 defaults:
   - input: default
   - preprocess: default
-  - correspondences: fpfh
-  - estimator: ransac_ppf        # sequential RANSAC + PPF hypotheses (conf/estimator/ransac_ppf.yaml)
+  # The learned MRG matcher: pose hypotheses straight from the clouds (conf/estimator/mrg.yaml,
+  # the shipped checkpoint), so no putative-correspondence node. The learning-free path (FPFH,
+  # sequential RANSAC + PPF) is `+experiment=learning_free`.
+  - correspondences: null
+  - estimator: mrg
   - filter: default
   - export: default
   - evaluate: default

@@ -205,6 +205,19 @@ def _flat(wiring: dict) -> list[tuple[str, str]]:
     return [one for source in wiring.values() for one in (source if isinstance(source, list) else [source])]
 
 
+def _group_hint(node: str) -> str:
+    """How to add a missing node that is a config group with no option selected (the default MRG
+    pipeline has no ``correspondences`` node, which correspondence-based estimators read)."""
+    from .config import conf_dir
+
+    group = conf_dir() / node
+    options = sorted(p.stem for p in group.glob("*.yaml")) if group.is_dir() else []
+    if not options:
+        return ""
+    return f" (a config group with no option selected: add the node with `{node}={options[0]}`; " \
+           f"options: {', '.join(options)})"
+
+
 def _resolve_source(name: str, port: str, source: str, spec: StageSpec, entries: dict, specs: dict,
                     problems: list[str]) -> tuple[str, str] | None:
     """'<node>.<port>' checked against the upstream stage's outputs and this port's type."""
@@ -214,7 +227,7 @@ def _resolve_source(name: str, port: str, source: str, spec: StageSpec, entries:
         return None
     if source_node not in entries:
         problems.append(f"node '{name}': input '{port}' comes from unknown node '{source_node}'; "
-                        f"nodes: {', '.join(entries)}")
+                        f"nodes: {', '.join(entries)}{_group_hint(source_node)}")
         return None
     if source_node not in specs:
         return None  # its own error was reported already

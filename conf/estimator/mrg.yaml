@@ -1,6 +1,6 @@
-# The learned MRG matcher (plugins/mrg): the network gives one pose hypothesis per candidate
-# instance, straight from the coarse clouds, so it needs no putative correspondences: run it with
-# the FPFH node removed and scene.mcap drawing its matches: `python -m mrg_pipeline +experiment=mrg`.
+# The learned MRG matcher (plugins/mrg), the default estimator: the network gives one pose
+# hypothesis per candidate instance, straight from the coarse clouds, so the default pipeline has
+# no putative-correspondence node (conf/config.yaml); scene.mcap draws the network's matches.
 # checkpoint: a file written by `python -m plugins.mrg.train` (its model.pt).
 defaults:
   - mrg_matching_schema

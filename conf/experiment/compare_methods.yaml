@@ -12,6 +12,7 @@
 # `python -m mrg_pipeline +experiment=compare_methods ...` runs the same (the CLI dispatches `compare:`).
 defaults:
   - benchmark
+  - learning_free          # the FPFH correspondences every correspondence-based estimator shares
   - _self_
 
 compare:

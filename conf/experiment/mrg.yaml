@@ -1,7 +1,9 @@
 # @package _global_
 # The learned MRG matcher (plugins/mrg) in place of FPFH + an estimator: the network gives one pose
-# hypothesis per candidate instance straight from the coarse clouds, so the correspondences node
-# is dropped and scene.mcap draws the network's dense matches instead.
+# hypothesis per candidate instance straight from the clouds, so there is no correspondences node
+# and scene.mcap draws the network's dense matches. This is the default pipeline; the experiment
+# stays so that `+experiment=mrg` keeps working and undoes an estimator/correspondences override
+# made before it.
 #
 #   python -m mrg_pipeline +experiment=mrg estimator.checkpoint=runs/mrg/train/model.pt
 defaults:

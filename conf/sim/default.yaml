@@ -8,8 +8,10 @@ inputs:
   scene: input.scene
   model: input.model
   # The debugging view in scene.mcap: the matches the estimator worked from, as line lists
-  # (label: correspondence_labels).
-  correspondences: correspondences.correspondences
+  # (label: correspondence_labels): MRG's dense matches by default, FPFH's putative ones under
+  # +experiment=learning_free.
+  correspondences: estimator.correspondences
   correspondence_source: preprocess.model_coarse
   correspondence_target: preprocess.scene_coarse
+correspondence_labels: [dense]
 residual_distance: ${export.residual_distance}

@@ -135,7 +135,7 @@ def test_metrics_subgraph_follows_fan_in_ports(tmp_path):
 
     register_schemas()
     with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
-        cfg = compose("config", overrides=["+experiment=benchmark", "estimator=ransac_ppf", f"cache.dir={tmp_path}"])
+        cfg = compose("config", overrides=["+experiment=[benchmark,learning_free]", f"cache.dir={tmp_path}"])
     entries, targets = metrics_subgraph(cfg)
     assert targets == ["evaluate"]
     assert {"estimator", "estimator_ppf", "estimator_sac", "filter", "correspondences"} <= set(entries)

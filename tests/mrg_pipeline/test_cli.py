@@ -77,7 +77,7 @@ def test_changing_theta_reruns_only_filter_and_downstream(warm, tmp_path):
     # everything upstream of the filter (the default estimator's helper nodes included) is reused
     assert {name for name, status in statuses.items() if status == "cached"} == set(statuses) - {
         "filter", "export", "evaluate", "sim", "report"}
-    assert {"input", "preprocess", "correspondences", "estimator"} <= set(statuses)
+    assert {"input", "preprocess", "estimator"} <= set(statuses)
 
 
 def test_truncated_entry_is_recovered_with_the_same_result(warm, tmp_path):

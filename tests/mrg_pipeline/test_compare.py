@@ -37,7 +37,8 @@ def test_every_estimator_composes_through_its_config_group(tmp_path):
     _register()
     for method in ALL_METHODS:
         with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
-            cfg = compose("config", overrides=[f"estimator={method}", f"cache.dir={tmp_path}"])
+            cfg = compose("config", overrides=["+experiment=learning_free", f"estimator={method}",
+                                               f"cache.dir={tmp_path}"])
         assert cfg.estimator.stage == method and cfg.estimator.seed == 0
 
 

@@ -116,6 +116,7 @@ def test_pipeline_accepts_the_pair_and_pointclm_correspondences(sample, compose_
     assert build_pipeline(compose_config(base)).nodes["input"].spec.name == "load_scan2cad_pair"
     # the documented rewiring: the estimator on PointCLM's correspondences instead of FPFH's
     rewired = build_pipeline(compose_config([
-        *base, "estimator=sequential_ransac", "estimator.inputs.correspondences=input.correspondences",
-        "estimator.inputs.source=input.model_points", "estimator.inputs.target=input.scene"]))
+        *base, "+experiment=learning_free", "estimator=sequential_ransac",
+        "estimator.inputs.correspondences=input.correspondences", "estimator.inputs.source=input.model_points",
+        "estimator.inputs.target=input.scene", "sim.inputs.correspondences=input.correspondences"]))
     assert rewired.nodes["estimator"].wiring["correspondences"] == ("input", "correspondences")
