@@ -70,11 +70,13 @@ def _parts(config, source, target) -> dict:
     return {"seconds": {name: round(value, 3) for name, value in seconds.items()}, "points": sizes}
 
 
-def test_mrg_matching_demo_cell(benchmark, demo_clouds):
+@pytest.mark.parametrize("threads", [1, 2])
+def test_mrg_matching_demo_cell(benchmark, demo_clouds, threads):
+    """threads 1 is the default; 2 is faster only on an otherwise idle machine."""
     from plugins.mrg.stage import MRGMatchingConfig, mrg_matching
 
     source, target = demo_clouds
-    config = MRGMatchingConfig()
+    config = MRGMatchingConfig(threads=threads)
     mrg_matching(config, source=source, target=target)  # loads the model once (cached per process)
     result = benchmark.pedantic(lambda: mrg_matching(config, source=source, target=target), rounds=3, iterations=1)
     assert len(result["hypotheses"]) > 0
