@@ -14,7 +14,8 @@ path names the content.
 
 The training run itself (checkpoints, loss.csv, loss.png, val.csv) goes to
 ``<out_dir>/<run digest>/``, the digest taken over the same key fields and code, so a killed
-pipeline run started again resumes the training where its last checkpoint left it.
+pipeline run started again resumes the training where its last checkpoint left it; its samples go
+to ``<data_dir>/code-<code hash>/<data key>/``.
 """
 
 from __future__ import annotations
@@ -57,8 +58,12 @@ def train_mrg(config: TrainConfig) -> dict:
     from .stage import weights_from_state
     from .train import train
 
-    run_dir = Path(config.out_dir) / run_digest(config, train_mrg.stage_spec.code_hash)
-    result = train(dataclasses.replace(config, out_dir=str(run_dir)))
+    code_hash = train_mrg.stage_spec.code_hash
+    run_dir = Path(config.out_dir) / run_digest(config, code_hash)
+    # train.py keys its sample folders by the data settings only; under a folder named by the code
+    # hash, samples made by older generator or preprocess code are never reused
+    data_dir = Path(config.data_dir) / f"code-{code_hash[:16]}"
+    result = train(dataclasses.replace(config, out_dir=str(run_dir), data_dir=str(data_dir)))
     state = torch.load(run_dir / "model.pt", map_location="cpu", weights_only=False)
     return {"weights": weights_from_state(state["model"], state["config"],
                                           {"source": f"train_mrg run {run_dir.as_posix()}", "step": result["step"]})}

@@ -122,6 +122,8 @@ def test_training_node_trains_once_then_comes_from_the_cache(tmp_path, monkeypat
     # the run folder holds the training's own files, named by the run digest
     runs = list((tmp_path / "train").iterdir())
     assert len(runs) == 1 and {"checkpoint.pt", "model.pt", "loss.csv"} <= {p.name for p in runs[0].iterdir()}
+    samples = list((tmp_path / "samples").iterdir())  # one folder per code version of the data
+    assert len(samples) == 1 and samples[0].name.startswith("code-")
     saved = torch.load(runs[0] / "model.pt", weights_only=False)["model"]
     for name, value in saved.items():
         np.testing.assert_array_equal(weights.tensors[name], value.numpy())
