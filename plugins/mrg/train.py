@@ -283,6 +283,14 @@ def _checkpoint(path: Path, model, optimizer, scheduler, step: int, cfg: TrainCo
                  path.parent / "model.pt")
 
 
+def _architecture_differences(stored: MRGConfig, wanted: MRGConfig) -> tuple[str, str] | None:
+    """("model.f=stored, ...", "model.f=wanted, ...") over the architecture fields that differ, or None."""
+    differ = [name for name in ARCHITECTURE_FIELDS if getattr(stored, name) != getattr(wanted, name)]
+    if not differ:
+        return None
+    return tuple(", ".join(f"model.{name}={getattr(config, name)!r}" for name in differ) for config in (stored, wanted))
+
+
 def _resume_state(path: Path, cfg: TrainConfig, device) -> dict:
     """The checkpoint a run resumes from, checked against the run's model config."""
     field = "train: resume checkpoint"
@@ -292,10 +300,9 @@ def _resume_state(path: Path, cfg: TrainConfig, device) -> dict:
     if missing:
         raise CheckpointError(f"{field} '{path}' lacks {missing}: it is no training checkpoint (a model.pt?); {fix}")
     stored = checkpoint_config(state, path, field, fix)
-    differ = [name for name in ARCHITECTURE_FIELDS if getattr(stored, name) != getattr(cfg.model, name)]
+    differ = _architecture_differences(stored, cfg.model)
     if differ:
-        was = ", ".join(f"model.{name}={getattr(stored, name)!r}" for name in differ)
-        now = ", ".join(f"model.{name}={getattr(cfg.model, name)!r}" for name in differ)
+        was, now = differ
         raise CheckpointError(
             f"{field} '{path}' was written by a run with {was}, but this run sets {now}: set them back to resume "
             "that run, or give another train.out_dir to train the new network from scratch (resume=false "
@@ -310,11 +317,10 @@ def _warm_start_state(path: Path, cfg: TrainConfig, device) -> dict:
     fix = "give a checkpoint of the same architecture, or set the model.* fields it names"
     state = read_checkpoint(path, field, device, fix)
     stored = checkpoint_config(state, path, field, fix)
-    differ = [name for name in ARCHITECTURE_FIELDS if getattr(stored, name) != getattr(cfg.model, name)]
+    differ = _architecture_differences(stored, cfg.model)
     if differ:
-        was = ", ".join(f"model.{name}={getattr(stored, name)!r}" for name in differ)
-        raise CheckpointError(f"{field} '{path}' was written with {was}; this run sets "
-                              + ", ".join(f"model.{name}={getattr(cfg.model, name)!r}" for name in differ) + f": {fix}")
+        was, now = differ
+        raise CheckpointError(f"{field} '{path}' was written with {was}; this run sets {now}: {fix}")
     check_weights(stored, state, path, field, fix)
     return state
 
