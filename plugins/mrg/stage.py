@@ -117,10 +117,20 @@ def model_from_weights(weights: NetworkWeights, field: str, device: str = "cpu")
     return _MODELS[key]
 
 
+_FILE_WEIGHTS: dict = {}  # (path, mtime, size) -> NetworkWeights: a benchmark reads the file once, not per scene
+
+
 def load_model(path: str, device: str = "cpu"):
     """(MRGNet in eval mode, MRGConfig) from a checkpoint written by ``train.py``; built once per process."""
-    return model_from_weights(weights_from_checkpoint(path, "mrg_matching.checkpoint"), "mrg_matching.checkpoint",
-                              device)
+    field = "mrg_matching.checkpoint"
+    file = Path(path)
+    stat = file.stat() if file.is_file() else None
+    key = (str(file.resolve()), stat.st_mtime_ns, stat.st_size) if stat else None
+    if key is None or key not in _FILE_WEIGHTS:
+        weights = weights_from_checkpoint(path, field)  # raises for a missing or bad file
+        _FILE_WEIGHTS.clear()
+        _FILE_WEIGHTS[key] = weights
+    return model_from_weights(_FILE_WEIGHTS[key], field, device)
 
 
 @dataclass
