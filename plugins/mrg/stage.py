@@ -57,10 +57,16 @@ class MRGMatchingConfig:
     embedding_nmm: str = _DEFAULTS.embedding_nmm
     # The best num_hypotheses poses by score go to filter_optimize.
     num_hypotheses: int = 128
+    # Arithmetic of the transformer blocks (most of the network's time): float32, bfloat16, or
+    # auto = bfloat16 where the CPU computes it natively (AVX512-BF16 or AMX; 1.4x faster there,
+    # and on the benchmark the same MF, docs/BENCHMARKS.md), float32 elsewhere (emulated bfloat16
+    # would be slower) and on a GPU. Part of the cache key: the two give slightly different numbers.
+    precision: str = "auto"
     device: str = non_key("cpu")
-    # torch threads: on a CPU shared with other jobs one thread is faster than two (OpenMP threads
-    # of medium-size ops spin against the other processes); raise it on an idle machine.
-    threads: int = non_key(1)
+    # torch threads; 0 = auto: one per CPU that other processes leave idle (sampled for 0.1 s when
+    # the stage starts). Two OpenMP threads on a CPU shared with another busy job are slower than
+    # one (they spin against it), so a fixed 2 is for a machine known to be idle.
+    threads: int = non_key(0)
     workers: int = non_key(2)
 
 
@@ -69,7 +75,63 @@ INFERENCE_FIELDS = ("k", "tau", "use_ihg", "num_correspondences", "grow_fraction
 SWITCH_FIELDS = ("use_ift", "use_ram", "use_nmm", "embedding_ram", "embedding_nmm")
 assert set(SWITCH_FIELDS) <= set(ARCHITECTURE_FIELDS)
 
-_MODELS: dict = {}  # weights digest + device -> (model, config): the model is built once per process
+_MODELS: dict = {}  # weights digest + device + precision -> (model, config): built once per process
+PRECISIONS = ("auto", "float32", "bfloat16")
+
+
+def resolve_precision(precision: str, device: str = "cpu") -> str:
+    """float32 or bfloat16: ``auto`` is bfloat16 on a CPU with native bfloat16 arithmetic."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"mrg_matching.precision must be one of {PRECISIONS}, got {precision!r}")
+    if precision != "auto":
+        return precision
+    if not str(device).startswith("cpu"):
+        return "float32"
+    import torch
+
+    native = getattr(torch.cpu, "_is_avx512_bf16_supported", lambda: False)() or \
+        getattr(torch.cpu, "_is_amx_tile_supported", lambda: False)()
+    return "bfloat16" if native else "float32"
+
+
+def resolve_threads(threads: int, sample_seconds: float = 0.1) -> int:
+    """``threads`` when > 0; for 0, the CPUs of this process's affinity that the other processes
+    left idle over ``sample_seconds`` (``threads_for_idle``), or 1 where that cannot be measured."""
+    if threads > 0:
+        return threads
+    import os
+    import time
+
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    if cpus <= 1:
+        return 1
+    try:
+        before, start = _cpu_ticks(), time.monotonic()
+        time.sleep(sample_seconds)
+        after, elapsed = _cpu_ticks(), time.monotonic() - start
+    except (OSError, ValueError, IndexError):  # no /proc (not Linux)
+        return 1
+    other_ticks = (after[0] - before[0]) - (after[1] - before[1])
+    busy_elsewhere = max(0.0, other_ticks) / os.sysconf("SC_CLK_TCK") / max(elapsed, 1e-6)
+    return threads_for_idle(busy_elsewhere, cpus, os.cpu_count() or cpus)
+
+
+def threads_for_idle(busy_elsewhere: float, cpus: int, machine_cpus: int) -> int:
+    """Threads for ``cpus`` usable CPUs when other processes keep ``busy_elsewhere`` CPUs of the
+    machine's ``machine_cpus`` busy (their busy CPUs may lie inside our affinity): at least 1; a
+    CPU counts as idle when at least 0.7 of it is."""
+    idle = min(float(cpus), machine_cpus - busy_elsewhere)
+    return max(1, int(idle + 0.3))
+
+
+def _cpu_ticks() -> tuple[float, float]:
+    """(busy ticks of all CPUs since boot, ticks this process has run) from /proc."""
+    with open("/proc/stat") as stat:
+        fields = [float(value) for value in stat.readline().split()[1:9]]
+    busy = sum(fields) - fields[3] - fields[4]                         # all but idle and iowait
+    with open("/proc/self/stat") as own:
+        parts = own.read().rsplit(")", 1)[1].split()
+    return busy, float(parts[11]) + float(parts[12])                  # utime + stime
 
 
 def weights_from_checkpoint(path: str, field: str = "mrg_weights.checkpoint") -> NetworkWeights:
@@ -96,13 +158,15 @@ def weights_from_state(state_dict: dict, config: dict, metadata: dict) -> Networ
                           dict(config), dict(metadata))
 
 
-def model_from_weights(weights: NetworkWeights, field: str, device: str = "cpu"):
-    """(MRGNet in eval mode, MRGConfig) rebuilt from NetworkWeights; built once per process and digest."""
+def model_from_weights(weights: NetworkWeights, field: str, device: str = "cpu", precision: str = "float32"):
+    """(MRGNet in eval mode, MRGConfig) rebuilt from NetworkWeights; built once per process and digest.
+    ``precision`` bfloat16: the transformer blocks hold bfloat16 copies of the weights (inference only)."""
     import torch
 
+    from .ift import blocks_in_dtype
     from .model import MRGNet, checkpoint_config, check_weights, load_weights
 
-    key = (weights.digest(), device)
+    key = (weights.digest(), device, precision)
     if key not in _MODELS:
         tensors = {name: torch.from_numpy(value.copy(order="C")) for name, value in weights.tensors.items()}
         state = {"model": tensors, "config": weights.config}
@@ -112,6 +176,8 @@ def model_from_weights(weights: NetworkWeights, field: str, device: str = "cpu")
         model = MRGNet(cfg).to(device)
         load_weights(model, state, origin, field)
         model.eval()
+        if precision == "bfloat16":
+            model.transformer = blocks_in_dtype(model.transformer, torch.bfloat16)
         _MODELS.clear()  # one model at a time: a sweep over checkpoints must not pile them up
         _MODELS[key] = (model, cfg)
     return _MODELS[key]
@@ -120,7 +186,7 @@ def model_from_weights(weights: NetworkWeights, field: str, device: str = "cpu")
 _FILE_WEIGHTS: dict = {}  # (path, mtime, size) -> NetworkWeights: a benchmark reads the file once, not per scene
 
 
-def load_model(path: str, device: str = "cpu"):
+def load_model(path: str, device: str = "cpu", precision: str = "float32"):
     """(MRGNet in eval mode, MRGConfig) from a checkpoint written by ``train.py``; built once per process."""
     field = "mrg_matching.checkpoint"
     file = Path(path)
@@ -130,7 +196,7 @@ def load_model(path: str, device: str = "cpu"):
         weights = weights_from_checkpoint(path, field)  # raises for a missing or bad file
         _FILE_WEIGHTS.clear()
         _FILE_WEIGHTS[key] = weights
-    return model_from_weights(_FILE_WEIGHTS[key], field, device)
+    return model_from_weights(_FILE_WEIGHTS[key], field, device, precision)
 
 
 @dataclass
@@ -154,8 +220,9 @@ def mrg_weights(config: MRGWeightsConfig) -> dict:
 def _check(config: MRGMatchingConfig) -> None:
     if config.num_hypotheses < 1:
         raise ValueError(f"mrg_matching.num_hypotheses must be >= 1, got {config.num_hypotheses}")
-    if config.threads < 1:
-        raise ValueError(f"mrg_matching.threads must be >= 1, got {config.threads}")
+    if config.threads < 0:
+        raise ValueError(f"mrg_matching.threads must be >= 1, or 0 for auto, got {config.threads}")
+    resolve_precision(config.precision, config.device)
 
 
 @stage(
@@ -183,11 +250,12 @@ def mrg_matching(config: MRGMatchingConfig, source: PointCloud, target: PointClo
     from .data import build_inputs, to_device
 
     _check(config)
+    precision = resolve_precision(config.precision, config.device)
     if weights is not None:
-        model, trained = model_from_weights(weights, "mrg_matching.weights", config.device)
+        model, trained = model_from_weights(weights, "mrg_matching.weights", config.device, precision)
         origin = f"weights '{weights.metadata.get('source', 'input')}'"
     elif config.checkpoint:
-        model, trained = load_model(config.checkpoint, config.device)
+        model, trained = load_model(config.checkpoint, config.device, precision)
         origin = f"checkpoint '{config.checkpoint}'"
     else:
         raise ValueError("mrg_matching: no network: wire its weights input (an mrg_weights or train_mrg node) "
@@ -202,7 +270,7 @@ def mrg_matching(config: MRGMatchingConfig, source: PointCloud, target: PointClo
     check_config(cfg, "mrg_matching")
 
     threads = torch.get_num_threads()
-    torch.set_num_threads(config.threads)
+    torch.set_num_threads(resolve_threads(config.threads))
     try:
         batch = to_device(build_inputs(source.points, target.points, cfg, workers=config.workers), config.device)
         with torch.inference_mode():  # no autograd bookkeeping; the modules take their inference paths

@@ -2,7 +2,9 @@
 
 The ``mrg_matching`` stage at its default settings (the shipped checkpoint, one torch thread) on
 the default demo cell (seed 0, four UR10s), after the pipeline's own ``preprocess``: the workload of
-issue 4 (target 2 s per scene on the 2-core CPU). The model is loaded, and one scene run, before
+issue 4 (target 2 s per scene on the 2-core CPU). Parametrised by torch threads (0 = auto, the
+default: the CPUs other processes leave idle) and the transformer blocks' precision (auto, the
+default, is bfloat16 on a CPU with native bfloat16). The model is loaded, and one scene run, before
 timing, so rounds measure inference alone. ``extra_info["parts"]`` splits one run into input
 building, backbone, transformer, IHG and fine matching. Figures go to docs/BENCHMARKS.md
 ("MRG inference time").
@@ -37,11 +39,13 @@ def _parts(config, source, target) -> dict:
     from plugins.mrg.ihg import generate_hypotheses
     from plugins.mrg.stage import INFERENCE_FIELDS, load_model
 
-    model, trained = load_model(config.checkpoint)
+    from plugins.mrg.stage import resolve_precision, resolve_threads
+
+    model, trained = load_model(config.checkpoint, precision=resolve_precision(config.precision))
     cfg = dataclasses.replace(trained, **{name: getattr(config, name) for name in INFERENCE_FIELDS})
     seconds = {}
     threads = torch.get_num_threads()
-    torch.set_num_threads(config.threads)
+    torch.set_num_threads(resolve_threads(config.threads))
     try:
         start = time.perf_counter()
         batch = build_inputs(source.points, target.points, cfg, workers=config.workers)
@@ -70,16 +74,18 @@ def _parts(config, source, target) -> dict:
     return {"seconds": {name: round(value, 3) for name, value in seconds.items()}, "points": sizes}
 
 
-@pytest.mark.parametrize("threads", [1, 2])
-def test_mrg_matching_demo_cell(benchmark, demo_clouds, threads):
-    """threads 1 is the default; 2 is faster only on an otherwise idle machine."""
-    from plugins.mrg.stage import MRGMatchingConfig, mrg_matching
+@pytest.mark.parametrize("precision", ["float32", "bfloat16"])
+@pytest.mark.parametrize("threads", [0, 1, 2])
+def test_mrg_matching_demo_cell(benchmark, demo_clouds, threads, precision):
+    """threads 0 (auto) is the default; a fixed 2 is faster only on an otherwise idle machine."""
+    from plugins.mrg.stage import MRGMatchingConfig, mrg_matching, resolve_threads
 
     source, target = demo_clouds
-    config = MRGMatchingConfig(threads=threads)
+    config = MRGMatchingConfig(threads=threads, precision=precision)
     mrg_matching(config, source=source, target=target)  # loads the model once (cached per process)
     result = benchmark.pedantic(lambda: mrg_matching(config, source=source, target=target), rounds=3, iterations=1)
     assert len(result["hypotheses"]) > 0
+    benchmark.extra_info["threads_used"] = resolve_threads(threads)
     benchmark.extra_info["parts"] = _parts(config, source, target)
     benchmark.extra_info["load_average"] = [round(value, 2) for value in os.getloadavg()]
     print("MRG", benchmark.extra_info)

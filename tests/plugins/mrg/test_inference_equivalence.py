@@ -173,7 +173,7 @@ def test_stage_results_are_those_of_the_reference_paths(toy_preprocessed, monkey
     network's forward run in the reference paths."""
     from plugins.mrg.stage import mrg_matching
 
-    config = MRGMatchingConfig(k=8, num_correspondences=16, threads=1)
+    config = MRGMatchingConfig(k=8, num_correspondences=16, threads=1, precision="float32")
     model, scene = toy_preprocessed["model_coarse"], toy_preprocessed["scene_coarse"]
     fast = mrg_matching(config, source=model, target=scene)
     network, _ = load_model(config.checkpoint)
@@ -201,3 +201,53 @@ def test_stage_results_are_those_of_the_reference_paths(toy_preprocessed, monkey
     for name in ("source_index", "target_index"):
         assert np.array_equal(getattr(fast["correspondences"], name), getattr(reference["correspondences"], name))
     assert np.allclose(fast["correspondences"].score, reference["correspondences"].score, atol=1e-4)
+
+
+def test_bfloat16_blocks_find_the_instances_float32_finds(toy_preprocessed, toy_poses, pose_errors):
+    """precision=bfloat16 (the default on CPUs with native bfloat16) runs the transformer blocks in
+    bfloat16. Single hypotheses may move by a centimetre or so (they are fits to a handful of dense
+    matches, and filter_optimize refines them), so the check is what the pipeline uses them for: on
+    the toy scene with the shipped network, every instance that a float32 hypothesis poses within
+    5 cm / 5 degrees, a bfloat16 one poses as well, as closely to within 1 cm / 1 degree. The
+    conversion copies only the blocks and leaves the float32 model as it was."""
+    from plugins.mrg.stage import mrg_matching
+
+    model, scene = toy_preprocessed["model_coarse"], toy_preprocessed["scene_coarse"]
+    best = {}
+    for precision in ("float32", "bfloat16"):
+        config = MRGMatchingConfig(k=8, num_correspondences=16, threads=1, precision=precision)
+        hypotheses = mrg_matching(config, source=model, target=scene)["hypotheses"]
+        te, re = pose_errors(hypotheses.transforms, toy_poses)
+        best[precision] = (te.min(axis=0), re.min(axis=0))
+        print(precision, np.round(te.min(axis=0), 4), np.round(re.min(axis=0), 2))
+    found = (best["float32"][0] < 0.05) & (best["float32"][1] < 5.0)
+    assert found.any()
+    assert np.all(best["bfloat16"][0][found] < best["float32"][0][found] + 0.01)
+    assert np.all(best["bfloat16"][1][found] < best["float32"][1][found] + 1.0)
+    float_model, _ = load_model(DEFAULT_CHECKPOINT, precision="float32")
+    half_model, _ = load_model(DEFAULT_CHECKPOINT, precision="bfloat16")
+    assert float_model.transformer.ram[0].norm.weight.dtype == torch.float32
+    assert half_model.transformer.ram[0].norm.weight.dtype == torch.bfloat16
+    assert half_model.transformer.input.weight.dtype == torch.float32  # only the blocks are converted
+
+
+def test_sinusoid_tables_read_the_layer_they_tabulate():
+    """SinusoidTable against the exact SinusoidLinear on random weights: inside the ranges to 1e-5
+    (the interpolation error bound at the default step), at the ends too; beyond the end of a
+    table the last sample (the callers size tables from the data, so this never happens there)."""
+    from plugins.mrg.ift import SinusoidLinear
+
+    torch.manual_seed(0)
+    dim, scalars, out = 32, 3, 24
+    layer = SinusoidLinear(torch.randn(out, scalars * dim) * 0.2, torch.randn(out), scalars, dim)
+    highs = [6.0, 16.7, 2.5]
+    x = torch.rand(500, 16, scalars) * torch.tensor(highs)
+    x[0, 0], x[0, 1] = 0.0, torch.tensor(highs)
+    table = layer.tabulated(highs)
+    exact = layer(x)
+    assert table(x).shape == exact.shape == (500, 16, out)
+    assert float((table(x) - exact).abs().max()) < 1e-5
+    beyond = torch.tensor([[highs[0] + 5.0, 0.0, 0.0]])
+    end = torch.tensor([[highs[0], 0.0, 0.0]])  # 6.0 is a sample: the table's last one for this scalar
+    assert float((table(beyond) - layer(end)).abs().max()) < 1e-5
+    assert float((layer(beyond) - layer(end)).abs().max()) > 1e-2  # so the check above can fail

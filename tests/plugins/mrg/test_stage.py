@@ -113,3 +113,25 @@ def test_experiment_mrg_drops_fpfh_and_draws_the_networks_matches(tmp_path):
     assert pipeline.nodes["estimator"].spec.name == "mrg_matching"
     assert pipeline.nodes["sim"].wiring["correspondences"] == [("estimator", "correspondences")]
     assert pipeline.nodes["sim"].config.correspondence_labels == ["dense"]
+
+
+def test_precision_and_threads_settings():
+    assert mrg_stage.resolve_precision("float32") == "float32"
+    assert mrg_stage.resolve_precision("bfloat16") == "bfloat16"
+    assert mrg_stage.resolve_precision("auto", device="cuda") == "float32"
+    assert mrg_stage.resolve_precision("auto") in ("float32", "bfloat16")
+    with pytest.raises(ValueError, match="mrg_matching.precision"):
+        mrg_stage.resolve_precision("fp16")
+    assert mrg_stage.resolve_threads(3) == 3
+    import os
+
+    assert 1 <= mrg_stage.resolve_threads(0, sample_seconds=0.02) <= (os.cpu_count() or 1)
+    assert "precision" in key_fields(MRGMatchingConfig)  # float32 and bfloat16 results are cached apart
+
+
+def test_auto_threads_use_the_cpus_other_processes_leave_idle():
+    assert mrg_stage.threads_for_idle(0.05, cpus=2, machine_cpus=2) == 2
+    assert mrg_stage.threads_for_idle(1.0, cpus=2, machine_cpus=2) == 1     # another job holds a core
+    assert mrg_stage.threads_for_idle(0.5, cpus=2, machine_cpus=2) == 1     # half a core busy: not idle
+    assert mrg_stage.threads_for_idle(2.0, cpus=2, machine_cpus=2) == 1     # never 0
+    assert mrg_stage.threads_for_idle(2.0, cpus=4, machine_cpus=8) == 4     # busy CPUs outside our affinity
