@@ -173,6 +173,10 @@ class TrainConfig:
     scenes: int = 8                       # demo: seeds scene_seed .. scene_seed + scenes - 1; dataset: first N
     scene_seed: int = 0
     robot: str = "ur10"
+    # demo: several target robots, scene i of a split taking robots[i % len(robots)] (its other
+    # builtin robots stay distractors); empty = [robot]. A network that learnt on one arm only
+    # must meet every other arm as a stranger.
+    robots: list[str] = field(default_factory=list)
     min_instances: int = 2                # demo cells draw their instance count in this range
     max_instances: int = 5
     demo_angular_step_deg: float = 0.3    # demo scanner resolution (0.15 = the demo's default)

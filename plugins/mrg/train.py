@@ -71,6 +71,8 @@ def _data_key(cfg: TrainConfig, split: str) -> str:
         "source", "dataset_root", "dataset_voxel", "scenes", "scene_seed", "robot", "min_instances", "max_instances",
         "demo_angular_step_deg", "demo_stations", "augmentations", "crop_radius", "noise_sigma", "preprocess_voxel",
         "seed", "val_scenes", "val_seed")})
+    if list(cfg.robots):  # only when set: sample folders of single-robot configs keep their names
+        fields["robots"] = list(cfg.robots)
     fields["model"] = {name: getattr(cfg.model, name) for name in DATA_FIELDS}
     digest = hashlib.sha256(json.dumps(fields, sort_keys=True).encode()).hexdigest()[:16]
     return digest
@@ -87,11 +89,12 @@ def _raw_scenes(cfg: TrainConfig, split: str = "train"):
         from plugins.synth.scanner import ScannerConfig
 
         first = cfg.scene_seed if split == "train" else cfg.val_seed
+        robots = list(cfg.robots) or [cfg.robot]
         for index in range(_scene_count(cfg, split)):
             seed = first + index
             count = int(np.random.default_rng([cfg.seed, seed]).integers(cfg.min_instances, cfg.max_instances + 1))
             scene = make_demo_scene(DemoConfig(
-                robot=cfg.robot, n_instances=count, seed=seed,
+                robot=robots[index % len(robots)], n_instances=count, seed=seed,
                 scanner=ScannerConfig(n_stations=cfg.demo_stations, angular_step_deg=cfg.demo_angular_step_deg,
                                       visibility_samples=2000)))
             yield scene.scene_points, scene.scene_labels, scene.model_vertices, scene.model_faces, scene.gt_poses
@@ -231,6 +234,13 @@ def _check(cfg: TrainConfig) -> None:
     if cfg.min_instances < 1 or cfg.max_instances < cfg.min_instances:
         raise ValueError(f"train.min_instances/max_instances must satisfy 1 <= min <= max, got "
                          f"{cfg.min_instances}/{cfg.max_instances}")
+    if cfg.source == "demo":
+        from plugins.synth.robots import BUILTIN_ROBOTS
+
+        for name in list(cfg.robots) or [cfg.robot]:
+            if name not in BUILTIN_ROBOTS and not (str(name).endswith(".urdf") and Path(name).is_file()):
+                raise ValueError(f"train.robots: {name!r} is neither a builtin robot {sorted(BUILTIN_ROBOTS)} "
+                                 "(plugins/synth/robots.py) nor an existing .urdf file")
 
 
 def _read_log(path: Path, upto: int) -> list[dict]:

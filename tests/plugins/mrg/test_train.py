@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 
 import numpy as np
 import pytest
@@ -77,8 +78,34 @@ def test_config_errors_name_the_field(tmp_path, capsys):
         train(_config(tmp_path, epochs=0), [])
     with pytest.raises(ValueError, match="train.model.tau"):
         train(_config(tmp_path, model=tiny_config(tau=1.5)), [])
+    with pytest.raises(ValueError, match="train.robots: 'ur11' is neither a builtin robot"):
+        train(_config(tmp_path, source="demo", robots=["ur10", "ur11"]), [])
     assert main(["--help"]) == 0
     assert "checkpoint_every" in capsys.readouterr().out
+
+
+def test_several_robots_take_turns_over_the_scenes_and_name_their_own_samples(tmp_path, monkeypatch):
+    """robots=[a, b]: scene i of a split is a cell around robots[i % 2], and the sample folder
+    differs from the single-robot one."""
+    from types import SimpleNamespace
+
+    from plugins.mrg import train as train_module
+    from plugins.synth import demo
+
+    made = []
+
+    def fake_demo(config):
+        made.append(config.robot)
+        return SimpleNamespace(scene_points=np.zeros((3, 3)), scene_labels=np.zeros(3, np.int64),
+                               model_vertices=np.zeros((3, 3)), model_faces=np.zeros((1, 3), np.int64),
+                               gt_poses=np.eye(4)[None])
+
+    monkeypatch.setattr(demo, "make_demo_scene", fake_demo)
+    cfg = _config(tmp_path, source="demo", scenes=3, val_scenes=2, robots=["ur10", "panda"])
+    assert len(list(train_module._raw_scenes(cfg, "train"))) == 3
+    assert len(list(train_module._raw_scenes(cfg, "val"))) == 2
+    assert made == ["ur10", "panda", "ur10", "ur10", "panda"]
+    assert train_module._data_key(cfg, "train") != train_module._data_key(dataclasses.replace(cfg, robots=[]), "train")
 
 
 def test_warm_start_takes_the_weights_not_the_optimiser(toy_sample_files, tmp_path):
