@@ -38,9 +38,6 @@ ROW_CHUNK = 4096     # k-NN attention runs over row chunks: peak memory stays bo
 # scan). The pair embeddings do more arithmetic per row, so a larger chunk amortises more calls.
 INFERENCE_CHUNK = 128
 EMBEDDING_CHUNK = 256
-# Sample spacing (in units of the scaled pair scalars: sigma_d, sigma_a, sigma_c) of the pair
-# embeddings' tables at inference (SinusoidTable).
-TABLE_STEP = 1.0 / 256
 
 
 def row_chunks(n: int, size: int) -> list[slice]:
@@ -96,7 +93,7 @@ class PairEmbedding(nn.Module):
             return self._rows(cloud, slice(0, n))
         # Inference: every pair is independent, so row chunks give the same values while the
         # (N, k, angle_k, E) sinusoid temporaries stay in the cache.
-        layers = self._inference_layers(cloud)
+        layers = self._inference_layers()
         out = cloud["coarse_points"].new_empty((n, cloud["knn"].shape[1], self.dim))
         for rows in row_chunks(n, EMBEDDING_CHUNK):
             out[rows] = self._rows_inference(cloud, rows, layers)
@@ -153,35 +150,25 @@ class PairEmbedding(nn.Module):
         torch.div(cloud["geodesic"][rows], self.sigma_d, out=scalars[..., 5])
         return scalars
 
-    def _inference_layers(self, cloud: dict) -> dict:
-        """The layers applied to sinusoids, as tables (SinusoidTable) over the ranges the pair
-        scalars of ``cloud`` take.
+    def _inference_layers(self) -> dict:
+        """The layers applied to sinusoids, as SinusoidLinear (no concatenated sinusoid inputs).
 
         age: the normal, curve and geodesic layers composed with the first layer of its MLP (all
         linear, no activation between them) into one (6E -> E) layer on the sinusoids of the six
         pair scalars, in place of three layers, a concatenation and MLP_2's first layer.
         """
         e = self.dim
-        geodesic = float(cloud["geodesic"].max()) / self.sigma_d if cloud["geodesic"].numel() else 0.0
         if self.kind == "gde":
-            return {"geodesic": SinusoidLinear(self.geodesic.weight, self.geodesic.bias, 1, e).tabulated([geodesic])}
+            return {"geodesic": SinusoidLinear(self.geodesic.weight, self.geodesic.bias, 1, e)}
         if self.kind == "geo":
-            points, knn = cloud["coarse_points"], cloud["knn"]
-            reach = 0.0
-            for rows in row_chunks(len(knn), 8 * EMBEDDING_CHUNK):
-                offsets = gather_rows(points, knn[rows]) - points[rows, None, :]
-                reach = max(reach, float(offsets.norm(dim=-1).max()) if offsets.numel() else 0.0)
-            return {"distance": SinusoidLinear(self.distance.weight, self.distance.bias, 1, e)
-                    .tabulated([reach / self.sigma_d]),
-                    "angle": SinusoidLinear(self.angle.weight, self.angle.bias, 1, e).tabulated([180.0 / self.sigma_a])}
+            return {"distance": SinusoidLinear(self.distance.weight, self.distance.bias, 1, e),
+                    "angle": SinusoidLinear(self.angle.weight, self.angle.bias, 1, e)}
         first = self.mlp[0]
         blocks = [first.weight[:, i * e:(i + 1) * e] for i in range(3)]
         layers = (self.normal, self.curve, self.geodesic)
         weight = torch.cat([block @ layer.weight for block, layer in zip(blocks, layers)], dim=1)
         bias = first.bias + sum(block @ layer.bias for block, layer in zip(blocks, layers))
-        curvature = float(cloud["curvature"].max()) / self.sigma_c if cloud["curvature"].numel() else 0.0
-        highs = [90.0 / self.sigma_a] * 3 + [curvature] * 2 + [geodesic]
-        return {"age": SinusoidLinear(weight, bias, 6, e).tabulated(highs)}
+        return {"age": SinusoidLinear(weight, bias, 6, e)}
 
     def _rows_inference(self, cloud: dict, rows: slice, layers: dict) -> torch.Tensor:
         """``_rows`` at inference, with the layers of ``_inference_layers``: (n, k, E)."""
@@ -220,51 +207,6 @@ class SinusoidLinear:
         angles = (x[..., None] * omega).reshape(-1, self.sin_t.shape[0])               # (M, s * half)
         out = torch.addmm(self.bias, angles.sin(), self.sin_t)
         return out.addmm_(angles.cos(), self.cos_t).view(*x.shape[:-1], -1)
-
-    def tabulated(self, highs: list[float], step: float = TABLE_STEP) -> "SinusoidTable":
-        """This layer as a table over scalars in [0, highs[s]] (see SinusoidTable)."""
-        return SinusoidTable(self, highs, step)
-
-
-class SinusoidTable:
-    """A SinusoidLinear over scalars known to lie in [0, high_s], read from tables.
-
-    The layer is a sum over the scalars of one smooth curve each, R -> R^out (sines and cosines of
-    frequencies at most 1 per unit of the scalar, times the weight columns), so each curve is
-    sampled once every ``step`` units and read back by linear interpolation: two row gathers per
-    scalar instead of 2 * dim/2 sines and cosines and two matmuls per pair. Interpolation error
-    <= step^2 / 8 * sum |w| (second derivative <= sum |w| at frequency <= 1): about 1e-6 at the
-    default step on trained weights, below float32's own rounding of the exact form's sums of 32
-    terms. Values beyond a table's end read its last sample (callers size it from the data).
-    """
-
-    def __init__(self, layer: SinusoidLinear, highs: list[float], step: float) -> None:
-        half, out = layer.half, layer.sin_t.shape[1]
-        sin_t, cos_t = layer.sin_t.double(), layer.cos_t.double()
-        omega = torch.exp(torch.arange(half, dtype=torch.float64) * (-math.log(10000.0) / max(half, 1)))
-        tables, starts = [], []
-        for scalar, high in enumerate(highs):
-            samples = torch.arange(int(math.ceil(max(float(high), 0.0) / step)) + 2, dtype=torch.float64) * step
-            angles = samples[:, None] * omega                                            # (G_s, half)
-            columns = slice(scalar * half, (scalar + 1) * half)
-            starts.append(sum(len(t) for t in tables))
-            tables.append(angles.sin() @ sin_t[columns] + angles.cos() @ cos_t[columns])  # (G_s, out)
-        values = torch.cat(tables)
-        self.values = values.to(layer.sin_t.dtype)                                       # (G, out)
-        self.slopes = torch.diff(values, dim=0, append=values[-1:]).to(layer.sin_t.dtype)
-        self.starts = torch.tensor(starts, dtype=torch.int64)
-        self.last = torch.tensor([len(t) - 2 for t in tables], dtype=torch.float64)      # last lower sample
-        self.bias, self.step, self.out = layer.bias, step, out
-
-    def __call__(self, x: torch.Tensor) -> torch.Tensor:
-        """x (..., s) -> (..., out)."""
-        scaled = (x / self.step).clamp_(min=0.0)
-        scaled = torch.minimum(scaled, self.last.to(x.dtype))
-        lower = scaled.floor()
-        fraction = (scaled - lower).reshape(-1, 1)
-        rows = (lower.long() + self.starts).reshape(-1)
-        out = torch.index_select(self.values, 0, rows).addcmul_(torch.index_select(self.slopes, 0, rows), fraction)
-        return out.view(*x.shape, self.out).sum(dim=-2).add_(self.bias)
 
 
 class KnnAttention(nn.Module):

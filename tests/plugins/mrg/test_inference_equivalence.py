@@ -229,25 +229,3 @@ def test_bfloat16_blocks_find_the_instances_float32_finds(toy_preprocessed, toy_
     assert float_model.transformer.ram[0].norm.weight.dtype == torch.float32
     assert half_model.transformer.ram[0].norm.weight.dtype == torch.bfloat16
     assert half_model.transformer.input.weight.dtype == torch.float32  # only the blocks are converted
-
-
-def test_sinusoid_tables_read_the_layer_they_tabulate():
-    """SinusoidTable against the exact SinusoidLinear on random weights: inside the ranges to 1e-5
-    (the interpolation error bound at the default step), at the ends too; beyond the end of a
-    table the last sample (the callers size tables from the data, so this never happens there)."""
-    from plugins.mrg.ift import SinusoidLinear
-
-    torch.manual_seed(0)
-    dim, scalars, out = 32, 3, 24
-    layer = SinusoidLinear(torch.randn(out, scalars * dim) * 0.2, torch.randn(out), scalars, dim)
-    highs = [6.0, 16.7, 2.5]
-    x = torch.rand(500, 16, scalars) * torch.tensor(highs)
-    x[0, 0], x[0, 1] = 0.0, torch.tensor(highs)
-    table = layer.tabulated(highs)
-    exact = layer(x)
-    assert table(x).shape == exact.shape == (500, 16, out)
-    assert float((table(x) - exact).abs().max()) < 1e-5
-    beyond = torch.tensor([[highs[0] + 5.0, 0.0, 0.0]])
-    end = torch.tensor([[highs[0], 0.0, 0.0]])  # 6.0 is a sample: the table's last one for this scalar
-    assert float((table(beyond) - layer(end)).abs().max()) < 1e-5
-    assert float((layer(beyond) - layer(end)).abs().max()) > 1e-2  # so the check above can fail
