@@ -23,6 +23,8 @@ Batch layout (all torch tensors; nested dicts):
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 import torch
 from scipy.sparse.csgraph import connected_components, dijkstra
@@ -93,11 +95,11 @@ def local_shape(coarse: np.ndarray, fine: np.ndarray, radius: float, workers: in
 
 
 def geodesic_knn(coarse: np.ndarray, knn: np.ndarray, edge_radius: float, limit: float,
-                 max_entries: int = 4_000_000, tree: cKDTree | None = None) -> np.ndarray:
+                 max_entries: int = 4_000_000, tree: cKDTree | None = None, workers: int = 1) -> np.ndarray:
     """(N_c, k) float32 shortest-path length along the superpoint graph (edges between superpoints
     closer than ``edge_radius``, weighted by length) from each superpoint to its k-NN; pairs with no
     path shorter than ``limit`` read ``limit`` (another object across a gap). ``tree``: a cKDTree
-    of ``coarse``.
+    of ``coarse``. ``workers`` threads search tiles at once (scipy's Dijkstra releases the GIL).
 
     Exact, and local: a path no longer than ``limit`` never leaves the ball of radius ``limit``
     around its start, so the sources of each tile of the floor plan search only the subgraph of
@@ -118,21 +120,22 @@ def geodesic_knn(coarse: np.ndarray, knn: np.ndarray, edge_radius: float, limit:
     _, component = connected_components(graph, directed=False)
     connected = component[knn] == component[:, None]                                   # (N_c, k)
     first = 0.5 * limit
-    settled = _tiled_dijkstra(coarse, graph, knn, np.arange(len(coarse)), first, limit, out, max_entries)
+    settled = _tiled_dijkstra(coarse, graph, knn, np.arange(len(coarse)), first, limit, out, max_entries, workers)
     again = np.flatnonzero((connected & ~settled).any(axis=1))
-    _tiled_dijkstra(coarse, graph, knn, again, limit, limit, out, max_entries)
+    _tiled_dijkstra(coarse, graph, knn, again, limit, limit, out, max_entries, workers)
     return out
 
 
 def _tiled_dijkstra(coarse: np.ndarray, graph, knn: np.ndarray, sources: np.ndarray, radius: float,
-                    limit: float, out: np.ndarray, max_entries: int) -> np.ndarray:
+                    limit: float, out: np.ndarray, max_entries: int, workers: int = 1) -> np.ndarray:
     """Dijkstra from ``sources`` (S,) to their k-NN, searching to ``radius``; writes
     min(distance, limit) into ``out`` rows of the sources (``limit`` where the search found no
     path) and returns (N_c, k) bool: the entries it found (False for rows not searched).
 
     Sources are grouped by square tiles of side _TILE_FACTOR * radius (each group searches the
     subgraph of its tile grown by ``radius``): smaller tiles make smaller subgraphs (Dijkstra's
-    dense per-source arrays) but more of them to cut out.
+    dense per-source arrays) but more of them to cut out. Tiles own disjoint source rows, so
+    ``workers`` threads can search them at once.
     """
     found_any = np.zeros(knn.shape, bool)
     if len(sources) == 0:
@@ -147,28 +150,36 @@ def _tiled_dijkstra(coarse: np.ndarray, graph, knn: np.ndarray, sources: np.ndar
     # instead of testing every superpoint against every tile.
     by_x = np.argsort(coarse[:, 0], kind="stable")
     xs = coarse[by_x, 0].astype(np.float64)  # compared in float64, like the tile bounds
-    position = np.full(len(coarse), -1, np.int64)
-    for cell in range(cell_of.max() + 1):
+
+    def search(cell: int) -> None:
         members = order[bounds[cell]:bounds[cell + 1]]
         if len(members) == 0:
-            continue
+            return
         low = cells[members[0]] * tile - radius
         high = low + tile + 2 * radius
         slab = by_x[np.searchsorted(xs, low[0], "left"):np.searchsorted(xs, high[0], "right")]
         y = coarse[slab, 1].astype(np.float64)
-        region = np.sort(slab[(y >= low[1]) & (y <= high[1])])
-        position[region] = np.arange(len(region))
+        region = np.sort(slab[(y >= low[1]) & (y <= high[1])])                # sorted: positions by search
         subgraph = graph[region][:, region]
         chunk = max(1, max_entries // len(region))
         for start in range(0, len(members), chunk):
             rows = sources[members[start:start + chunk]]
-            distances = dijkstra(subgraph, directed=False, indices=position[rows], limit=radius)
-            targets = position[knn[rows]]
-            values = distances[np.arange(len(rows))[:, None], np.maximum(targets, 0)]
-            found = (targets >= 0) & np.isfinite(values)
+            distances = dijkstra(subgraph, directed=False, indices=np.searchsorted(region, rows), limit=radius)
+            neighbours = knn[rows]
+            targets = np.minimum(np.searchsorted(region, neighbours), len(region) - 1)
+            inside = region[targets] == neighbours
+            values = distances[np.arange(len(rows))[:, None], targets]
+            found = inside & np.isfinite(values)
             out[rows] = np.where(found, np.minimum(values, limit), limit)
             found_any[rows] = found
-        position[region] = -1
+
+    tiles = range(cell_of.max() + 1)
+    if workers > 1:
+        with ThreadPoolExecutor(max_workers=workers) as pool:
+            list(pool.map(search, tiles))
+    else:
+        for cell in tiles:
+            search(cell)
     return found_any
 
 
@@ -193,7 +204,7 @@ def cloud_inputs(points: np.ndarray, cfg: MRGConfig, labels: np.ndarray | None =
     node, patches, sizes = partition(fine, coarse, cfg.patch_size, workers, nearest)
     normals, curvature = local_shape(coarse, fine, cfg.radius_factor * coarse_voxel, workers, fine_tree)
     geodesic = geodesic_knn(coarse, knn, cfg.geodesic_edge_factor * coarse_voxel, cfg.geodesic_limit,
-                            tree=coarse_tree)
+                            tree=coarse_tree, workers=workers)
     cloud = {
         "coarse_points": coarse, "knn": knn, "normals": normals, "curvature": curvature, "geodesic": geodesic,
         "fine_points": fine, "patches": patches, "node_of_fine": node, "patch_sizes": sizes,

@@ -86,6 +86,7 @@ def test_tiled_geodesics_equal_a_global_dijkstra():
     points = rng.random((400, 3)) * [6.0, 4.0, 0.5]
     _, knn = cKDTree(points).query(points, k=6)
     tiled = geodesic_knn(points, knn, edge_radius=0.45, limit=0.8)
+    assert np.array_equal(geodesic_knn(points, knn, edge_radius=0.45, limit=0.8, workers=3), tiled)  # threads
     tree = cKDTree(points)
     graph = tree.sparse_distance_matrix(tree, 0.45, output_type="coo_matrix").tocsr()
     full = np.minimum(dijkstra(graph, directed=False, limit=0.8), 0.8)
