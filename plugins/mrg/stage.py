@@ -33,9 +33,11 @@ _DEFAULTS = MRGConfig()
 @dataclass
 class MRGMatchingConfig:
     # Trained weights (train.py writes them; its config is stored inside), used when the weights
-    # port is not wired. Its content hash is part of the cache key, so retraining invalidates
-    # cached results. With weights wired (an ``mrg_weights`` or ``train_mrg`` node) leave it "".
-    checkpoint: str = DEFAULT_CHECKPOINT
+    # port is not wired. The key holds the file's content hash, not its path (the default path is
+    # absolute: two clones, or a copied checkpoint, share cache entries), so retraining
+    # invalidates cached results and moving the file does not. With weights wired (an
+    # ``mrg_weights`` or ``train_mrg`` node) leave it "".
+    checkpoint: str = non_key(DEFAULT_CHECKPOINT)
     # Inference-time settings (the checkpoint's values are replaced by these):
     k: int = _DEFAULTS.k                                    # superpoint k-NN of IFT, mask and IHG
     tau: float = _DEFAULTS.tau                              # mask confidence threshold

@@ -135,3 +135,21 @@ def test_auto_threads_use_the_cpus_other_processes_leave_idle():
     assert mrg_stage.threads_for_idle(0.5, cpus=2, machine_cpus=2) == 1     # half a core busy: not idle
     assert mrg_stage.threads_for_idle(2.0, cpus=2, machine_cpus=2) == 1     # never 0
     assert mrg_stage.threads_for_idle(2.0, cpus=4, machine_cpus=8) == 4     # busy CPUs outside our affinity
+
+
+def test_the_key_holds_the_checkpoint_content_not_its_path(compose_config, checkpoint, tmp_path):
+    """A copy of the shipped checkpoint elsewhere (another clone) keeps every cached result; other
+    weights do not."""
+    import shutil
+
+    from mrg_pipeline.dag import build_pipeline
+    from mrg_pipeline.runner import compute_keys
+
+    copy = tmp_path / "elsewhere" / "copy.pt"
+    copy.parent.mkdir()
+    shutil.copyfile(mrg_stage.DEFAULT_CHECKPOINT, copy)
+    keys = {name: compute_keys(build_pipeline(compose_config(overrides)))["estimator"]
+            for name, overrides in {"default": [], "copy": [f"estimator.checkpoint={copy}"],
+                                    "other": [f"estimator.checkpoint={checkpoint}"]}.items()}
+    assert keys["copy"] == keys["default"]
+    assert keys["other"] != keys["default"]
