@@ -224,7 +224,6 @@ def _check(config: MRGMatchingConfig) -> None:
         raise ValueError(f"mrg_matching.num_hypotheses must be >= 1, got {config.num_hypotheses}")
     if config.threads < 0:
         raise ValueError(f"mrg_matching.threads must be >= 1, or 0 for auto, got {config.threads}")
-    resolve_precision(config.precision, config.device)
 
 
 @stage(

@@ -82,6 +82,11 @@ def _scene_count(cfg: TrainConfig, split: str) -> int:
     return cfg.scenes if split == "train" else cfg.val_scenes
 
 
+def target_robots(cfg: TrainConfig) -> list[str]:
+    """The demo cells' target robots: ``robots``, or ``[robot]`` when it is empty."""
+    return list(cfg.robots) or [cfg.robot]
+
+
 def _raw_scenes(cfg: TrainConfig, split: str = "train"):
     """Yield (scene_points (N, 3), labels (N,), model vertices (V, 3), faces (F, 3), gt_poses (J, 4, 4))."""
     if cfg.source == "demo":
@@ -89,7 +94,7 @@ def _raw_scenes(cfg: TrainConfig, split: str = "train"):
         from plugins.synth.scanner import ScannerConfig
 
         first = cfg.scene_seed if split == "train" else cfg.val_seed
-        robots = list(cfg.robots) or [cfg.robot]
+        robots = target_robots(cfg)
         for index in range(_scene_count(cfg, split)):
             seed = first + index
             count = int(np.random.default_rng([cfg.seed, seed]).integers(cfg.min_instances, cfg.max_instances + 1))
@@ -237,7 +242,7 @@ def _check(cfg: TrainConfig) -> None:
     if cfg.source == "demo":
         from plugins.synth.robots import BUILTIN_ROBOTS
 
-        for name in list(cfg.robots) or [cfg.robot]:
+        for name in target_robots(cfg):
             if name not in BUILTIN_ROBOTS and not (str(name).endswith(".urdf") and Path(name).is_file()):
                 raise ValueError(f"train.robots: {name!r} is neither a builtin robot {sorted(BUILTIN_ROBOTS)} "
                                  "(plugins/synth/robots.py) nor an existing .urdf file")
