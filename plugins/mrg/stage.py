@@ -65,8 +65,8 @@ class MRGMatchingConfig:
     # would be slower) and on a GPU. Part of the cache key: the two give slightly different numbers.
     precision: str = "auto"
     device: str = non_key("cpu")
-    # torch threads; 0 = auto: one per CPU that other processes leave idle (sampled for 0.1 s when
-    # the stage starts). Two OpenMP threads on a CPU shared with another busy job are slower than
+    # torch threads; 0 = auto: one per CPU that other processes leave idle (measured while the stage
+    # builds the network's inputs, IdleCpuProbe). Two OpenMP threads on a CPU shared with another busy job are slower than
     # one (they spin against it), so a fixed 2 is for a machine known to be idle.
     threads: int = non_key(0)
     workers: int = non_key(2)
@@ -101,21 +101,49 @@ def resolve_threads(threads: int, sample_seconds: float = 0.1) -> int:
     left idle over ``sample_seconds`` (``threads_for_idle``), or 1 where that cannot be measured."""
     if threads > 0:
         return threads
-    import os
-    import time
+    return IdleCpuProbe().threads(sample_seconds)
 
-    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    if cpus <= 1:
-        return 1
-    try:
-        before, start = _cpu_ticks(), time.monotonic()
-        time.sleep(sample_seconds)
-        after, elapsed = _cpu_ticks(), time.monotonic() - start
-    except (OSError, ValueError, IndexError):  # no /proc (not Linux)
-        return 1
-    other_ticks = (after[0] - before[0]) - (after[1] - before[1])
-    busy_elsewhere = max(0.0, other_ticks) / os.sysconf("SC_CLK_TCK") / max(elapsed, 1e-6)
-    return threads_for_idle(busy_elsewhere, cpus, os.cpu_count() or cpus)
+
+class IdleCpuProbe:
+    """Measures, from its creation to ``threads()``, how much CPU the other processes use.
+
+    The stage creates one before it builds the network's inputs (numpy and scipy work whose own
+    threads are ``workers``) and asks it for torch's thread count after: the input building is the
+    sample window, so auto threads cost no waiting (a 0.1 s sleep before). This process's own CPU
+    time is subtracted, so its busy input threads do not count as someone else's.
+    """
+
+    def __init__(self) -> None:
+        import os
+        import time
+
+        self.cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+        try:
+            self._start = (_cpu_ticks(), time.monotonic())
+        except (OSError, ValueError, IndexError):  # no /proc (not Linux)
+            self._start = None
+
+    def threads(self, min_seconds: float = 0.1) -> int:
+        """One thread per CPU left idle by other processes since creation (waits until at least
+        ``min_seconds`` have passed: a shorter window holds too few clock ticks); 1 where the
+        machine has one CPU or no /proc."""
+        import os
+        import time
+
+        if self.cpus <= 1 or self._start is None:
+            return 1
+        before, started = self._start
+        elapsed = time.monotonic() - started
+        if elapsed < min_seconds:
+            time.sleep(min_seconds - elapsed)
+            elapsed = time.monotonic() - started
+        try:
+            after = _cpu_ticks()
+        except (OSError, ValueError, IndexError):
+            return 1
+        other_ticks = (after[0] - before[0]) - (after[1] - before[1])
+        busy_elsewhere = max(0.0, other_ticks) / os.sysconf("SC_CLK_TCK") / max(elapsed, 1e-6)
+        return threads_for_idle(busy_elsewhere, self.cpus, os.cpu_count() or self.cpus)
 
 
 def threads_for_idle(busy_elsewhere: float, cpus: int, machine_cpus: int) -> int:
@@ -271,9 +299,10 @@ def mrg_matching(config: MRGMatchingConfig, source: PointCloud, target: PointClo
     check_config(cfg, "mrg_matching")
 
     threads = torch.get_num_threads()
-    torch.set_num_threads(resolve_threads(config.threads))
+    probe = IdleCpuProbe() if config.threads == 0 else None
     try:
         batch = to_device(build_inputs(source.points, target.points, cfg, workers=config.workers), config.device)
+        torch.set_num_threads(config.threads or probe.threads())
         with torch.inference_mode():  # no autograd bookkeeping; the modules take their inference paths
             out = model(batch, cfg)
     finally:

@@ -137,6 +137,28 @@ def test_auto_threads_use_the_cpus_other_processes_leave_idle():
     assert mrg_stage.threads_for_idle(2.0, cpus=4, machine_cpus=8) == 4     # busy CPUs outside our affinity
 
 
+def test_auto_threads_count_other_processes_not_the_stages_own_input_building(monkeypatch):
+    import os
+    import time
+
+    hz = os.sysconf("SC_CLK_TCK")
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1}, raising=False)
+    monkeypatch.setattr(os, "cpu_count", lambda: 2)
+
+    def probe_with(busy_ticks: float, own_ticks: float) -> int:
+        """Threads after a 1 s window in which all CPUs ran busy_ticks, of which this process own_ticks."""
+        ticks = iter([(1000.0, 100.0), (1000.0 + busy_ticks, 100.0 + own_ticks)])
+        clock = iter([50.0, 51.0])
+        monkeypatch.setattr(mrg_stage, "_cpu_ticks", lambda: next(ticks))
+        monkeypatch.setattr(time, "monotonic", lambda: next(clock))
+        probe = mrg_stage.IdleCpuProbe()
+        return probe.threads()
+
+    assert probe_with(busy_ticks=2 * hz, own_ticks=2 * hz) == 2       # both CPUs busy, all with our inputs
+    assert probe_with(busy_ticks=2 * hz, own_ticks=1 * hz) == 1       # another process held one CPU
+    assert probe_with(busy_ticks=0.1 * hz, own_ticks=0.0) == 2        # idle machine
+
+
 def test_the_key_holds_the_checkpoint_content_not_its_path(compose_config, checkpoint, tmp_path):
     """A copy of the shipped checkpoint elsewhere (another clone) keeps every cached result; other
     weights do not."""
