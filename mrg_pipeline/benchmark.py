@@ -428,25 +428,11 @@ def run_benchmark_cli(cfg: DictConfig, output_dir: str | Path) -> float:
 
 def main() -> None:
     """``python -m mrg_pipeline.benchmark +experiment=benchmark ...``: the benchmark without the CLI hook."""
-    import sys
-
-    import hydra
-    from hydra.core.hydra_config import HydraConfig
-
-    from .config import conf_dir, register_schemas
-    from .registry import RegistryError
-
-    @hydra.main(config_path=str(conf_dir()), config_name="config", version_base="1.3")
-    def _app(cfg: DictConfig) -> float:
-        try:
-            return run_benchmark_cli(cfg, Path(HydraConfig.get().runtime.output_dir))
-        except (PipelineError, RegistryError, StageError, OSError, ValueError) as error:
-            log.debug("benchmark failed", exc_info=True)
-            print(f"error: {error}", file=sys.stderr)
-            sys.exit(2)
+    from .cli import hydra_app
+    from .config import register_schemas
 
     register_schemas()
-    _app()
+    hydra_app(run_benchmark_cli, "benchmark")()
 
 
 if __name__ == "__main__":

@@ -146,22 +146,32 @@ def summary(result: RunResult, model_name: str = "instance") -> str:
     return "\n".join(lines)
 
 
-@hydra.main(config_path=str(conf_dir()), config_name="config", version_base="1.3")
-def _hydra_main(cfg: DictConfig) -> float:
-    output_dir = Path(HydraConfig.get().runtime.output_dir)
-    try:
-        if cfg.get("compare") is not None:  # +experiment=compare_methods: every estimator (mrg_pipeline/compare.py)
-            from .compare import run_compare_cli
+def hydra_app(run, what: str):
+    """A Hydra app over ``conf/`` that returns ``run(cfg, output_dir)``: the entry points of the CLI,
+    the benchmark and the comparison. Errors a user can act on end in one line on stderr and exit
+    status 2; the traceback goes to the job log for developers."""
 
-            return run_compare_cli(cfg, output_dir)
-        if cfg.get("benchmark") is not None:  # +experiment=benchmark: a whole split (mrg_pipeline/benchmark.py)
-            return run_benchmark_cli(cfg, output_dir)
-        result = execute(cfg, output_dir)
-    except (PipelineError, RegistryError, StageError, UserError, OSError, ValueError) as error:
-        # One line a user can act on; the traceback is in the job log for developers.
-        log.debug("run failed", exc_info=True)
-        print(f"error: {error}", file=sys.stderr)
-        sys.exit(2)
+    @hydra.main(config_path=str(conf_dir()), config_name="config", version_base="1.3")
+    def _app(cfg: DictConfig) -> float:
+        try:
+            return run(cfg, Path(HydraConfig.get().runtime.output_dir))
+        except (PipelineError, RegistryError, StageError, UserError, OSError, ValueError) as error:
+            log.debug("%s failed", what, exc_info=True)
+            print(f"error: {error}", file=sys.stderr)
+            sys.exit(2)
+
+    return _app
+
+
+def run_cli(cfg: DictConfig, output_dir: Path) -> float:
+    """The main job: one pipeline run (or, with ``compare`` / ``benchmark`` in the config, those)."""
+    if cfg.get("compare") is not None:  # +experiment=compare_methods: every estimator (mrg_pipeline/compare.py)
+        from .compare import run_compare_cli
+
+        return run_compare_cli(cfg, output_dir)
+    if cfg.get("benchmark") is not None:  # +experiment=benchmark: a whole split (mrg_pipeline/benchmark.py)
+        return run_benchmark_cli(cfg, output_dir)
+    result = execute(cfg, output_dir)
     configured = cfg.get("input", {}).get("model_name")
     model_name = str(configured if isinstance(configured, str) else _model_name(result))
     print(summary(result, model_name))
@@ -179,4 +189,4 @@ def _model_name(result: RunResult) -> str:
 
 def main() -> None:
     register_schemas()
-    _hydra_main()
+    hydra_app(run_cli, "run")()

@@ -496,28 +496,13 @@ def run_compare_cli(cfg: DictConfig, output_dir: str | Path) -> float:
 
 def main() -> None:
     """``python -m mrg_pipeline.compare +experiment=compare_methods ...``."""
-    import sys
-
-    import hydra
-    from hydra.core.hydra_config import HydraConfig
-
-    from .config import conf_dir, register_schemas
-    from .dag import PipelineError
-    from .registry import RegistryError, load_plugins
-    from .runner import StageError
-
-    @hydra.main(config_path=str(conf_dir()), config_name="config", version_base="1.3")
-    def _app(cfg: DictConfig) -> float:
-        try:
-            return run_compare_cli(cfg, Path(HydraConfig.get().runtime.output_dir))
-        except (PipelineError, RegistryError, StageError, OSError, ValueError) as error:
-            log.debug("comparison failed", exc_info=True)
-            print(f"error: {error}", file=sys.stderr)
-            sys.exit(2)
+    from .cli import hydra_app
+    from .config import register_schemas
+    from .registry import load_plugins
 
     register_estimators()
     register_schemas(load_plugins())  # explicit registry: stores the estimators' schemas whatever ran before
-    _app()
+    hydra_app(run_compare_cli, "comparison")()
 
 
 if __name__ == "__main__":
