@@ -283,9 +283,10 @@ def build_inputs(source_points: np.ndarray, target_points: np.ndarray, cfg: MRGC
         raise ValueError(f"build_inputs: gt_transforms holds {len(gt_transforms)} instances; at most 128 are supported")
     if gt_transforms is not None and target_labels is None:
         raise ValueError("build_inputs: gt_transforms need target_labels (which points belong to which instance)")
-    src_pyramid, src = cloud_inputs(source_points, cfg, None, workers)
-    tgt_pyramid, tgt = cloud_inputs(target_points, cfg, target_labels, workers)
-    batch = {"backbone": stack_pyramids(src_pyramid, tgt_pyramid), "src": _to_torch(src), "tgt": _to_torch(tgt)}
+    source_inputs = cloud_inputs(source_points, cfg, None, workers)
+    target_inputs = cloud_inputs(target_points, cfg, target_labels, workers)
+    batch = pair_batch(source_inputs, target_inputs)
+    src, tgt = source_inputs[1], target_inputs[1]
     if gt_transforms is not None:
         transforms = np.asarray(gt_transforms, np.float64).reshape(-1, 4, 4)
         overlap, instance = superpoint_overlap(src, tgt, transforms, cfg.matching_radius, workers)
@@ -293,6 +294,14 @@ def build_inputs(source_points: np.ndarray, target_points: np.ndarray, cfg: MRGC
         batch["gt"] = _to_torch({"transforms": transforms, "overlap": overlap,
                                  "instance": np.clip(instance, -1, 127).astype(np.int8)})
     return batch
+
+
+def pair_batch(source_inputs: tuple[dict, dict], target_inputs: tuple[dict, dict]) -> dict:
+    """The network's input dict (no ground truth) from the ``cloud_inputs`` (pyramid, cloud) of the
+    source and of the target: one cloud's inputs can serve several pairs (the stage pairs one scan
+    with the model in several orientations). Neither input is modified."""
+    (src_pyramid, src), (tgt_pyramid, tgt) = source_inputs, target_inputs
+    return {"backbone": stack_pyramids(src_pyramid, tgt_pyramid), "src": _to_torch(src), "tgt": _to_torch(tgt)}
 
 
 def to_device(batch, device):

@@ -59,6 +59,13 @@ class MRGMatchingConfig:
     embedding_nmm: str = _DEFAULTS.embedding_nmm
     # The best num_hypotheses poses by score go to filter_optimize.
     num_hypotheses: int = 128
+    # The network learnt robots that stand upright as their CAD model does in its base frame (z up,
+    # the URDF convention), turned only about the vertical. A model file whose up is another axis,
+    # or a robot hung from a wall or ceiling, is not found: on the demo cell the model tilted by 20°
+    # still finds 4/4, by 45° or 90° none. "axes" also runs the network with the model's other five
+    # axes (-z, +y, -y, +x, -x) turned up, and keeps the hypotheses and correspondences of every
+    # orientation whose best score reaches half the best of all: six network runs per scene.
+    orientations: str = "upright"
     # Arithmetic of the transformer blocks (most of the network's time): float32, bfloat16, or
     # auto = bfloat16 where the CPU computes it natively (AVX512-BF16 or AMX; 1.4x faster there,
     # and on the benchmark the same MF, docs/BENCHMARKS.md), float32 elsewhere (emulated bfloat16
@@ -66,8 +73,8 @@ class MRGMatchingConfig:
     precision: str = "auto"
     device: str = non_key("cpu")
     # torch threads; 0 = auto: one per CPU that other processes leave idle (measured while the stage
-    # builds the network's inputs, IdleCpuProbe). Two OpenMP threads on a CPU shared with another busy job are slower than
-    # one (they spin against it), so a fixed 2 is for a machine known to be idle.
+    # builds the network's inputs, IdleCpuProbe). Two OpenMP threads on a CPU shared with another
+    # busy job are slower than one (they spin against it), so a fixed 2 is for an idle machine.
     threads: int = non_key(0)
     workers: int = non_key(2)
 
@@ -247,7 +254,30 @@ def mrg_weights(config: MRGWeightsConfig) -> dict:
     return {"weights": weights_from_checkpoint(config.checkpoint)}
 
 
+ORIENTATIONS = ("upright", "axes")
+
+
+def model_orientations(orientations: str) -> np.ndarray:
+    """(R, 3, 3) rotations applied to the model before matching: the identity for "upright"; for
+    "axes" the six rotations that turn the model's +z, -z, +y, -y, +x, -x axis up (onto +z),
+    identity first. The turn about the vertical is left to the network (it learnt every yaw)."""
+    if orientations not in ORIENTATIONS:
+        raise ValueError(f"mrg_matching.orientations must be one of {ORIENTATIONS}, got {orientations!r}")
+    upright = np.eye(3)[None]
+    if orientations == "upright":
+        return upright
+    turns = [
+        [[1, 0, 0], [0, -1, 0], [0, 0, -1]],   # -z up (upside down)
+        [[1, 0, 0], [0, 0, -1], [0, 1, 0]],    # +y up
+        [[1, 0, 0], [0, 0, 1], [0, -1, 0]],    # -y up
+        [[0, 0, -1], [0, 1, 0], [1, 0, 0]],    # +x up
+        [[0, 0, 1], [0, 1, 0], [-1, 0, 0]],    # -x up
+    ]
+    return np.concatenate([upright, np.asarray(turns, np.float64)])
+
+
 def _check(config: MRGMatchingConfig) -> None:
+    model_orientations(config.orientations)
     if config.num_hypotheses < 1:
         raise ValueError(f"mrg_matching.num_hypotheses must be >= 1, got {config.num_hypotheses}")
     if config.threads < 0:
@@ -276,7 +306,7 @@ def mrg_matching(config: MRGMatchingConfig, source: PointCloud, target: PointClo
     """
     import torch
 
-    from .data import build_inputs, to_device
+    from .data import cloud_inputs, pair_batch, to_device
 
     _check(config)
     precision = resolve_precision(config.precision, config.device)
@@ -300,28 +330,59 @@ def mrg_matching(config: MRGMatchingConfig, source: PointCloud, target: PointClo
 
     threads = torch.get_num_threads()
     probe = IdleCpuProbe() if config.threads == 0 else None
+    runs = []
     try:
-        batch = to_device(build_inputs(source.points, target.points, cfg, workers=config.workers), config.device)
-        torch.set_num_threads(config.threads or probe.threads())
-        with torch.inference_mode():  # no autograd bookkeeping; the modules take their inference paths
-            out = model(batch, cfg)
+        # The scan's inputs are built once and paired with the model in each orientation.
+        target_inputs = cloud_inputs(target.points, cfg, None, config.workers)
+        for rotation in model_orientations(config.orientations):
+            source_inputs = cloud_inputs(source.points.astype(np.float64) @ rotation.T, cfg, None, config.workers)
+            batch = to_device(pair_batch(source_inputs, target_inputs), config.device)
+            if probe is not None:
+                torch.set_num_threads(probe.threads())
+                probe = None
+            elif config.threads:
+                torch.set_num_threads(config.threads)
+            with torch.inference_mode():  # no autograd bookkeeping; the modules take their inference paths
+                out = model(batch, cfg)
+            runs.append(_run_outputs(out, batch, rotation))
     finally:
         torch.set_num_threads(threads)
 
-    scores = out["scores"].double().cpu().numpy()
+    # Orientations that found nothing comparable to the best one add only false matches.
+    best = max(run["scores"].max(initial=0.0) for run in runs)
+    kept = [run for run in runs if run["scores"].max(initial=0.0) >= 0.5 * best]
+    scores = np.concatenate([run["scores"] for run in kept])
     order = np.argsort(-scores, kind="stable")[: config.num_hypotheses]
-    transforms = local_to_world(out["transforms"].double().cpu().numpy()[order], source.origin, target.origin)
-    hypotheses = InstanceHypotheses(transforms.reshape(-1, 4, 4), scores[order],
-                                    out["inlier_counts"].cpu().numpy()[order])
+    local = np.concatenate([run["transforms"] for run in kept])[order]
+    transforms = local_to_world(local, source.origin, target.origin)
+    inlier_counts = np.concatenate([run["inlier_counts"] for run in kept])[order]
+    hypotheses = InstanceHypotheses(transforms.reshape(-1, 4, 4), scores[order], inlier_counts)
 
-    corr = out["correspondences"]
-    src_rows = batch["src"]["input_index"].cpu().numpy()[corr["src"].cpu().numpy()]
-    tgt_rows = batch["tgt"]["input_index"].cpu().numpy()[corr["tgt"].cpu().numpy()]
-    score = corr["score"].cpu().numpy().astype(np.float32)
-    # Two dense points can share their nearest input row: keep one pair per row pair, best score first.
+    src_rows = np.concatenate([run["src_rows"] for run in kept])
+    tgt_rows = np.concatenate([run["tgt_rows"] for run in kept])
+    score = np.concatenate([run["corr_scores"] for run in kept])
+    # Two dense points can share their nearest input row (and orientations can repeat a match):
+    # keep one pair per row pair, best score first.
     key = src_rows * (len(target) + 1) + tgt_rows
     order = np.lexsort((-score, key))
     first = np.r_[True, key[order][1:] != key[order][:-1]] if len(key) else np.zeros(0, bool)
     pick = order[first]
     correspondences = Correspondences(src_rows[pick], tgt_rows[pick], np.clip(score[pick], 0.0, 1.0))
     return {"hypotheses": hypotheses, "correspondences": correspondences}
+
+
+def _run_outputs(out: dict, batch: dict, rotation: np.ndarray) -> dict:
+    """One network run as numpy: transforms (H, 4, 4) local model -> local scene with the model's
+    ``rotation`` folded in (so they apply to the unrotated model), scores (H,), inlier_counts (H,),
+    and the dense matches as input rows src_rows / tgt_rows (C,) with corr_scores (C,) float32."""
+    turn = np.eye(4)
+    turn[:3, :3] = rotation
+    corr = out["correspondences"]
+    return {
+        "transforms": out["transforms"].double().cpu().numpy().reshape(-1, 4, 4) @ turn,
+        "scores": out["scores"].double().cpu().numpy(),
+        "inlier_counts": out["inlier_counts"].cpu().numpy(),
+        "src_rows": batch["src"]["input_index"].cpu().numpy()[corr["src"].cpu().numpy()],
+        "tgt_rows": batch["tgt"]["input_index"].cpu().numpy()[corr["tgt"].cpu().numpy()],
+        "corr_scores": corr["score"].cpu().numpy().astype(np.float32),
+    }

@@ -175,3 +175,39 @@ def test_the_key_holds_the_checkpoint_content_not_its_path(compose_config, check
                                     "other": [f"estimator.checkpoint={checkpoint}"]}.items()}
     assert keys["copy"] == keys["default"]
     assert keys["other"] != keys["default"]
+
+
+def test_model_orientations_turn_each_model_axis_up():
+    rotations = mrg_stage.model_orientations("axes")
+    assert rotations.shape == (6, 3, 3)
+    assert np.array_equal(rotations[0], np.eye(3))  # upright first
+    model_axes = [(0, 0, 1), (0, 0, -1), (0, 1, 0), (0, -1, 0), (1, 0, 0), (-1, 0, 0)]
+    for rotation, axis in zip(rotations, model_axes):
+        assert np.allclose(rotation @ rotation.T, np.eye(3)) and np.isclose(np.linalg.det(rotation), 1.0)
+        assert np.allclose(rotation @ np.asarray(axis, float), (0.0, 0.0, 1.0))
+    assert np.array_equal(mrg_stage.model_orientations("upright"), np.eye(3)[None])
+    with pytest.raises(ValueError, match="mrg_matching.orientations"):
+        mrg_stage.model_orientations("any")
+
+
+def test_axes_orientations_find_robots_whose_model_file_has_another_up_axis(toy_mesh, toy_scene, toy_poses,
+                                                                           pose_errors):
+    """The shipped network on the toy scene, with the model file turned so that its up axis is -y
+    (as some CAD exports are): upright matching poses no instance within 5 cm / 5 degrees; with
+    orientations=axes an instance is found, and its pose maps the turned model file onto the scan."""
+    from mrg_pipeline.artefacts import TriangleMesh
+    from plugins.preprocess.preprocess import PreprocessConfig, preprocess
+
+    turn = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])  # model +z -> -y
+    turned = TriangleMesh(toy_mesh.vertices @ turn.T, toy_mesh.faces, name="turned")
+    clouds = preprocess(PreprocessConfig(), scene=toy_scene, model=turned)
+    truth = toy_poses.copy()
+    truth[:, :3, :3] = toy_poses[:, :3, :3] @ turn.T          # x_scene = R (turn^T x_turned) + t
+    found = {}
+    for orientations in ("upright", "axes"):
+        config = MRGMatchingConfig(k=8, num_correspondences=16, threads=1, orientations=orientations)
+        hypotheses = mrg_matching(config, source=clouds["model_coarse"], target=clouds["scene_coarse"])["hypotheses"]
+        te, re = pose_errors(hypotheses.transforms, truth)
+        found[orientations] = ((te < 0.05) & (re < 5.0)).any(axis=0)
+    assert not found["upright"].any()
+    assert found["axes"].any()
