@@ -23,7 +23,7 @@ from typing import Any, Mapping
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-from .registry import REGISTRY, Registry, RegistryError, StageSpec, key_fields
+from .registry import REGISTRY, Registry, RegistryError, StageSpec, key_values
 
 ENGINE_KEYS = ("stage", "inputs")
 
@@ -57,8 +57,7 @@ class Node:
 
     def key_config(self) -> dict:
         """The part of the config that can change the result (enters the cache key)."""
-        full = self.config_dict()
-        return {name: full[name] for name in key_fields(self.spec.config)}
+        return key_values(self.config, self.config_dict())
 
 
 def _to_plain(value: Any) -> Any:

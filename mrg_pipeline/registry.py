@@ -44,8 +44,33 @@ def non_key(default: Any = dataclasses.MISSING, **kwargs) -> Any:
     return field(default=default, metadata=metadata, **kwargs)
 
 
+def resolved_key(default: Any, resolve: Callable[[Any], Any], **kwargs) -> Any:
+    """A config field whose key value is ``resolve(config)``, not the value as written.
+
+    This is for a setting such as ``auto`` that each machine turns into a concrete choice (bfloat16 on
+    one CPU, float32 on another). The key then says what was computed, and a cache shared between
+    machines keeps the two results apart. ``resolve`` gets the whole config and may raise ValueError
+    for a bad value.
+    """
+    metadata = dict(kwargs.pop("metadata", {}) or {})
+    metadata["key_value"] = resolve
+    return field(default=default, metadata=metadata, **kwargs)
+
+
 def key_fields(config_cls: type) -> list[str]:
     return [f.name for f in dataclasses.fields(config_cls) if f.metadata.get("cache_key", True)]
+
+
+def key_values(config: Any, values: dict) -> dict:
+    """The key fields of ``config`` (a stage config instance), taken from ``values`` (its plain dict),
+    with resolved_key fields replaced by what they resolve to."""
+    out = {}
+    for f in dataclasses.fields(config):
+        if not f.metadata.get("cache_key", True):
+            continue
+        resolve = f.metadata.get("key_value")
+        out[f.name] = values[f.name] if resolve is None else resolve(config)
+    return out
 
 
 @dataclass(frozen=True)

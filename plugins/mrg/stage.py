@@ -22,12 +22,16 @@ import numpy as np
 
 from mrg_pipeline.artefacts import Correspondences, InstanceHypotheses, NetworkWeights, PointCloud
 from mrg_pipeline.geometry import local_to_world
-from mrg_pipeline.registry import non_key, stage
+from mrg_pipeline.registry import non_key, resolved_key, stage
 
 from .config import ARCHITECTURE_FIELDS, MRGConfig, check_config
 
 DEFAULT_CHECKPOINT = str(Path(__file__).resolve().parent / "checkpoints" / "mrg_default.pt")
 _DEFAULTS = MRGConfig()
+
+
+def _precision_in_key(config: "MRGMatchingConfig") -> str:
+    return resolve_precision(config.precision, config.device)
 
 
 @dataclass
@@ -69,8 +73,9 @@ class MRGMatchingConfig:
     # Arithmetic of the transformer blocks (most of the network's time): float32, bfloat16, or
     # auto = bfloat16 where the CPU computes it natively (AVX512-BF16 or AMX; 1.4x faster there,
     # and on the benchmark the same MF, docs/BENCHMARKS.md), float32 elsewhere (emulated bfloat16
-    # would be slower) and on a GPU. Part of the cache key: the two give slightly different numbers.
-    precision: str = "auto"
+    # would be slower) and on a GPU. The key holds the resolved precision (the two give slightly
+    # different numbers), so machines sharing a cache with and without bfloat16 keep both apart.
+    precision: str = resolved_key("auto", _precision_in_key)
     device: str = non_key("cpu")
     # torch threads; 0 = auto: one per CPU that other processes leave idle (measured while the stage
     # builds the network's inputs, IdleCpuProbe). Two OpenMP threads on a CPU shared with another

@@ -3,7 +3,7 @@ from dataclasses import dataclass
 import pytest
 
 from mrg_pipeline.artefacts import PointCloud
-from mrg_pipeline.registry import Registry, RegistryError, key_fields, stage
+from mrg_pipeline.registry import Registry, RegistryError, key_fields, key_values, non_key, resolved_key, stage
 
 
 @dataclass
@@ -66,3 +66,15 @@ def test_builtin_plugins_register_every_stage_family():
     for name in ("load_inputs", "preprocess", "fpfh_matching", "sequential_ransac", "filter_optimize",
                  "export_scene", "evaluate"):
         assert name in registry, name
+
+
+def test_resolved_key_fields_enter_the_key_as_their_resolution():
+    @dataclass
+    class Config:
+        mode: str = resolved_key("auto", lambda config: "fast" if config.mode == "auto" else config.mode)
+        size: int = 3
+        workers: int = non_key(2)
+
+    assert key_fields(Config) == ["mode", "size"]
+    assert key_values(Config(), {"mode": "auto", "size": 3, "workers": 2}) == {"mode": "fast", "size": 3}
+    assert key_values(Config(mode="slow"), {"mode": "slow", "size": 3, "workers": 2}) == {"mode": "slow", "size": 3}

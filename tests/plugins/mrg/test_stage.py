@@ -177,6 +177,27 @@ def test_the_key_holds_the_checkpoint_content_not_its_path(compose_config, check
     assert keys["other"] != keys["default"]
 
 
+def test_the_key_holds_the_precision_auto_resolves_to(compose_config, monkeypatch):
+    """precision=auto is keyed as what this machine computes, so a cache shared by CPUs with and
+    without native bfloat16 serves each its own results."""
+    from mrg_pipeline.dag import build_pipeline
+    from mrg_pipeline.runner import compute_keys
+
+    def key(precision: str) -> str:
+        return compute_keys(build_pipeline(compose_config([f"estimator.precision={precision}"])))["estimator"]
+
+    keys = {}
+    for machine in ("float32", "bfloat16"):
+        monkeypatch.setattr(mrg_stage, "resolve_precision",
+                            lambda precision, device="cpu", machine=machine: machine if precision == "auto" else precision)
+        keys[machine] = key("auto")
+        assert keys[machine] == key(machine)
+    assert keys["float32"] != keys["bfloat16"]
+    with pytest.raises(Exception, match="precision"):
+        monkeypatch.undo()
+        key("fp16")
+
+
 def test_model_orientations_turn_each_model_axis_up():
     rotations = mrg_stage.model_orientations("axes")
     assert rotations.shape == (6, 3, 3)
