@@ -342,11 +342,8 @@ def mrg_matching(config: MRGMatchingConfig, source: PointCloud, target: PointClo
         for rotation in model_orientations(config.orientations):
             source_inputs = cloud_inputs(source.points.astype(np.float64) @ rotation.T, cfg, None, config.workers)
             batch = to_device(pair_batch(source_inputs, target_inputs), config.device)
-            if probe is not None:
-                torch.set_num_threads(probe.threads())
-                probe = None
-            elif config.threads:
-                torch.set_num_threads(config.threads)
+            if not runs:  # the first network run: the inputs have been built, the probe has sampled
+                torch.set_num_threads(config.threads or probe.threads())
             with torch.inference_mode():  # no autograd bookkeeping; the modules take their inference paths
                 out = model(batch, cfg)
             runs.append(_run_outputs(out, batch, rotation))
