@@ -11,7 +11,10 @@ From any estimator's hypotheses to final registrations:
    cropped around the instance;
 4. re-measure the overlap on the fine clouds (a much sharper test than the coarse d_th), re-check
    duplicates, reject fits whose overlap is below ``min_overlap`` and fits whose scene inliers are
-   mostly claimed by a better instance; sort by score (the final overlap).
+   mostly claimed by a better instance; sort by score (the final overlap). A fit whose overlap is
+   only between ``min_overlap_explained`` and ``min_overlap`` (a heavily occluded robot, or a
+   model laid on part of a larger object) is kept when the scene around it is explained: few
+   scene points lie near its surface but off it (:func:`unexplained_ratio`).
 """
 
 from __future__ import annotations
@@ -68,6 +71,17 @@ class FilterOptimizeConfig:
     # fits on distractor robots, clutter or flipped copies at most 0.26: 0.35 splits the two with
     # margin on both sides. Lower it for single-viewpoint scans, where real instances cover less.
     min_overlap: float = 0.35
+    # Fits with overlap in [min_overlap_explained, min_overlap) are kept only when
+    # unexplained_ratio <= max_unexplained: the scene points within explain_band_factor x d_th of
+    # the placed fine model but farther than d_th from it, per scene point within d_th. A real
+    # robot has little beside its surface (pedestal rims, a cable, scanner noise), a small arm laid
+    # on a larger robot or a copy fitted across two objects has the rest of that object there. On
+    # six val/test splits (docs/BENCHMARKS.md) the occluded real robots of that overlap band scored
+    # at most 0.31 and every false fit at least 0.83. min_overlap_explained >= min_overlap turns
+    # the check off.
+    min_overlap_explained: float = 0.25
+    explain_band_factor: float = 6.0
+    max_unexplained: float = 0.5
     # Reject an instance when more than this fraction of its scene inliers already belong to a
     # better instance (a second fit of the same robot, flipped or shifted along a link).
     max_shared: float = 0.5
@@ -78,6 +92,11 @@ def _check(config: FilterOptimizeConfig, model: PointCloud, scene: PointCloud, m
            scene_fine: PointCloud) -> None:
     if config.icp not in ICP_METHODS:
         raise ValueError(f"filter_optimize.icp must be one of {ICP_METHODS}, got {config.icp!r}")
+    if not 0 <= config.min_overlap_explained <= 1:
+        raise ValueError(f"filter_optimize.min_overlap_explained must be in [0, 1], got {config.min_overlap_explained}")
+    if config.explain_band_factor <= 1 or config.max_unexplained < 0:
+        raise ValueError(f"filter_optimize: need explain_band_factor > 1 and max_unexplained >= 0, got "
+                         f"{config.explain_band_factor} and {config.max_unexplained}")
     if not 0 < config.theta <= 1:
         raise ValueError(f"filter_optimize.theta must be in (0, 1], got {config.theta}")
     for name, cloud in (("model", model), ("scene", scene), ("model_fine", model_fine), ("scene_fine", scene_fine)):
@@ -107,6 +126,23 @@ class _Overlap:
 
     def ratio(self, transform: np.ndarray) -> float:
         return len(self.pairs(transform)[0]) / len(self.model)
+
+
+def unexplained_ratio(placed: np.ndarray, scene: np.ndarray, distance: float, band: float) -> float:
+    """How much of the scene right around a placed model its surface does not explain.
+
+    placed: (N, 3) model points at the pose; scene: (M, 3) scene points, same frame; distance: the
+    overlap distance d_th; band: the outer radius (> distance), metres.
+    Returns (scene points with d_th < distance to the model <= band) / max(1, scene points within
+    d_th): 0 for a model alone in free space, about 1 or more when another surface runs alongside.
+    """
+    low, high = placed.min(axis=0) - band, placed.max(axis=0) + band
+    near = scene[((scene >= low) & (scene <= high)).all(axis=1)]
+    if len(near) == 0:
+        return 0.0
+    gap, _ = cKDTree(placed).query(near, k=1, distance_upper_bound=band)
+    explained = int((gap <= distance).sum())
+    return float(((gap > distance) & np.isfinite(gap)).sum()) / max(explained, 1)
 
 
 def _suppress(transforms: np.ndarray, order: np.ndarray, add_points: np.ndarray, radius: float, theta: float) -> list[int]:
@@ -185,7 +221,7 @@ def _icp(transform_fine: np.ndarray, model_fine: np.ndarray, scene_fine: np.ndar
 
 @stage(
     "filter_optimize",
-    version="1",
+    version="2",
     inputs={"hypotheses": InstanceHypotheses, "model": PointCloud, "scene": PointCloud,
             "model_fine": PointCloud, "scene_fine": PointCloud},
     outputs={"registrations": Registrations},
@@ -253,7 +289,11 @@ def filter_optimize(config: FilterOptimizeConfig, hypotheses: InstanceHypotheses
     claimed = np.zeros(len(fine_scene), bool)
     out_t, out_overlap, out_rmse, out_counts = [], [], [], []
     for i in survivors:
-        if final_ratios[i] < config.min_overlap:
+        if final_ratios[i] < min(config.min_overlap, config.min_overlap_explained):
+            continue
+        if final_ratios[i] < config.min_overlap and unexplained_ratio(
+                transform_points(fine_local[i], fine_model), fine_scene, fine_overlap.distance,
+                config.explain_band_factor * fine_overlap.distance) > config.max_unexplained:
             continue
         rows, scene_rows, d = fine_overlap.pairs(fine_local[i])
         scene_rows = np.unique(scene_rows)

@@ -101,3 +101,59 @@ def test_model_origin_is_respected(toy_preprocessed, toy_poses, pose_errors):
     out = _run(shifted, _perturb(toy_poses[2], 0.03, 2.0, rng))
     te, re = pose_errors(out.transforms, toy_poses[[2]])
     assert len(out) == 1 and te[0, 0] < 0.01 and re[0, 0] < 0.5
+
+
+def test_unexplained_ratio_counts_surfaces_running_alongside_the_model():
+    from plugins.filter.filter_optimize import unexplained_ratio
+
+    grid = np.stack(np.meshgrid(np.arange(0, 1, 0.01), np.arange(0, 1, 0.01)), -1).reshape(-1, 2)
+    plane = np.column_stack([grid, np.zeros(len(grid))])
+    distance, band = 0.015, 0.09
+    assert unexplained_ratio(plane, plane, distance, band) == 0.0
+    alongside = np.concatenate([plane, plane + [0, 0, 0.05]])    # another surface 5 cm off
+    assert unexplained_ratio(plane, alongside, distance, band) == pytest.approx(1.0)
+    beyond = np.concatenate([plane, plane + [0, 0, 0.2]])        # outside the band: not counted
+    assert unexplained_ratio(plane, beyond, distance, band) == 0.0
+    assert unexplained_ratio(plane, plane + [5.0, 0, 0], distance, band) == 0.0
+
+
+def _enveloped_scene(mesh, pose, offset):
+    """The toy scene of one instance, plus (offset > 0) a copy of its surface pushed out along the
+    normals by ``offset`` metres: a larger object around the model, as when a small arm is fitted
+    into a larger robot."""
+    import trimesh
+
+    from mrg_pipeline.artefacts import PointCloud
+    from plugins.preprocess.preprocess import PreprocessConfig, preprocess
+    from tests.plugins.conftest import SCENE_ORIGIN, make_scene
+
+    scene = make_scene(mesh, pose[None], clutter=False)
+    points = scene.points.astype(np.float64)
+    if offset > 0:
+        tri = trimesh.Trimesh(mesh.vertices.astype(np.float64), mesh.faces, process=False)
+        surface, faces = trimesh.sample.sample_surface(tri, int(tri.area / 0.008**2), seed=7)
+        shell = np.asarray(surface) + offset * tri.face_normals[faces]
+        points = np.concatenate([points, shell @ pose[:3, :3].T + pose[:3, 3] - SCENE_ORIGIN])
+    return preprocess(PreprocessConfig(), scene=PointCloud(points, origin=SCENE_ORIGIN.copy()), model=mesh)
+
+
+def test_a_low_overlap_fit_is_kept_only_where_the_scene_around_it_is_explained(toy_mesh, toy_poses):
+    pose = toy_poses[0]
+    clean = _enveloped_scene(toy_mesh, pose, 0.0)
+    enveloped = _enveloped_scene(toy_mesh, pose, 0.04)
+    # min_overlap 0.99 puts the true pose in the band the check decides.
+    band = dict(min_overlap=0.99, min_overlap_explained=0.0)
+    assert len(_run(clean, pose, **band)) == 1
+    assert len(_run(enveloped, pose, **band)) == 0
+    # Check off (min_overlap_explained >= min_overlap): overlap alone decides.
+    assert len(_run(clean, pose, min_overlap=0.99, min_overlap_explained=0.99)) == 0
+    assert len(_run(enveloped, pose, min_overlap=0.0, min_overlap_explained=0.0)) == 1
+    # At the defaults this well-visible instance is above min_overlap, so the check does not apply.
+    assert len(_run(enveloped, pose)) == 1
+
+
+def test_bad_explanation_config_names_the_field(toy_preprocessed, toy_poses):
+    with pytest.raises(ValueError, match="min_overlap_explained"):
+        _run(toy_preprocessed, toy_poses[0], min_overlap_explained=1.5)
+    with pytest.raises(ValueError, match="explain_band_factor"):
+        _run(toy_preprocessed, toy_poses[0], explain_band_factor=0.5)
