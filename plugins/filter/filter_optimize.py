@@ -69,16 +69,16 @@ class FilterOptimizeConfig:
     # Final overlap is measured on the fine clouds (d_th = overlap_factor x fine resolution). On
     # eight UR10 demo cells real instances scored 0.49-0.83 (close to their visible fraction),
     # fits on distractor robots, clutter or flipped copies at most 0.26: 0.35 splits the two with
-    # margin on both sides. Lower it for single-viewpoint scans, where real instances cover less.
+    # margin on both sides. A fit above it is kept on overlap alone.
     min_overlap: float = 0.35
     # Fits with overlap in [min_overlap_explained, min_overlap) are kept only when
     # unexplained_ratio <= max_unexplained: the scene points within explain_band_factor x d_th of
     # the placed fine model but farther than d_th from it, per scene point within d_th. A real
     # robot has little beside its surface (pedestal rims, a cable, scanner noise), a small arm laid
     # on a larger robot or a copy fitted across two objects has the rest of that object there. On
-    # six val/test splits (docs/BENCHMARKS.md) the occluded real robots of that overlap band scored
-    # at most 0.31 and every false fit at least 0.83. min_overlap_explained >= min_overlap turns
-    # the check off.
+    # six val/test splits (docs/BENCHMARKS.md, scripts/filter_fit_stats.py) the occluded real
+    # robots of that band scored at most 0.31 and every false fit at least 0.83; below 0.25 overlap
+    # the two mix. min_overlap_explained >= min_overlap turns the check off.
     min_overlap_explained: float = 0.25
     explain_band_factor: float = 6.0
     max_unexplained: float = 0.5

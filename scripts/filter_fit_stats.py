@@ -1,0 +1,65 @@
+"""Per-fit overlap and unexplained_ratio on a benchmark split, labelled against ground truth.
+
+How filter_optimize's explained-scene threshold (max_unexplained) was chosen: run the benchmark's
+pipeline with min_overlap low and the check off, then print, for every fit the filter returns, its
+final overlap, its unexplained_ratio, and whether it matches a ground-truth robot (the paper's
+15 deg / 0.2 m thresholds).
+
+    .venv/bin/python scripts/filter_fit_stats.py benchmark.split=val benchmark.dataset.robot=xarm7
+
+Extra arguments are Hydra overrides of ``+experiment=benchmark`` (as for the benchmark itself).
+Upstream stages come from the cache like any benchmark run.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+from hydra import compose, initialize_config_dir
+
+from mrg_pipeline.benchmark import _scene_config, benchmark_config, metrics_subgraph, synthetic_scenes
+from mrg_pipeline.cache import Cache
+from mrg_pipeline.cli import resolve_cache_dir
+from mrg_pipeline.config import conf_dir, register_schemas
+from mrg_pipeline.dag import build_pipeline
+from mrg_pipeline.geometry import rotation_error_deg, transform_points, world_to_local
+from mrg_pipeline.runner import run_pipeline
+from plugins.filter.filter_optimize import FilterOptimizeConfig, unexplained_ratio
+from plugins.preprocess import cloud_ops as ops
+
+LOW_OVERLAP = 0.25
+
+
+def main(overrides: list[str]) -> None:
+    register_schemas()
+    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+        cfg = compose("config", overrides=["+experiment=benchmark", "progress=false",
+                                           f"filter.min_overlap={LOW_OVERLAP}",
+                                           f"filter.min_overlap_explained={LOW_OVERLAP}", *overrides])
+    defaults = FilterOptimizeConfig()
+    bench = benchmark_config(cfg.benchmark)
+    cache = Cache(resolve_cache_dir(cfg.cache.dir))
+    scenes, _ = synthetic_scenes(bench, cache.directory, progress=False)
+    print("scene tier overlap unexplained_ratio true_fit")
+    for scene in scenes:
+        entries, _ = metrics_subgraph(_scene_config(cfg, bench.input_node, scene))
+        outputs = run_pipeline(build_pipeline(entries), cache, requested=["filter", "preprocess", bench.input_node],
+                               progress=False).outputs
+        registrations = outputs["filter"]["registrations"]
+        truth = next(v for v in outputs[bench.input_node].values() if type(v).__name__ == "GroundTruth")
+        model_fine, scene_fine = outputs["preprocess"]["model_fine"], outputs["preprocess"]["scene_fine"]
+        model_points, scene_points = model_fine.points.astype(np.float64), scene_fine.points.astype(np.float64)
+        distance = defaults.overlap_factor * ops.point_resolution(scene_points)
+        local = world_to_local(registrations.transforms, model_fine.origin, scene_fine.origin)
+        for transform, world, overlap in zip(local, registrations.transforms, registrations.overlap):
+            ratio = unexplained_ratio(transform_points(transform, model_points), scene_points, distance,
+                                      defaults.explain_band_factor * distance)
+            re = rotation_error_deg(world[None, :3, :3], truth.transforms[:, :3, :3])
+            te = np.linalg.norm(truth.transforms[:, :3, 3] - world[:3, 3], axis=1)
+            true_fit = bool(((re <= 15.0) & (te <= 0.2)).any())
+            print(f"{scene.scene_id} {scene.tier} {overlap:.3f} {ratio:.3f} {int(true_fit)}")
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
