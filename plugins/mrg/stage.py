@@ -46,7 +46,11 @@ class MRGMatchingConfig:
     k: int = _DEFAULTS.k                                    # superpoint k-NN of IFT, mask and IHG
     tau: float = _DEFAULTS.tau                              # mask confidence threshold
     use_ihg: bool = _DEFAULTS.use_ihg                       # False: plain top-N_l (paper Table 7)
-    num_correspondences: int = _DEFAULTS.num_correspondences  # N_l
+    # N_l seeds of IHG. The network trains with 128; at inference 256 reaches more robots the
+    # network is less sure of (unseen arms, single-station scans: val xArm7 MF 92.7 -> 95.1,
+    # single station 91.1 -> 93.1, no split lower by more than 0.1, docs/BENCHMARKS.md) for about
+    # 0.08 s more fine matching on the demo cell.
+    num_correspondences: int = 256
     grow_fraction: float = _DEFAULTS.grow_fraction
     expand_k: int = _DEFAULTS.expand_k
     max_candidate_points: int = _DEFAULTS.max_candidate_points
@@ -61,8 +65,8 @@ class MRGMatchingConfig:
     use_nmm: bool = _DEFAULTS.use_nmm
     embedding_ram: str = _DEFAULTS.embedding_ram
     embedding_nmm: str = _DEFAULTS.embedding_nmm
-    # The best num_hypotheses poses by score go to filter_optimize.
-    num_hypotheses: int = 128
+    # The best num_hypotheses poses by score go to filter_optimize (one per IHG seed at most).
+    num_hypotheses: int = 256
     # The network learnt robots that stand upright as their CAD model does in its base frame (z up,
     # the URDF convention), turned only about the vertical. A model file whose up is another axis,
     # or a robot hung from a wall or ceiling, is not found: on the demo cell the model tilted by 20°
