@@ -18,6 +18,7 @@ import sys
 import numpy as np
 from hydra import compose, initialize_config_dir
 
+from mrg_pipeline.artefacts import GroundTruth
 from mrg_pipeline.benchmark import _scene_config, benchmark_config, metrics_subgraph, synthetic_scenes
 from mrg_pipeline.cache import Cache
 from mrg_pipeline.cli import resolve_cache_dir
@@ -47,7 +48,7 @@ def main(overrides: list[str]) -> None:
         outputs = run_pipeline(build_pipeline(entries), cache, requested=["filter", "preprocess", bench.input_node],
                                progress=False).outputs
         registrations = outputs["filter"]["registrations"]
-        truth = next(v for v in outputs[bench.input_node].values() if type(v).__name__ == "GroundTruth")
+        truth = next(v for v in outputs[bench.input_node].values() if isinstance(v, GroundTruth))
         model_fine, scene_fine = outputs["preprocess"]["model_fine"], outputs["preprocess"]["scene_fine"]
         model_points, scene_points = model_fine.points.astype(np.float64), scene_fine.points.astype(np.float64)
         distance = defaults.overlap_factor * ops.point_resolution(scene_points)
