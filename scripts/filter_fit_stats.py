@@ -42,6 +42,8 @@ def main(overrides: list[str]) -> None:
     bench = benchmark_config(cfg.benchmark)
     cache = Cache(resolve_cache_dir(cfg.cache.dir))
     scenes, _ = synthetic_scenes(bench, cache.directory, progress=False)
+    if bench.max_scenes > 0:
+        scenes = scenes[: bench.max_scenes]
     print("scene tier overlap unexplained_ratio true_fit")
     for scene in scenes:
         entries, _ = metrics_subgraph(_scene_config(cfg, bench.input_node, scene))
