@@ -2,8 +2,8 @@
 
 How filter_optimize's explained-scene threshold (max_unexplained) was chosen: run the benchmark's
 pipeline with min_overlap low and the check off, then print, for every fit the filter returns, its
-final overlap, its unexplained_ratio, and whether it matches a ground-truth robot (the paper's
-15 deg / 0.2 m thresholds).
+final overlap, its unexplained_ratio, and whether it matches a ground-truth robot (evaluate's
+paper thresholds, 15 deg / 0.2 m).
 
     .venv/bin/python scripts/filter_fit_stats.py benchmark.split=val benchmark.dataset.robot=xarm7
 
@@ -26,6 +26,7 @@ from mrg_pipeline.config import conf_dir, register_schemas
 from mrg_pipeline.dag import build_pipeline
 from mrg_pipeline.geometry import rotation_error_deg, transform_points, world_to_local
 from mrg_pipeline.runner import run_pipeline
+from plugins.evaluate.metrics import EvaluateConfig
 from plugins.filter.filter_optimize import FilterOptimizeConfig, unexplained_ratio
 from plugins.preprocess import cloud_ops as ops
 
@@ -39,6 +40,7 @@ def main(overrides: list[str]) -> None:
                                            f"filter.min_overlap={LOW_OVERLAP}",
                                            f"filter.min_overlap_explained={LOW_OVERLAP}", *overrides])
     defaults = FilterOptimizeConfig()
+    thresholds = EvaluateConfig()  # the paper's success thresholds, as the benchmark counts them
     bench = benchmark_config(cfg.benchmark)
     cache = Cache(resolve_cache_dir(cfg.cache.dir))
     scenes, _ = synthetic_scenes(bench, cache.directory, progress=False)
@@ -60,7 +62,7 @@ def main(overrides: list[str]) -> None:
                                       defaults.explain_band_factor * distance)
             re = rotation_error_deg(world[None, :3, :3], truth.transforms[:, :3, :3])
             te = np.linalg.norm(truth.transforms[:, :3, 3] - world[:3, 3], axis=1)
-            true_fit = bool(((re <= 15.0) & (te <= 0.2)).any())
+            true_fit = bool(((re <= thresholds.rotation_threshold_deg) & (te <= thresholds.translation_threshold_m)).any())
             print(f"{scene.scene_id} {scene.tier} {overlap:.3f} {ratio:.3f} {int(true_fit)}")
 
 
