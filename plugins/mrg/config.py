@@ -206,6 +206,11 @@ class TrainConfig:
     # architecture fields must equal model.*) instead of a random initialisation; the optimiser,
     # schedule and step start afresh. Ignored when out_dir holds a checkpoint to resume.
     init_weights: str = ""
+    # True: init_weights may have other architecture fields (a coarser voxel, another embedding):
+    # every tensor whose name and shape fit this run's network is loaded, the others keep their
+    # random initialisation (listed in <out_dir>/warm_start.json). Fine-tuning a trained network
+    # into another configuration costs a fraction of training it from random weights.
+    init_partial: bool = False
     device: str = non_key("cpu")
     # On a shared CPU one thread per process is several times faster than two: OpenMP threads of
     # small ops spin against the other processes.

@@ -12,8 +12,9 @@ Batch layout (all torch tensors; nested dicts):
   backbone: stacked pyramid (backbone.stack_pyramids)
   src / tgt:
     coarse_points (N_c, 3) float32, knn (N_c, k') int64 (self first; k' = min(k, N_c)),
-    normals (N_c, 3) float32 unit (sign-free PCA), curvature (N_c,) float32 surface variation,
-    geodesic (N_c, k') float32 metres (clamped at geodesic_limit),
+    normals (N_c, 3) float32 unit (sign-free PCA), curvature (N_c,) float32 surface variation
+      (only for an age embedding), geodesic (N_c, k') float32 metres (clamped at geodesic_limit;
+      only for a gde or age embedding: ``shape_inputs``),
     fine_points (N_0, 3) float32, patches (N_c, patch_size) int64 into fine points (shadow N_0),
     node_of_fine (N_0,) int64, input_index (N_0,) int64 row of the caller's cloud nearest each fine point
   tgt only, with labels: fine_labels (N_0,), coarse_labels (N_c,), gt_mask (N_c, k') bool
@@ -183,8 +184,30 @@ def _tiled_dijkstra(coarse: np.ndarray, graph, knn: np.ndarray, sources: np.ndar
     return found_any
 
 
-def cloud_inputs(points: np.ndarray, cfg: MRGConfig, labels: np.ndarray | None = None, workers: int = 1):
-    """Pyramid and superpoint geometry of one cloud (numpy; see the module docstring)."""
+def shape_inputs(cfg: MRGConfig) -> set[str]:
+    """The optional superpoint inputs the network of ``cfg`` reads: "normals" (with curvature) for
+    an age embedding, "geodesic" for a gde or age one (see the module docstring)."""
+    used = set()
+    if cfg.use_ift:
+        used.add(cfg.embedding_ram)
+        if cfg.use_nmm:
+            used.add(cfg.embedding_nmm)
+    needed = set()
+    if "age" in used:
+        needed |= {"normals", "geodesic"}
+    if "gde" in used:
+        needed.add("geodesic")
+    return needed
+
+
+ALL_SHAPE_INPUTS = frozenset({"normals", "geodesic"})
+
+
+def cloud_inputs(points: np.ndarray, cfg: MRGConfig, labels: np.ndarray | None = None, workers: int = 1,
+                 every_input: bool = False):
+    """Pyramid and superpoint geometry of one cloud (numpy; see the module docstring).
+    ``every_input``: also the optional inputs the network of ``cfg`` does not read (training samples
+    carry them all, so one sample folder serves networks with any embedding)."""
     points = np.asarray(points, np.float64)
     if len(points) < 3 or not np.isfinite(points).all():
         raise ValueError(f"mrg input cloud needs >= 3 finite points, got {len(points)} "
@@ -202,14 +225,20 @@ def cloud_inputs(points: np.ndarray, cfg: MRGConfig, labels: np.ndarray | None =
         nearest = (pyramid["upsampling_distance"][0], pyramid["upsampling"][0])
     _, knn = _knn(coarse, cfg.k, workers, coarse_tree)
     node, patches, sizes = partition(fine, coarse, cfg.patch_size, workers, nearest)
-    normals, curvature = local_shape(coarse, fine, cfg.radius_factor * coarse_voxel, workers, fine_tree)
-    geodesic = geodesic_knn(coarse, knn, cfg.geodesic_edge_factor * coarse_voxel, cfg.geodesic_limit,
-                            tree=coarse_tree, workers=workers)
     cloud = {
-        "coarse_points": coarse, "knn": knn, "normals": normals, "curvature": curvature, "geodesic": geodesic,
+        "coarse_points": coarse, "knn": knn,
         "fine_points": fine, "patches": patches, "node_of_fine": node, "patch_sizes": sizes,
         "input_index": pyramid["input_index0"],
     }
+    # Only the embeddings read the surface shape and the geodesics (PCA and Dijkstra are 60 % of
+    # the input building on a scan), so a network whose embeddings do not use them skips them.
+    needed = ALL_SHAPE_INPUTS if every_input else shape_inputs(cfg)
+    if "normals" in needed:
+        cloud["normals"], cloud["curvature"] = local_shape(coarse, fine, cfg.radius_factor * coarse_voxel, workers,
+                                                           fine_tree)
+    if "geodesic" in needed:
+        cloud["geodesic"] = geodesic_knn(coarse, knn, cfg.geodesic_edge_factor * coarse_voxel, cfg.geodesic_limit,
+                                         tree=coarse_tree, workers=workers)
     if labels is not None:
         fine_labels = pyramid["labels0"]
         values, index = np.unique(fine_labels, return_inverse=True)
@@ -271,20 +300,21 @@ def _to_torch(values: dict) -> dict:
 
 def build_inputs(source_points: np.ndarray, target_points: np.ndarray, cfg: MRGConfig,
                  target_labels: np.ndarray | None = None, gt_transforms: np.ndarray | None = None,
-                 workers: int = 1) -> dict:
+                 workers: int = 1, every_input: bool = False) -> dict:
     """The network's input dict for one (model, scene) pair (see the module docstring).
 
     source_points (N, 3), target_points (M, 3): float, local frames, metres.
     target_labels (M,) int: j >= 0 instance j, -1 background, -2 distractors (training only).
     gt_transforms (J, 4, 4): source -> target poses of the labelled instances (training only).
+    every_input: compute the optional inputs that this network does not read (``cloud_inputs``).
     """
     check_config(cfg)
     if gt_transforms is not None and len(gt_transforms) > 128:
         raise ValueError(f"build_inputs: gt_transforms holds {len(gt_transforms)} instances; at most 128 are supported")
     if gt_transforms is not None and target_labels is None:
         raise ValueError("build_inputs: gt_transforms need target_labels (which points belong to which instance)")
-    source_inputs = cloud_inputs(source_points, cfg, None, workers)
-    target_inputs = cloud_inputs(target_points, cfg, target_labels, workers)
+    source_inputs = cloud_inputs(source_points, cfg, None, workers, every_input)
+    target_inputs = cloud_inputs(target_points, cfg, target_labels, workers, every_input)
     batch = pair_batch(source_inputs, target_inputs)
     src, tgt = source_inputs[1], target_inputs[1]
     if gt_transforms is not None:

@@ -99,6 +99,23 @@ class PairEmbedding(nn.Module):
             out[rows] = self._rows_inference(cloud, rows, layers)
         return out
 
+    def paired_with(self, other: "PairEmbedding", cloud: dict) -> tuple[torch.Tensor, torch.Tensor]:
+        """(this embedding, ``other``'s) of ``cloud``'s pairs, each (N, k, E), at inference.
+
+        Two geo embeddings (the RAM's and the NMM's on the scan) differ only in their linear
+        layers, so the pair geometry and its sinusoids are computed once and one layer of both
+        layers' rows gives both embeddings (the same values as two calls)."""
+        if torch.is_grad_enabled() or not self.kind == other.kind == "geo":
+            return self(cloud), other(cloud)
+        layers = {name: _stacked(getattr(self, name), getattr(other, name), self.dim) for name in ("distance", "angle")}
+        n, k, e = len(cloud["knn"]), cloud["knn"].shape[1], self.dim
+        first = cloud["coarse_points"].new_empty((n, k, e))
+        second = cloud["coarse_points"].new_empty((n, k, e))
+        for rows in row_chunks(n, EMBEDDING_CHUNK):
+            both = self._rows_inference(cloud, rows, layers)                            # (n', k, 2E)
+            first[rows], second[rows] = both[..., :e], both[..., e:]
+        return first, second
+
     def _rows(self, cloud: dict, rows: slice) -> torch.Tensor:
         """The embedding of the pairs of superpoints ``rows``, layer by layer: (n, k, E)."""
         points, knn = cloud["coarse_points"], cloud["knn"][rows]
@@ -184,6 +201,11 @@ class PairEmbedding(nn.Module):
             return out
         hidden = layers["age"](self._age_scalars(cloud, rows, offsets))
         return self.mlp[2](self.mlp[1](hidden))
+
+
+def _stacked(first: nn.Linear, second: nn.Linear, dim: int) -> "SinusoidLinear":
+    """One SinusoidLinear whose outputs are ``first``'s then ``second``'s (both fed one scalar)."""
+    return SinusoidLinear(torch.cat([first.weight, second.weight]), torch.cat([first.bias, second.bias]), 1, dim)
 
 
 class SinusoidLinear:
@@ -442,8 +464,11 @@ class InstanceFocusedTransformer(nn.Module):
             # ``blocks_in_dtype`` (inference on a CPU with native bfloat16). The pair embeddings stay
             # float32 (sines of angles of several radians need its mantissa) and are cast after.
             dtype = self.ram[0].norm.weight.dtype
-            g_p, g_q = _cast(self.embed_ram(src), dtype), _cast(self.embed_ram(tgt), dtype)
-            o_q = _cast(self.embed_nmm(tgt), dtype) if self.embed_nmm is not None else None
+            g_p = _cast(self.embed_ram(src), dtype)
+            if self.embed_nmm is not None:
+                g_q, o_q = (_cast(embedding, dtype) for embedding in self.embed_ram.paired_with(self.embed_nmm, tgt))
+            else:
+                g_q, o_q = _cast(self.embed_ram(tgt), dtype), None
             x, y = x.to(dtype), y.to(dtype)
             for block in range(self.cfg.num_blocks):
                 x = self.ram[block](x, src["knn"], g_p, None)       # the source is one instance: no mask

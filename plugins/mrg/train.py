@@ -146,13 +146,19 @@ def prepare_samples(cfg: TrainConfig, split: str = "train") -> list[Path]:
             rng = np.random.default_rng([cfg.seed, index, a, 0 if split == "train" else 1])
             src, tgt, lab, transforms = augment(model.points, scene.points, scene.labels, local, rng,
                                                 cfg.crop_radius, cfg.noise_sigma)
-            batch = build_inputs(src, tgt, cfg.model, lab, transforms, cfg.workers)
+            batch = build_inputs(src, tgt, cfg.model, lab, transforms, cfg.workers, every_input=True)
             _save_atomic(batch, path)
     missing = [p for p in expected if not p.is_file()]
     if missing:
         raise ValueError(f"train: {len(missing)} {split} samples were not built (source {cfg.source} gave fewer "
                          f"than {_scene_count(cfg, split)} scenes); lower train.{'scenes' if split == 'train' else 'val_scenes'}")
     return expected
+
+
+def _save_json_atomic(value, path: Path) -> None:
+    temporary = path.with_suffix(path.suffix + f".tmp{os.getpid()}")
+    temporary.write_text(json.dumps(value, indent=2))
+    os.replace(temporary, path)
 
 
 def _save_atomic(value, path: Path) -> None:
@@ -330,14 +336,29 @@ def _warm_start_state(path: Path, cfg: TrainConfig, device) -> dict:
     """The checkpoint of train.init_weights, its architecture checked against the run's model config."""
     field = "train.init_weights"
     fix = "give a checkpoint of the same architecture, or set the model.* fields it names"
+    if cfg.init_partial:
+        fix = "give a checkpoint written by plugins.mrg.train"
     state = read_checkpoint(path, field, device, fix)
     stored = checkpoint_config(state, path, field, fix)
     differ = _architecture_differences(stored, cfg.model)
-    if differ:
+    if differ and not cfg.init_partial:
         was, now = differ
-        raise CheckpointError(f"{field} '{path}' was written with {was}; this run sets {now}: {fix}")
+        raise CheckpointError(f"{field} '{path}' was written with {was}; this run sets {now}: {fix} "
+                              "(or set train.init_partial=true to load the tensors that fit)")
     check_weights(stored, state, path, field, fix)
     return state
+
+
+def load_fitting_weights(net: MRGNet, state: dict) -> dict:
+    """Load the tensors of ``state["model"]`` whose names and shapes fit ``net``; returns
+    {"loaded": [...], "initialised": [...] (the network's others), "unused": [...] (the state's others)}."""
+    own = net.state_dict()
+    weights = state["model"]
+    fitting = {name: tensor for name, tensor in weights.items()
+               if name in own and tuple(own[name].shape) == tuple(tensor.shape)}
+    net.load_state_dict({**own, **fitting})
+    return {"loaded": sorted(fitting), "initialised": sorted(set(own) - set(fitting)),
+            "unused": sorted(set(weights) - set(fitting))}
 
 
 def train(cfg: TrainConfig, samples: list[Path] | None = None, stop_after: int | None = None) -> dict:
@@ -411,7 +432,11 @@ def _train_ranked(cfg: TrainConfig, samples: list[Path] | None, stop_after: int 
                                  weight_decay=cfg.weight_decay)
     scheduler = torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=cfg.lr_decay)
     step = 0
-    if warm_state is not None:
+    if warm_state is not None and cfg.init_partial:
+        report = load_fitting_weights(net, warm_state)
+        if lead:
+            _save_json_atomic({"init_weights": cfg.init_weights, **report}, out_dir / "warm_start.json")
+    elif warm_state is not None:
         load_weights(net, warm_state, cfg.init_weights, "train.init_weights")  # shapes checked above
     if resume_state is not None:
         state = resume_state

@@ -30,7 +30,8 @@ def toy_local(toy_preprocessed, toy_poses):
 @pytest.fixture(scope="session")
 def toy_batch(toy_local):
     model, scene, labels, poses = toy_local
-    return build_inputs(model, scene, tiny_config(), labels, poses)
+    # every input, so tests of any embedding can use it (as training samples carry them all)
+    return build_inputs(model, scene, tiny_config(), labels, poses, every_input=True)
 
 
 @pytest.fixture(scope="session")
@@ -43,7 +44,7 @@ def toy_sample_files(toy_local, tmp_path_factory):
         rng = np.random.default_rng(index)
         src, tgt, lab, transforms = augment(model, scene, labels, poses, rng, crop_radius=2.0)
         path = folder / f"sample_{index:04d}.pt"
-        torch.save(build_inputs(src, tgt, tiny_config(), lab, transforms), path)
+        torch.save(build_inputs(src, tgt, tiny_config(), lab, transforms, every_input=True), path)
         paths.append(path)
     return paths
 

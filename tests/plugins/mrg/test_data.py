@@ -92,3 +92,26 @@ def test_tiled_geodesics_equal_a_global_dijkstra():
     full = np.minimum(dijkstra(graph, directed=False, limit=0.8), 0.8)
     assert np.allclose(tiled, full[np.arange(400)[:, None], knn], atol=1e-6)
     assert 0 < (tiled == np.float32(0.8)).mean() < 1  # both reachable and saturated pairs occur
+
+
+def test_inputs_only_hold_the_shape_inputs_the_embeddings_read(toy_local):
+    from plugins.mrg.data import shape_inputs
+
+    model, scene, labels, poses = toy_local
+    assert shape_inputs(tiny_config()) == {"normals", "geodesic"}                    # the default, geo & age
+    assert shape_inputs(tiny_config(embedding_nmm="geo")) == set()
+    assert shape_inputs(tiny_config(embedding_nmm="gde")) == {"geodesic"}
+    assert shape_inputs(tiny_config(embedding_nmm="age", use_nmm=False)) == set()
+    assert shape_inputs(tiny_config(embedding_ram="age", use_ift=False)) == set()
+    geo = tiny_config(embedding_nmm="geo")
+    lean = build_inputs(model, scene, geo)
+    assert not {"normals", "curvature", "geodesic"} & (set(lean["tgt"]) | set(lean["src"]))
+    full = build_inputs(model, scene, geo, every_input=True)
+    assert {"normals", "curvature", "geodesic"} <= set(full["tgt"]) & set(full["src"])
+    assert torch.equal(lean["tgt"]["knn"], full["tgt"]["knn"])
+    # the network runs on the lean inputs
+    from plugins.mrg.model import MRGNet
+
+    with torch.inference_mode():
+        out = MRGNet(geo).eval()(lean, geo)
+    assert out["transforms"].shape[1:] == (4, 4)

@@ -106,6 +106,22 @@ def test_pair_embeddings_match_the_layer_by_layer_form(toy_batch, small_chunks, 
     _close(reference, fast, atol=1e-5)
 
 
+@pytest.mark.parametrize("other", ["geo", "age"])
+def test_paired_embeddings_are_the_two_embeddings(toy_batch, small_chunks, other):
+    """The RAM's and the NMM's geo embeddings computed in one pass equal the two computed apart
+    (and the layer-by-layer forms); other kinds fall back to two calls."""
+    torch.manual_seed(4)
+    cfg = tiny_config(embedding_dim=7)
+    first, second = PairEmbedding("geo", cfg), PairEmbedding(other, cfg)
+    reference, fast = _both_ways(lambda: first.paired_with(second, toy_batch["tgt"]))
+    with torch.inference_mode():
+        apart = first(toy_batch["tgt"]), second(toy_batch["tgt"])
+    for index in range(2):
+        _close(reference[index], fast[index], atol=1e-5)
+        _close(apart[index], fast[index], atol=1e-6)
+    assert not torch.allclose(fast[0], fast[1])
+
+
 def test_transformer_with_a_mask_matches(toy_batch, small_chunks):
     cfg = tiny_config(num_blocks=3)
     generator = torch.Generator().manual_seed(3)

@@ -125,6 +125,33 @@ def test_warm_start_takes_the_weights_not_the_optimiser(toy_sample_files, tmp_pa
         train(_config(tmp_path / "f", model=tiny_config(init_dim=16), init_weights=str(source)), toy_sample_files)
 
 
+def test_partial_warm_start_loads_the_tensors_that_fit_another_architecture(toy_sample_files, tmp_path):
+    import json
+
+    from plugins.mrg.model import CheckpointError, MRGNet
+
+    train(_config(tmp_path / "a", model=tiny_config(embedding_nmm="age"), max_steps=1), toy_sample_files)
+    source = tmp_path / "a" / "model.pt"
+    other = tiny_config(voxel_size=0.07, embedding_nmm="geo")
+    with pytest.raises(CheckpointError, match=r"embedding_nmm.*init_partial=true"):
+        train(_config(tmp_path / "b", model=other, max_steps=1, init_weights=str(source)), toy_sample_files)
+    cfg = _config(tmp_path / "c", model=other, max_steps=1, init_weights=str(source), init_partial=True)
+    from plugins.mrg import train as train_module
+
+    net = MRGNet(other)
+    state = torch.load(source, weights_only=False)
+    report = train_module.load_fitting_weights(net, state)
+    own = net.state_dict()
+    # the age embedding's layers have no counterpart in a geo embedding: they stay random, the rest is loaded
+    assert report["initialised"] and all(name.startswith("transformer.embed_nmm.") for name in report["initialised"])
+    assert all(name.startswith("transformer.embed_nmm.") for name in report["unused"])
+    assert all(torch.equal(own[name], state["model"][name]) for name in report["loaded"])
+    assert len(report["loaded"]) > 0.9 * len(own)
+    result = train(cfg, toy_sample_files)
+    assert result["step"] == 1
+    assert json.loads((tmp_path / "c" / "warm_start.json").read_text())["initialised"] == report["initialised"]
+
+
 def test_evaluation_counts_recalled_instances(toy_sample_files):
     from plugins.mrg.model import MRGNet
     from plugins.mrg.train import evaluate_samples
