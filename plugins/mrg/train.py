@@ -155,12 +155,6 @@ def prepare_samples(cfg: TrainConfig, split: str = "train") -> list[Path]:
     return expected
 
 
-def _save_json_atomic(value, path: Path) -> None:
-    temporary = path.with_suffix(path.suffix + f".tmp{os.getpid()}")
-    temporary.write_text(json.dumps(value, indent=2))
-    os.replace(temporary, path)
-
-
 def _save_atomic(value, path: Path) -> None:
     temporary = path.with_suffix(path.suffix + f".tmp{os.getpid()}")
     torch.save(value, temporary)
@@ -435,7 +429,10 @@ def _train_ranked(cfg: TrainConfig, samples: list[Path] | None, stop_after: int 
     if warm_state is not None and cfg.init_partial:
         report = load_fitting_weights(net, warm_state)
         if lead:
-            _save_json_atomic({"init_weights": cfg.init_weights, **report}, out_dir / "warm_start.json")
+            from mrg_pipeline.cache import write_bytes_atomic
+
+            write_bytes_atomic(out_dir / "warm_start.json",
+                               json.dumps({"init_weights": cfg.init_weights, **report}, indent=2).encode())
     elif warm_state is not None:
         load_weights(net, warm_state, cfg.init_weights, "train.init_weights")  # shapes checked above
     if resume_state is not None:
