@@ -3,9 +3,9 @@
 The ``mrg_matching`` stage at its default settings (the shipped checkpoint) on the default demo
 cell (seed 0, four UR10s; a larger scan than any of the benchmark's test scenes), after the
 pipeline's own ``preprocess``: the workload of issue 4 (target 2 s per scene on the 2-core CPU).
-Parametrised by torch threads (0 = auto, the default: the CPUs other processes leave idle) and the transformer blocks' precision (auto, the
-default, is bfloat16 on a CPU with native bfloat16). The model is loaded, and one scene run, before
-timing, so rounds measure inference alone. ``extra_info["parts"]`` splits one run into input
+Parametrised by torch threads (0 = auto, the default: the CPUs other processes leave idle) and
+the transformer blocks' precision (auto, the default, is bfloat16 on a CPU with native bfloat16).
+The model is loaded, and one scene run, before timing, so rounds measure inference alone. ``extra_info["parts"]`` splits one run into input
 building, backbone, transformer, IHG and fine matching. Figures go to docs/BENCHMARKS.md
 ("MRG inference time").
 """
