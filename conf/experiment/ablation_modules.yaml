@@ -1,7 +1,7 @@
 # @package _global_
 # Paper Tables 3 and 4: the IFT's modules (RAM, NMM) on and off, and the IFT itself. These switch
 # the architecture, so every row trains its own network in the pipeline (the train_mrg node,
-# conf/mrg_weights/train.yaml: the shipped checkpoint's recipe) with the row's switches, and
+# conf/mrg_weights/train.yaml: the paper's architecture from random weights) with the row's switches, and
 # mrg_matching runs with the same switches on the trained weights. Each trained network is a
 # cached artefact: a second run, or the same row in another ablation, reuses it. Five trainings
 # of about 1.5 h each on a 2-core CPU; a killed run resumes the training it was in.

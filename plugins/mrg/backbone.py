@@ -252,24 +252,100 @@ def _group_norm(channels: int) -> nn.GroupNorm:
 
 
 class _Norm(nn.Module):
-    """GroupNorm over all points of the batch: (N, C) -> (N, C)."""
+    """GroupNorm of (N, C) point features, with one of two kinds of statistics.
+
+    batch: the mean and variance of each group over all points of the batch (GeoTransformer's
+        practice). A point's feature then depends on everything else in the scan: a cell cropped
+        to its robots, or a scan with little clutter, gives every robot other features than the
+        crops the network learnt on (docs/BENCHMARKS.md, "Fixed normalisation statistics").
+    fixed (after ``use_fixed_statistics``): a per-group mean and variance held in buffers,
+        measured over training samples by :class:`NormCalibration`, so a feature depends on the
+        point's neighbourhood alone, at training and at inference.
+    """
 
     def __init__(self, channels: int) -> None:
         super().__init__()
         self.norm = _group_norm(channels)
+        self.fixed = False
+        self.calibration: "NormCalibration | None" = None
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        if torch.is_grad_enabled():
-            return self.norm(x.T.unsqueeze(0)).squeeze(0).T
-        # Inference: the same statistics on the (N, C) layout (GroupNorm on the transposed view
-        # copies the tensor in and out). Every channel has N values, so a group's mean is the mean
-        # of its channel means; the variance is taken about it (two passes, no cancellation).
+    def use_fixed_statistics(self) -> None:
+        self.fixed = True
+        channels = self.norm.num_channels
+        self.register_buffer("fixed_mean", torch.zeros(channels))
+        self.register_buffer("fixed_var", torch.ones(channels))
+        # False until a calibration has measured the statistics (a warm start from batch weights)
+        self.register_buffer("calibrated", torch.zeros((), dtype=torch.bool))
+
+    def batch_statistics(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(C,) mean and variance of each channel's group over the N points of ``x`` (no autograd)."""
         n, c = x.shape
         groups = self.norm.num_groups
+        # Every channel has N values, so a group's mean is the mean of its channel means; the
+        # variance is taken about it (two passes, no cancellation).
         mean = x.mean(dim=0).view(groups, -1).mean(dim=1).repeat_interleave(c // groups)     # (C,)
         var = (x - mean).square_().mean(dim=0).view(groups, -1).mean(dim=1).repeat_interleave(c // groups)
+        return mean, var
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.calibration is not None:
+            self.calibration.record(self, x)
+        if self.fixed and bool(self.calibrated) and (self.calibration is None or self.calibration.through_fixed):
+            mean, var = self.fixed_mean, self.fixed_var
+        elif torch.is_grad_enabled() and self.calibration is None:
+            return self.norm(x.T.unsqueeze(0)).squeeze(0).T
+        else:
+            # Inference: the same statistics on the (N, C) layout (GroupNorm on the transposed view
+            # copies the tensor in and out).
+            mean, var = self.batch_statistics(x)
         scale = self.norm.weight * torch.rsqrt(var + self.norm.eps)
         return torch.addcmul(self.norm.bias - mean * scale, x, scale)
+
+
+class NormCalibration:
+    """Measures the fixed statistics of a network's norms (``_Norm.use_fixed_statistics``).
+
+    Within the context every fixed norm accumulates its input's group sums over the points of all
+    batches run through the network (float64), and normalises as it does outside it: with its
+    fixed statistics once calibrated (a recalibration sees the inputs the fixed network makes),
+    with the batch's before (a network trained with batch statistics). On exit each norm holds the
+    pooled mean and variance and is calibrated. Norms with batch statistics are left alone.
+    """
+
+    def __init__(self, module: nn.Module) -> None:
+        self.norms = [m for m in module.modules() if isinstance(m, _Norm) and m.fixed]
+        self.through_fixed = all(bool(norm.calibrated) for norm in self.norms)
+        self.sums: dict[int, list] = {}
+
+    def record(self, norm: _Norm, x: torch.Tensor) -> None:
+        if not norm.fixed:
+            return
+        groups = norm.norm.num_groups
+        values = x.detach().double().view(len(x), groups, -1)
+        first, second, count = self.sums.setdefault(id(norm), [0.0, 0.0, 0])
+        self.sums[id(norm)] = [first + values.sum(dim=(0, 2)), second + values.square().sum(dim=(0, 2)),
+                               count + values.shape[0] * values.shape[2]]
+
+    def __enter__(self) -> "NormCalibration":
+        for norm in self.norms:
+            norm.calibration = self
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for norm in self.norms:
+            norm.calibration = None
+        if exc[0] is not None:
+            return
+        for norm in self.norms:
+            if id(norm) not in self.sums:
+                raise ValueError("NormCalibration: no batch reached every norm; run the backbone inside the context")
+            first, second, count = self.sums[id(norm)]
+            mean = first / count
+            var = (second / count - mean.square()).clamp_min(0.0)
+            width = norm.norm.num_channels // norm.norm.num_groups
+            norm.fixed_mean.copy_(mean.repeat_interleave(width).to(norm.fixed_mean.dtype))
+            norm.fixed_var.copy_(var.repeat_interleave(width).to(norm.fixed_var.dtype))
+            norm.calibrated.fill_(True)
 
 
 class UnaryBlock(nn.Module):
@@ -361,6 +437,12 @@ class KPConvFPN(nn.Module):
             above = out
         self.coarse_dim = widths[-1] if coarse_level == num_levels - 1 else 2 * widths[coarse_level]
         self.fine_dim = 2 * widths[0]
+
+    def use_fixed_statistics(self) -> None:
+        """Every norm of the pyramid with fixed statistics (``_Norm``), to calibrate before use."""
+        for module in self.modules():
+            if isinstance(module, _Norm):
+                module.use_fixed_statistics()
 
     def forward(self, batch: dict) -> tuple[torch.Tensor, torch.Tensor]:
         """batch: stacked pyramid (``stack_pyramids``). Returns coarse (N_c, coarse_dim) and fine (N_0, fine_dim)."""

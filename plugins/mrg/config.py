@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from mrg_pipeline.registry import non_key
 
 EMBEDDINGS = ("none", "geo", "gde", "age")
+NORM_STATISTICS = ("batch", "fixed")
 
 
 @dataclass
@@ -54,6 +55,11 @@ class MRGConfig:
     background_is_instance: bool = False
     # ---- backbone --------------------------------------------------------------------------------
     init_dim: int = 32          # channels at level 0; doubled per level (32-64-128)
+    # Statistics of the backbone's group norms: "batch" over all points of the batch (GeoTransformer's
+    # practice; a robot's features then change with what else the scan holds, and on a scan of
+    # robots alone the neighbour mask collapses), or "fixed": measured over training samples and
+    # stored in the checkpoint (train.calibration_samples; docs/BENCHMARKS.md).
+    norm_statistics: str = "batch"
     # ---- instance-focused transformer ------------------------------------------------------------
     use_ift: bool = True        # False: backbone features straight to matching (paper Table 4)
     use_ram: bool = True        # False: plain k-NN self-attention instead of the RAM (Table 3)
@@ -109,7 +115,7 @@ class MRGConfig:
 ARCHITECTURE_FIELDS = (
     "voxel_size", "num_levels", "coarse_level", "radius_factor", "sigma_factor", "init_dim",
     "use_ift", "use_ram", "use_nmm", "embedding_ram", "embedding_nmm", "hidden_dim", "num_heads",
-    "num_blocks", "embedding_dim", "angle_k",
+    "num_blocks", "embedding_dim", "angle_k", "norm_statistics",
 )
 
 
@@ -133,6 +139,8 @@ def check_config(cfg: MRGConfig, owner: str = "mrg") -> None:
     for name in ("embedding_ram", "embedding_nmm"):
         if getattr(cfg, name) not in EMBEDDINGS:
             raise ValueError(f"{owner}.{name} must be one of {EMBEDDINGS}, got {getattr(cfg, name)!r}")
+    if cfg.norm_statistics not in NORM_STATISTICS:
+        raise ValueError(f"{owner}.norm_statistics must be one of {NORM_STATISTICS}, got {cfg.norm_statistics!r}")
     if cfg.hidden_dim % cfg.num_heads:
         raise ValueError(f"{owner}.hidden_dim ({cfg.hidden_dim}) must be divisible by num_heads ({cfg.num_heads})")
     if not 0 < cfg.tau < 1:
@@ -181,6 +189,12 @@ class TrainConfig:
     max_instances: int = 5
     demo_angular_step_deg: float = 0.3    # demo scanner resolution (0.15 = the demo's default)
     demo_stations: int = 3
+    # demo: this fraction of the scenes (drawn per scene from seed and scene seed) is sampled from
+    # the cell's meshes all around (scanner.mode "surface", hidden faces too) at a density drawn
+    # from surface_density_per_m2 [low, high], instead of scanned. A network that only saw scans
+    # mistakes such clouds for something else: its neighbour mask can collapse on them.
+    surface_fraction: float = 0.0
+    surface_density_per_m2: list[float] = field(default_factory=lambda: [3000.0, 20000.0])
     augmentations: int = 4                # samples per scene
     crop_radius: float = 3.0              # metres around a random instance; 0 keeps the whole scan
     noise_sigma: float = 0.0              # metres of Gaussian jitter
@@ -216,4 +230,7 @@ class TrainConfig:
     # small ops spin against the other processes.
     threads: int = non_key(1)
     workers: int = non_key(2)                      # KD-tree threads while building samples
+    # norm_statistics "fixed": the norms' statistics are measured over this many training samples
+    # (the first of the sample list) before the first step and again at the start of every epoch.
+    calibration_samples: int = 32
     progress: bool = non_key(True)

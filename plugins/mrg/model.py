@@ -41,6 +41,8 @@ class MRGNet(nn.Module):
         self.cfg = cfg
         self.backbone = KPConvFPN(cfg.num_levels, cfg.coarse_level, cfg.init_dim, cfg.voxel_size,
                                   cfg.radius_factor, cfg.sigma_factor)
+        if cfg.norm_statistics == "fixed":
+            self.backbone.use_fixed_statistics()
         self.transformer = InstanceFocusedTransformer(cfg, self.backbone.coarse_dim)
         self.fine_matching = FineMatching(cfg)
 

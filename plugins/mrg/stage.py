@@ -17,6 +17,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
 
@@ -58,13 +59,14 @@ class MRGMatchingConfig:
     correspondence_threshold: float = _DEFAULTS.correspondence_threshold
     inlier_threshold: float = _DEFAULTS.inlier_threshold
     refine_iterations: int = _DEFAULTS.refine_iterations
-    # Architecture switches: they must equal the checkpoint's (an ablation trains its own
-    # checkpoint); a mismatch is an error naming the field rather than silently wrong weights.
-    use_ift: bool = _DEFAULTS.use_ift
-    use_ram: bool = _DEFAULTS.use_ram
-    use_nmm: bool = _DEFAULTS.use_nmm
-    embedding_ram: str = _DEFAULTS.embedding_ram
-    embedding_nmm: str = _DEFAULTS.embedding_nmm
+    # Architecture switches: null takes the network's own (what the checkpoint was trained with);
+    # a value states what the network must be (an ablation row trains its own), and a network
+    # trained otherwise is an error naming the field rather than silently other weights.
+    use_ift: Optional[bool] = None
+    use_ram: Optional[bool] = None
+    use_nmm: Optional[bool] = None
+    embedding_ram: Optional[str] = None
+    embedding_nmm: Optional[str] = None
     # The best num_hypotheses poses by score go to filter_optimize (one per IHG seed at most).
     num_hypotheses: int = 256
     # The network learnt robots that stand upright as their CAD model does in its base frame (z up,
@@ -329,7 +331,7 @@ def mrg_matching(config: MRGMatchingConfig, source: PointCloud, target: PointClo
         raise ValueError("mrg_matching: no network: wire its weights input (an mrg_weights or train_mrg node) "
                          "or set mrg_matching.checkpoint to a model.pt")
     for name in SWITCH_FIELDS:
-        if getattr(config, name) != getattr(trained, name):
+        if getattr(config, name) is not None and getattr(config, name) != getattr(trained, name):
             raise ValueError(
                 f"mrg_matching.{name}={getattr(config, name)!r} but the {origin} was trained "
                 f"with {name}={getattr(trained, name)!r}; set the field to match or use a network trained so"

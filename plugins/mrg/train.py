@@ -73,6 +73,8 @@ def _data_key(cfg: TrainConfig, split: str) -> str:
         "seed", "val_scenes", "val_seed")})
     if list(cfg.robots):  # only when set: sample folders of single-robot configs keep their names
         fields["robots"] = list(cfg.robots)
+    if cfg.surface_fraction > 0:  # only when set, as robots
+        fields["surface"] = [cfg.surface_fraction, list(cfg.surface_density_per_m2)]
     fields["model"] = {name: getattr(cfg.model, name) for name in DATA_FIELDS}
     digest = hashlib.sha256(json.dumps(fields, sort_keys=True).encode()).hexdigest()[:16]
     return digest
@@ -98,10 +100,14 @@ def _raw_scenes(cfg: TrainConfig, split: str = "train"):
         for index in range(_scene_count(cfg, split)):
             seed = first + index
             count = int(np.random.default_rng([cfg.seed, seed]).integers(cfg.min_instances, cfg.max_instances + 1))
+            draw = np.random.default_rng([cfg.seed, seed, 11])
+            surface = bool(draw.random() < cfg.surface_fraction)
+            low, high = cfg.surface_density_per_m2
             scene = make_demo_scene(DemoConfig(
                 robot=robots[index % len(robots)], n_instances=count, seed=seed,
                 scanner=ScannerConfig(n_stations=cfg.demo_stations, angular_step_deg=cfg.demo_angular_step_deg,
-                                      visibility_samples=2000)))
+                                      visibility_samples=2000, mode="surface" if surface else "tls",
+                                      surface_density_per_m2=float(draw.uniform(low, high)))))
             yield scene.scene_points, scene.scene_labels, scene.model_vertices, scene.model_faces, scene.gt_poses
     elif cfg.source == "dataset":
         from plugins.dataset.loader import SceneDataset
@@ -224,11 +230,22 @@ def evaluate_samples(model: MRGNet, samples: list[Path], cfg: TrainConfig, devic
             "mask_recall": ratio(mask_hits, mask_true)}
 
 
+def calibrate_norms(net: MRGNet, samples: list[Path], device) -> None:
+    """The fixed statistics of the backbone's norms (model.norm_statistics=fixed), pooled over the
+    points of ``samples`` (backbone.NormCalibration); draws no random numbers."""
+    from .backbone import NormCalibration
+    from .data import to_device
+
+    with torch.no_grad(), NormCalibration(net.backbone):
+        for path in samples:
+            net.backbone(to_device(torch.load(path, weights_only=False)["backbone"], device))
+
+
 def _check(cfg: TrainConfig) -> None:
     check_config(cfg.model, "train.model")
     if cfg.val_scenes < 0:
         raise ValueError(f"train.val_scenes must be >= 0, got {cfg.val_scenes}")
-    for name in ("epochs", "scenes", "augmentations", "checkpoint_every", "threads"):
+    for name in ("epochs", "scenes", "augmentations", "checkpoint_every", "threads", "calibration_samples"):
         if getattr(cfg, name) < 1:
             raise ValueError(f"train.{name} must be >= 1, got {getattr(cfg, name)}")
     if cfg.init_weights and not Path(cfg.init_weights).is_file():
@@ -236,6 +253,12 @@ def _check(cfg: TrainConfig) -> None:
                          "run (e.g. plugins/mrg/checkpoints/mrg_default.pt), or leave it empty to start from random weights")
     if cfg.lr <= 0 or not 0 < cfg.lr_decay <= 1:
         raise ValueError(f"train.lr must be > 0 and train.lr_decay in (0, 1], got {cfg.lr} and {cfg.lr_decay}")
+    if not 0 <= cfg.surface_fraction <= 1:
+        raise ValueError(f"train.surface_fraction must be in [0, 1], got {cfg.surface_fraction}")
+    density = list(cfg.surface_density_per_m2)
+    if len(density) != 2 or not 0 < density[0] <= density[1]:
+        raise ValueError(f"train.surface_density_per_m2 must be [low, high] points per m^2 with 0 < low <= high, "
+                         f"got {density}")
     if cfg.min_instances < 1 or cfg.max_instances < cfg.min_instances:
         raise ValueError(f"train.min_instances/max_instances must satisfy 1 <= min <= max, got "
                          f"{cfg.min_instances}/{cfg.max_instances}")
@@ -465,6 +488,8 @@ def _train_ranked(cfg: TrainConfig, samples: list[Path] | None, stop_after: int 
 
     while step < total_steps:
         epoch, position = divmod(step, per_epoch)
+        if position == 0 and cfg.model.norm_statistics == "fixed":
+            calibrate_norms(net, samples[: cfg.calibration_samples], device)
         order = epoch_order(cfg.seed, epoch, len(samples))
         batch = to_device(torch.load(samples[order[(position * world + rank) % len(samples)]], weights_only=False),
                           device)

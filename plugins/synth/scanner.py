@@ -74,6 +74,12 @@ class ScannerConfig:
     # visible_fraction: surface samples per instance and match radius.
     visibility_samples: int = 20000
     visibility_radius_m: float = 0.015
+    # "tls": the ray-cast survey above. "surface": no scanner at all, every mesh sampled all
+    # around (hidden and inner faces too) at surface_density_per_m2 points per square metre
+    # with isotropic Gaussian noise range_noise_sigma_m: how clouds sampled from CAD or
+    # photogrammetry meshes look, which the network must not mistake for something else.
+    mode: str = "tls"
+    surface_density_per_m2: float = 10000.0
 
 
 @dataclass
@@ -365,6 +371,29 @@ def _perturb(rng: np.random.Generator, cfg: ScannerConfig) -> np.ndarray:
     return T
 
 
+def _sample_cell(layout: CellLayout, cfg: ScannerConfig, rng: np.random.Generator) -> ScanResult:
+    """scanner.mode "surface": every mesh of the layout sampled area-uniformly, a Poisson number of
+    points of mean area x ``surface_density_per_m2``, with isotropic noise; no stations."""
+    if cfg.surface_density_per_m2 <= 0:
+        raise ValueError(f"scanner.surface_density_per_m2 must be > 0, got {cfg.surface_density_per_m2}")
+    pts, labs = [], []
+    for (vertices, faces), label in zip(layout.meshes, layout.mesh_labels):
+        tri = vertices[faces]
+        area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum()
+        count = int(rng.poisson(area * cfg.surface_density_per_m2))
+        if count == 0 or area <= 0:
+            continue
+        pts.append(sample_surface(vertices, faces, count, rng))
+        labs.append(np.full(count, label, np.int32))
+    points = np.concatenate(pts) if pts else np.zeros((0, 3))
+    points = (points + rng.normal(0.0, cfg.range_noise_sigma_m, points.shape)).astype(np.float32)
+    labels = np.concatenate(labs) if labs else np.zeros(0, np.int32)
+    vis = visible_fraction(points, labels, layout, cfg.visibility_samples, cfg.visibility_radius_m, rng)
+    return ScanResult(points=points, labels=labels, station_index=np.zeros(len(points), np.int16),
+                      range_sigma=np.full(len(points), cfg.range_noise_sigma_m, np.float32),
+                      stations=np.zeros((0, 3)), visible_fraction=vis)
+
+
 def scan_cell(layout: CellLayout, cfg: ScannerConfig, rng: np.random.Generator) -> ScanResult:
     """Simulate a registered multi-station TLS survey of a cell.
 
@@ -376,6 +405,10 @@ def scan_cell(layout: CellLayout, cfg: ScannerConfig, rng: np.random.Generator) 
     Returns:
         :class:`ScanResult`; points of all stations concatenated in station order.
     """
+    if cfg.mode == "surface":
+        return _sample_cell(layout, cfg, rng)
+    if cfg.mode != "tls":
+        raise ValueError(f"scanner.mode must be 'tls' or 'surface', got {cfg.mode!r}")
     scene, tri_label = _scene_from_layout(layout)
     stations = place_stations(layout, cfg, rng, scene)
     pts, labs, sig, sta = [], [], [], []

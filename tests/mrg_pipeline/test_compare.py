@@ -190,7 +190,8 @@ def test_architecture_rows_train_their_own_network_with_the_rows_switches(tmp_pa
         assert estimator.wiring["source"] == ("preprocess", "model_coarse")
         assert estimator.config.checkpoint == ""
         for name in ("use_ift", "use_ram", "use_nmm", "embedding_ram", "embedding_nmm"):
-            assert getattr(estimator.config, name) == getattr(trainer.config.model, name), (label, name)
+            # null: the matcher takes the trained network's own switch
+            assert getattr(estimator.config, name) in (None, getattr(trainer.config.model, name)), (label, name)
         weights_keys.add(json.dumps(trainer.key_config(), sort_keys=True))
     assert len(weights_keys) == len(compare.rows)  # one trained network per row
 

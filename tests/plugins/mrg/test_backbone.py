@@ -70,3 +70,59 @@ def test_source_features_do_not_depend_on_target_geometry_through_convolutions()
     b = stack_pyramids(build_pyramid(source, 0.05, 2, 2.5, 10), build_pyramid(target + 0.05 * 400, 0.05, 2, 2.5, 10))
     for level in range(2):
         assert torch.equal(a["neighbours"][level], b["neighbours"][level])
+
+
+def _clouds_far_apart(rng):
+    """(robot-sized cloud, the same cloud beside 600 far points of other stuff)."""
+    robot = rng.random((250, 3)) * [0.5, 0.5, 1.0]
+    clutter = rng.random((600, 3)) * [3.0, 3.0, 0.4] + [20.0, 0.0, 0.0]
+    return robot, np.concatenate([robot, clutter])
+
+
+def test_fixed_statistics_make_features_independent_of_the_rest_of_the_scan():
+    """Batch statistics: the robot's features change when far clutter joins the scan (no
+    convolution reaches it; only the norms' statistics do). Fixed statistics: they stay the same."""
+    from plugins.mrg.backbone import NormCalibration
+
+    rng = np.random.default_rng(4)
+    robot, scan = _clouds_far_apart(rng)
+    model = rng.random((200, 3)) * [0.5, 0.5, 1.0]
+    alone = stack_pyramids(build_pyramid(model, 0.05, 2, 2.5, 10), build_pyramid(robot, 0.05, 2, 2.5, 10))
+    among = stack_pyramids(build_pyramid(model, 0.05, 2, 2.5, 10), build_pyramid(scan, 0.05, 2, 2.5, 10))
+    torch.manual_seed(0)
+    fpn = KPConvFPN(2, coarse_level=1, init_dim=8, voxel_size=0.05, radius_factor=2.5, sigma_factor=2.0)
+    rows = int(alone["lengths"][0].sum())                    # model + robot rows come first in both
+    with torch.no_grad():
+        batch_alone, batch_among = fpn(alone)[1][:rows], fpn(among)[1][:rows]
+    assert (batch_alone - batch_among).abs().max() > 1e-2
+    fpn.use_fixed_statistics()
+    with torch.no_grad(), NormCalibration(fpn):
+        fpn(among)
+    with torch.no_grad():
+        fixed_alone, fixed_among = fpn(alone)[1][:rows], fpn(among)[1][:rows]
+    assert torch.allclose(fixed_alone, fixed_among, atol=1e-5)
+    with torch.enable_grad():                                # the training path normalises alike
+        assert torch.allclose(fpn(alone)[1][:rows], fixed_alone, atol=1e-4)
+
+
+def test_calibration_pools_the_statistics_of_every_batch():
+    from plugins.mrg.backbone import NormCalibration, _Norm
+
+    torch.manual_seed(2)
+    norm = _Norm(16)
+    norm.use_fixed_statistics()
+    assert not bool(norm.calibrated)
+    first, second = torch.randn(300, 16) * 2.0 + 1.0, torch.randn(100, 16) * 0.5 - 3.0
+    with torch.no_grad(), NormCalibration(norm):
+        norm(first)
+        norm(second)
+    pooled = torch.cat([first, second]).double().view(400, 8, 2)            # 8 groups of 2 channels
+    mean = pooled.mean(dim=(0, 2)).repeat_interleave(2)
+    var = pooled.var(dim=(0, 2), unbiased=False).repeat_interleave(2)
+    assert bool(norm.calibrated)
+    assert torch.allclose(norm.fixed_mean.double(), mean, atol=1e-5)
+    assert torch.allclose(norm.fixed_var.double(), var, atol=1e-4)
+    x = torch.randn(50, 16)
+    expected = (x - norm.fixed_mean) / torch.sqrt(norm.fixed_var + norm.norm.eps) * norm.norm.weight + norm.norm.bias
+    assert torch.allclose(norm(x), expected, atol=1e-5)
+    assert torch.allclose(norm(x[:5]), expected[:5], atol=1e-5)            # no dependence on the other rows

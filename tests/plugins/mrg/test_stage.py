@@ -88,6 +88,21 @@ def test_checkpoint_errors_name_the_field(checkpoint, toy_preprocessed, tmp_path
         mrg_matching(_config(checkpoint, tau=2.0), source=model, target=scene)
 
 
+def test_unset_architecture_switches_take_the_networks_own(checkpoint, toy_preprocessed, tmp_path):
+    """Switches left null run any network; a set switch must equal the network's."""
+    model, scene = toy_preprocessed["model_coarse"], toy_preprocessed["scene_coarse"]
+    torch.manual_seed(0)
+    cfg = tiny_config(embedding_nmm="geo", norm_statistics="fixed")
+    other = tmp_path / "geo.pt"
+    torch.save({"model": MRGNet(cfg).state_dict(), "config": config_to_dict(cfg)}, other)
+    assert MRGMatchingConfig().embedding_nmm is None
+    for path in (checkpoint, str(other)):
+        assert len(mrg_matching(_config(path), source=model, target=scene)["hypotheses"].scores) > 0
+    assert len(mrg_matching(_config(str(other), embedding_nmm="geo"), source=model, target=scene)["hypotheses"].scores)
+    with pytest.raises(ValueError, match="mrg_matching.embedding_nmm='age' but the checkpoint .* embedding_nmm='geo'"):
+        mrg_matching(_config(str(other), embedding_nmm="age"), source=model, target=scene)
+
+
 def test_model_is_loaded_once(checkpoint):
     first, _ = mrg_stage.load_model(checkpoint)
     second, _ = mrg_stage.load_model(checkpoint)

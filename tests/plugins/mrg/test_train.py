@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import json
 
 import numpy as np
 import pytest
@@ -108,6 +109,42 @@ def test_several_robots_take_turns_over_the_scenes_and_name_their_own_samples(tm
     assert train_module._data_key(cfg, "train") != train_module._data_key(dataclasses.replace(cfg, robots=[]), "train")
 
 
+def test_surface_fraction_samples_that_share_of_scenes_from_the_meshes(tmp_path, monkeypatch):
+    """surface_fraction: scenes drawn per seed are sampled all around (scanner.mode "surface") at a
+    density inside surface_density_per_m2; the others are scanned as before, and the sample folder
+    has its own name."""
+    from types import SimpleNamespace
+
+    from plugins.mrg import train as train_module
+    from plugins.synth import demo
+
+    made = []
+
+    def fake_demo(config):
+        made.append((config.scanner.mode, config.scanner.surface_density_per_m2))
+        return SimpleNamespace(scene_points=np.zeros((3, 3)), scene_labels=np.zeros(3, np.int64),
+                               model_vertices=np.zeros((3, 3)), model_faces=np.zeros((1, 3), np.int64),
+                               gt_poses=np.eye(4)[None])
+
+    monkeypatch.setattr(demo, "make_demo_scene", fake_demo)
+    cfg = _config(tmp_path, source="demo", scenes=40, surface_fraction=0.3, surface_density_per_m2=[4000.0, 5000.0])
+    list(train_module._raw_scenes(cfg, "train"))
+    surface = [density for mode, density in made if mode == "surface"]
+    assert 4 <= len(surface) <= 20 and all(4000.0 <= density <= 5000.0 for density in surface)
+    assert {mode for mode, _ in made} == {"surface", "tls"}
+    made.clear()
+    list(train_module._raw_scenes(dataclasses.replace(cfg, surface_fraction=0.0), "train"))
+    assert {mode for mode, _ in made} == {"tls"}
+    plain = dataclasses.replace(cfg, surface_fraction=0.0)
+    assert train_module._data_key(cfg, "train") != train_module._data_key(plain, "train")
+    assert train_module._data_key(plain, "train") == train_module._data_key(
+        dataclasses.replace(plain, surface_density_per_m2=[1.0, 2.0]), "train")   # unused: the old name
+    with pytest.raises(ValueError, match="train.surface_fraction"):
+        train(dataclasses.replace(cfg, surface_fraction=1.5), [])
+    with pytest.raises(ValueError, match="train.surface_density_per_m2"):
+        train(dataclasses.replace(cfg, surface_density_per_m2=[5.0, 1.0]), [])
+
+
 def test_warm_start_takes_the_weights_not_the_optimiser(toy_sample_files, tmp_path):
     trained = train(_config(tmp_path / "a", max_steps=2), toy_sample_files)
     source = tmp_path / "a" / "model.pt"
@@ -150,6 +187,28 @@ def test_partial_warm_start_loads_the_tensors_that_fit_another_architecture(toy_
     result = train(cfg, toy_sample_files)
     assert result["step"] == 1
     assert json.loads((tmp_path / "c" / "warm_start.json").read_text())["initialised"] == report["initialised"]
+
+
+def test_fixed_norm_statistics_are_calibrated_from_a_batch_network_and_resume_exactly(toy_sample_files, tmp_path):
+    """norm_statistics=fixed, warm-started from a batch-statistics network: the norms are measured
+    before the first step and at every epoch start; a killed run resumes to the same losses."""
+    from plugins.mrg.model import MRGNet
+
+    train(_config(tmp_path / "batch", max_steps=1), toy_sample_files)
+    fixed = tiny_config(norm_statistics="fixed")
+    settings = dict(model=fixed, max_steps=5, init_weights=str(tmp_path / "batch" / "model.pt"), init_partial=True,
+                    calibration_samples=2)
+    full = train(_config(tmp_path / "full", **settings), toy_sample_files)
+    net = MRGNet(fixed)
+    net.load_state_dict(torch.load(tmp_path / "full" / "model.pt", weights_only=False)["model"])
+    norms = [m for name, m in net.backbone.named_modules() if hasattr(m, "fixed_mean")]
+    assert norms and all(bool(m.calibrated) for m in norms)
+    assert all(float(m.fixed_var.min()) > 0 for m in norms) and any(float(m.fixed_mean.abs().max()) > 0 for m in norms)
+    report = json.loads((tmp_path / "full" / "warm_start.json").read_text())
+    assert all(name.endswith(("fixed_mean", "fixed_var", "calibrated")) for name in report["initialised"])
+    first = train(_config(tmp_path / "killed", checkpoint_every=10, **settings), toy_sample_files, stop_after=4)
+    resumed = train(_config(tmp_path / "killed", checkpoint_every=10, **settings), toy_sample_files)
+    assert _totals(first) == _totals(full)[:4] and _totals(resumed) == _totals(full)[3:]
 
 
 def test_evaluation_counts_recalled_instances(toy_sample_files):

@@ -160,3 +160,28 @@ def test_more_stations_see_more(layout):
     one = scan_cell(layout, replace(SCAN, n_stations=1), np.random.default_rng(6))
     four = scan_cell(layout, replace(SCAN, n_stations=4), np.random.default_rng(6))
     assert four.visible_fraction.mean() > one.visible_fraction.mean() + 0.05
+
+
+def test_surface_mode_samples_every_mesh_all_around(layout):
+    """mode "surface": no stations, each mesh's points in proportion to its area, hidden faces
+    included (a robot is seen all around), within the isotropic noise of its surface."""
+    cfg = replace(SCAN, mode="surface", surface_density_per_m2=8000.0, range_noise_sigma_m=0.002)
+    sampled = scan_cell(layout, cfg, np.random.default_rng(8))
+    assert len(sampled.stations) == 0 and np.all(sampled.station_index == 0)
+    assert sampled.points.dtype == np.float32 and len(sampled.points) == len(sampled.labels)
+    for j in range(CELL.n_instances):
+        mesh = layout.meshes[layout.mesh_names.index(f"instance_{j}")]
+        area = trimesh.Trimesh(*mesh, process=False).area
+        count = int((sampled.labels == j).sum())
+        assert abs(count - area * 8000.0) < 5 * np.sqrt(area * 8000.0)     # Poisson around the mean
+        d = _distance_to_instance(layout, j, sampled.points[sampled.labels == j])
+        assert np.median(d) < 0.003 and d.max() < 6 * 0.002 + 5e-4
+        assert sampled.visible_fraction[j] > 0.95                           # what a scan never reaches
+    assert sampled.visible_fraction.min() > scan_cell(layout, SCAN, np.random.default_rng(4)).visible_fraction.max()
+
+
+def test_unknown_scanner_mode_is_an_error(layout):
+    with pytest.raises(ValueError, match="scanner.mode must be 'tls' or 'surface'"):
+        scan_cell(layout, replace(SCAN, mode="lidar"), np.random.default_rng(0))
+    with pytest.raises(ValueError, match="scanner.surface_density_per_m2"):
+        scan_cell(layout, replace(SCAN, mode="surface", surface_density_per_m2=0.0), np.random.default_rng(0))
