@@ -58,7 +58,7 @@ class MRGConfig:
     # Statistics of the backbone's group norms: "batch" over all points of the batch (GeoTransformer's
     # practice; a robot's features then change with what else the scan holds, and on a scan of
     # robots alone the neighbour mask collapses), or "fixed": measured over training samples and
-    # stored in the checkpoint (train.calibration_samples; docs/BENCHMARKS.md).
+    # stored in the checkpoint (train.calibration_samples; docs/BENCHMARKS.md, "Why the norms").
     norm_statistics: str = "batch"
     # ---- instance-focused transformer ------------------------------------------------------------
     use_ift: bool = True        # False: backbone features straight to matching (paper Table 4)
