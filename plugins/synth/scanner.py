@@ -112,6 +112,12 @@ class ScanResult:
     visible_fraction: np.ndarray
 
 
+def triangle_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(F,) float64 area of each triangle of (V,3) ``vertices`` and (F,3) ``faces``."""
+    tri = vertices[faces]
+    return 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+
+
 def sample_surface(
     vertices: np.ndarray, faces: np.ndarray, n: int, rng: np.random.Generator
 ) -> np.ndarray:
@@ -124,7 +130,7 @@ def sample_surface(
         (n,3) float64 points on the surface.
     """
     tri = vertices[faces]
-    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    area = triangle_areas(vertices, faces)
     idx = rng.choice(len(faces), size=n, p=area / area.sum())
     u, v = rng.random(n), rng.random(n)
     flip = u + v > 1  # fold the unit square onto the triangle to stay uniform
@@ -378,8 +384,7 @@ def _sample_cell(layout: CellLayout, cfg: ScannerConfig, rng: np.random.Generato
         raise ValueError(f"scanner.surface_density_per_m2 must be > 0, got {cfg.surface_density_per_m2}")
     pts, labs = [], []
     for (vertices, faces), label in zip(layout.meshes, layout.mesh_labels):
-        tri = vertices[faces]
-        area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum()
+        area = triangle_areas(vertices, faces).sum()
         count = int(rng.poisson(area * cfg.surface_density_per_m2))
         if count == 0 or area <= 0:
             continue
