@@ -29,14 +29,26 @@ quantile (95 %) of the heights of the residual points nearest to it, so overhang
 trays, tables) become solid down to the floor, and stray points do not stand as spikes.
 Points higher than ``max_height`` above the floor are left out so that a scanned hall
 ceiling does not turn the cell into a block.
+
+The document is built with ``mujoco.MjSpec`` and compiled (with the STL files given as
+in-memory assets) before it is written, so a world MuJoCo would refuse never leaves the stage,
+and the XML is MuJoCo's own (``MjSpec.to_xml``). MuJoCo's XML writer prints 6 significant
+digits by default, which would move a georeferenced body by decimetres; :func:`_exact_numbers`
+switches it to the shortest text that reads back as the same double for the duration of the
+write (libmujoco's exported ``_mjPRIVATE__set_xml_precision``, the switch MuJoCo's own
+round-trip tests use), and the stage refuses to write when that switch is missing.
 """
 
 from __future__ import annotations
 
+import ctypes
+import glob
 import math
-import xml.etree.ElementTree as ET
+import os
+import threading
 from dataclasses import dataclass
 
+import mujoco
 import numpy as np
 
 from mrg_pipeline.geometry import rotation_to_quaternion
@@ -124,74 +136,130 @@ def residual_heightfield(points: np.ndarray, cell: float, max_cells: int, max_he
     return HeightField(heights.reshape(nrow, ncol), origin, spacing, floor)
 
 
-def _numbers(values) -> str:
-    """Space-separated shortest round-trip floats (full double precision)."""
-    return " ".join(repr(float(v)) for v in values)
-
-
 def model_file(mesh_names: list[str], index: int) -> str:
     """The STL file of model ``index`` beside scene.xml: model.stl for a run's one model."""
     return MODEL_FILE if len(mesh_names) == 1 else f"model_{mesh_names[index]}.stl"
 
 
+_WRITER_LOCK = threading.Lock()  # the XML precision is a process-wide setting of libmujoco
+
+
+def _xml_precision_switch():
+    """libmujoco's (get, set) of the XML writer's number precision, or None where it is missing."""
+    for path in sorted(glob.glob(os.path.join(os.path.dirname(mujoco.__file__), "libmujoco.so*"))
+                       + glob.glob(os.path.join(os.path.dirname(mujoco.__file__), "*mujoco*.dylib"))
+                       + glob.glob(os.path.join(os.path.dirname(mujoco.__file__), "mujoco.dll"))):
+        try:
+            library = ctypes.CDLL(path)
+            return library._mjPRIVATE__get_xml_precision, library._mjPRIVATE__set_xml_precision
+        except (OSError, AttributeError):
+            continue
+    return None
+
+
+class _exact_numbers:
+    """Within the block, MjSpec.to_xml writes every double so that it reads back bit-identical.
+
+    Precision 0 is MuJoCo's "shortest round-trip text"; a MuJoCo without it gets 17
+    significant digits, which round-trip too. A MuJoCo without the switch at all is refused:
+    6-digit poses are not the instances.json poses.
+    """
+
+    def __enter__(self):
+        _WRITER_LOCK.acquire()
+        switch = _xml_precision_switch()
+        if switch is None:
+            _WRITER_LOCK.release()
+            raise RuntimeError(f"export_sim: mujoco {mujoco.__version__} has no XML precision switch, so "
+                               "scene.xml would round poses to 6 digits; install mujoco>=3.2,<5 (pyproject.toml)")
+        self._get, self._set = switch
+        self._previous = self._get()
+        for precision in (0, 17):
+            self._set(precision)
+            probe = mujoco.MjSpec()
+            probe.worldbody.add_body(name="probe", pos=[1 / 3, 0, 0])
+            if f'pos="{1 / 3!r} 0 0"' in probe.to_xml():
+                return self
+        return self  # 17 digits: always round-trips
+
+    def __exit__(self, *exc):
+        self._set(self._previous)
+        _WRITER_LOCK.release()
+        return False
+
+
+def scene_spec(names: list[str], transforms: np.ndarray, colors: np.ndarray, mesh_names: list[str],
+               mesh_index: np.ndarray, heightfield: HeightField | None, floor_z: float | None) -> mujoco.MjSpec:
+    """The world (module docstring) as an uncompiled ``mujoco.MjSpec`` (arguments: :func:`scene_mjcf`)."""
+    spec = mujoco.MjSpec()
+    spec.modelname = "mrg_scene"
+    spec.comment = (" mrg-pipeline registered scene: one fixed body per instance (pose = instances.json T), "
+                    "the residual scan as a height field; metres, scan world frame, Z up ")
+    spec.compiler.degree = False
+    # Full-HD offscreen buffer: mujoco.Renderer refuses images larger than it (default 640x480).
+    spec.visual.global_.offwidth, spec.visual.global_.offheight = 1920, 1080
+    spec.visual.headlight.ambient, spec.visual.headlight.diffuse = [0.4] * 3, [0.6] * 3
+
+    # inertia="shell": CAD exports are often not watertight, and MuJoCo's default volume
+    # inertia rejects such meshes; the bodies are static, so the inertia itself is unused.
+    for index, mesh_name in enumerate(mesh_names):
+        spec.add_mesh(name=mesh_name, file=model_file(mesh_names, index),
+                      inertia=mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL)
+    spec.add_texture(name="floor_grid", type=mujoco.mjtTexture.mjTEXTURE_2D,
+                     builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER, width=512, height=512,
+                     rgb1=[0.82, 0.84, 0.86], rgb2=[0.72, 0.74, 0.76])
+    material = spec.add_material(name="floor_grid", texrepeat=[0.5, 0.5], texuniform=True)
+    material.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = "floor_grid"
+    if heightfield is not None:
+        nrow, ncol = heightfield.heights.shape
+        top = float(heightfield.heights.max())
+        scale = top if top > 0 else 1.0  # an all-flat field: any positive elevation scale
+        # MuJoCo rescales the elevation to [0, 1]; giving it normalised with size[2] = top
+        # makes that rescaling a no-op. userdata is in the model's row order (row 0 = lowest
+        # y, as HeightField); MuJoCo flips it to MJCF's image order when it writes the XML.
+        half = 0.5 * heightfield.cell * np.array([ncol - 1, nrow - 1])
+        spec.add_hfield(name=RESIDUAL_NAME, nrow=nrow, ncol=ncol, size=[half[0], half[1], scale, HFIELD_BASE],
+                        userdata=np.round(heightfield.heights / scale, 5).ravel().tolist())
+
+    world = spec.worldbody
+    world.add_light(name="sun", type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL, pos=[0, 0, 10], dir=[0.3, 0.2, -1],
+                    diffuse=[0.5] * 3)
+    if floor_z is not None:
+        center = heightfield.center if heightfield is not None else np.zeros(2)
+        # A millimetre below the floor level: the height field's flat parts lie exactly at
+        # floor_z, and two coplanar surfaces flicker in a viewer (z-fighting).
+        world.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0, 0, 1], material="floor_grid",
+                       pos=[center[0], center[1], floor_z - FLOOR_OFFSET])
+    if heightfield is not None:
+        center = heightfield.center
+        world.add_geom(name=RESIDUAL_NAME, type=mujoco.mjtGeom.mjGEOM_HFIELD, hfieldname=RESIDUAL_NAME,
+                       rgba=[0.55, 0.55, 0.55, 1], pos=[center[0], center[1], heightfield.floor_z])
+    for name, transform, color, mesh in zip(names, transforms, colors, np.asarray(mesh_index, np.int64)):
+        qx, qy, qz, qw = rotation_to_quaternion(transform[:3, :3])
+        body = world.add_body(name=name, pos=transform[:3, 3].tolist(), quat=[qw, qx, qy, qz])
+        body.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_MESH, meshname=mesh_names[mesh],
+                      rgba=[*np.round(color, 3).tolist(), 1.0])
+    return spec
+
+
 def scene_mjcf(names: list[str], transforms: np.ndarray, colors: np.ndarray, mesh_names: list[str],
-               mesh_index: np.ndarray, heightfield: HeightField | None, floor_z: float | None) -> bytes:
-    """The MJCF document (module docstring) as UTF-8 bytes.
+               mesh_index: np.ndarray, heightfield: HeightField | None, floor_z: float | None,
+               mesh_files: dict[str, bytes]) -> bytes:
+    """The MJCF document (module docstring) as UTF-8 bytes, compiled by MuJoCo before it is written.
 
     names: J body names; transforms: (J, 4, 4) world poses; colors: (J, 3) RGB in [0, 1];
     mesh_names: the mesh assets' names, one per model (files: :func:`model_file`);
     mesh_index: (J,) int index into mesh_names of each instance's model;
     heightfield: the residual scan, or None for none; floor_z: world z of an infinite floor
-    plane, or None for no floor.
+    plane, or None for no floor; mesh_files: the STL bytes of each :func:`model_file`, which
+    the compiler reads from memory.
     """
-    root = ET.Element("mujoco", model="mrg_scene")
-    root.append(ET.Comment(
-        " mrg-pipeline registered scene: one fixed body per instance (pose = instances.json T), "
-        "the residual scan as a height field; metres, scan world frame, Z up "))
-    ET.SubElement(root, "compiler", angle="radian")
-    visual = ET.SubElement(root, "visual")
-    # Full-HD offscreen buffer: mujoco.Renderer refuses images larger than it (default 640x480).
-    ET.SubElement(visual, "global", offwidth="1920", offheight="1080")
-    ET.SubElement(visual, "headlight", ambient="0.4 0.4 0.4", diffuse="0.6 0.6 0.6")
-
-    asset = ET.SubElement(root, "asset")
-    # inertia="shell": CAD exports are often not watertight, and MuJoCo's default volume
-    # inertia rejects such meshes; the bodies are static, so the inertia itself is unused.
-    for index, mesh_name in enumerate(mesh_names):
-        ET.SubElement(asset, "mesh", name=mesh_name, file=model_file(mesh_names, index), inertia="shell")
-    ET.SubElement(asset, "texture", name="floor_grid", type="2d", builtin="checker", width="512",
-                  height="512", rgb1="0.82 0.84 0.86", rgb2="0.72 0.74 0.76")
-    ET.SubElement(asset, "material", name="floor_grid", texture="floor_grid", texrepeat="0.5 0.5",
-                  texuniform="true")
-    if heightfield is not None:
-        nrow, ncol = heightfield.heights.shape
-        top = float(heightfield.heights.max())
-        scale = top if top > 0 else 1.0  # an all-flat field: any positive elevation scale
-        # MJCF elevation is image-ordered (first row = highest y) and MuJoCo rescales it to
-        # [0, 1]; writing it normalised with size[2] = top makes that rescaling a no-op.
-        elevation = np.char.mod("%.5g", (heightfield.heights[::-1] / scale).ravel())
-        half = 0.5 * heightfield.cell * np.array([ncol - 1, nrow - 1])
-        ET.SubElement(asset, "hfield", name=RESIDUAL_NAME, nrow=str(nrow), ncol=str(ncol),
-                      size=_numbers([half[0], half[1], scale, HFIELD_BASE]), elevation=" ".join(elevation))
-
-    world = ET.SubElement(root, "worldbody")
-    ET.SubElement(world, "light", name="sun", directional="true", pos="0 0 10", dir="0.3 0.2 -1",
-                  diffuse="0.5 0.5 0.5")
-    if floor_z is not None:
-        center = heightfield.center if heightfield is not None else np.zeros(2)
-        # A millimetre below the floor level: the height field's flat parts lie exactly at
-        # floor_z, and two coplanar surfaces flicker in a viewer (z-fighting).
-        ET.SubElement(world, "geom", name="floor", type="plane", size="0 0 1", material="floor_grid",
-                      pos=_numbers([center[0], center[1], floor_z - FLOOR_OFFSET]))
-    if heightfield is not None:
-        center = heightfield.center
-        ET.SubElement(world, "geom", name=RESIDUAL_NAME, type="hfield", hfield=RESIDUAL_NAME,
-                      rgba="0.55 0.55 0.55 1", pos=_numbers([center[0], center[1], heightfield.floor_z]))
-    for name, transform, color, mesh in zip(names, transforms, colors, np.asarray(mesh_index, np.int64)):
-        qx, qy, qz, qw = rotation_to_quaternion(transform[:3, :3])
-        body = ET.SubElement(world, "body", name=name, pos=_numbers(transform[:3, 3]),
-                             quat=_numbers([qw, qx, qy, qz]))
-        ET.SubElement(body, "geom", name=name, type="mesh", mesh=mesh_names[mesh],
-                      rgba=_numbers([*np.round(color, 3), 1.0]))
-    ET.indent(root)
-    return ET.tostring(root, encoding="utf-8", xml_declaration=True) + b"\n"
+    spec = scene_spec(names, transforms, colors, mesh_names, mesh_index, heightfield, floor_z)
+    spec.assets = dict(mesh_files)
+    try:
+        spec.compile()
+    except ValueError as error:
+        raise ValueError(f"export_sim: MuJoCo refuses scene.xml: {error}") from error
+    with _exact_numbers():
+        xml = spec.to_xml()
+    return b'<?xml version="1.0" encoding="utf-8"?>\n' + xml.encode("utf-8")

@@ -141,7 +141,8 @@ def export_sim(config: ExportSimConfig, registrations: list[Registrations], scen
     shown = PointCloud(shown.points, colors=shown.colors, origin=shown.origin)
 
     files = {
-        "scene.xml": scene_mjcf(names, transforms, colors, mesh_names, placed.model_index, heightfield, floor_z),
+        "scene.xml": scene_mjcf(names, transforms, colors, mesh_names, placed.model_index, heightfield, floor_z,
+                                stl_files),
         **stl_files,
         "scene.mcap": scene_mcap(shown, names, colors, placed.registrations, view_meshes, placed.model_index,
                                  mesh_names, views),
