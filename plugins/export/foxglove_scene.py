@@ -1,13 +1,15 @@
 """``scene.mcap``: the registered scene as one MCAP file that opens in Foxglove.
 
-Topics (JSON encoding, ``jsonschema`` schemas named as Foxglove's, all messages at log
-time 0 since the scene is static):
+Written with the official Foxglove SDK (``foxglove-sdk``): its typed messages, encoded as
+protobuf with the schemas the SDK ships (each file carries them, as Foxglove expects), and
+its MCAP writer (zstd chunks, CRCs, a summary with indexes). All messages are at log time 0
+since the scene is static. Topics:
 
 ``/scan``    ``foxglove.PointCloud`` in frame ``scene``: the input scan (randomly subsampled
-             to at most ``max_points``), points relative to the scan origin (the message
-             pose carries the origin, so georeferenced scans keep their precision);
-             ``red``/``green``/``blue`` fields when the scan has colours. Encoded by the
-             cache's own PointCloud codec (mrg_pipeline.codecs).
+             to at most ``max_points``), packed ``x``/``y``/``z`` float32 relative to the scan
+             origin (the message pose carries the origin, so georeferenced scans keep their
+             precision); ``red``/``green``/``blue`` uint8 fields when the scan has colours:
+             the same packing as the cache's PointCloud codec (mrg_pipeline.codecs).
 ``/tf``      one ``foxglove.FrameTransform`` per instance: parent ``scene``, child
              ``<model>_NN``, translation and rotation = the instance's T.
 ``/models``  one ``foxglove.SceneUpdate`` with one entity per instance, in the instance's
@@ -17,7 +19,7 @@ time 0 since the scene is static):
              model, score, overlap, rmse and inlier count as entity metadata.
 ``/correspondences/<label>``  (a debugging view, when the export is given correspondences)
              one ``foxglove.SceneUpdate`` per correspondence set and model: the model's points
-             (``/correspondences/<label>/model``, a ``foxglove.PointCloud``) shown beside the
+             (``/correspondences/<label>/<model>``, a ``foxglove.PointCloud``) shown beside the
              scan, shifted along x by ``model_offset``, and a ``LINE_LIST`` from each model
              point to its matched scan point, green when the match agrees with a registered
              instance of that model (within ``inlier_distance``), grey otherwise. Putative
@@ -26,8 +28,13 @@ time 0 since the scene is static):
 
 Why triangle lists and not a ``ModelPrimitive`` with an embedded GLB: glTF is Y-up and
 viewers differ in whether they rotate it to Z-up; a triangle list has no such ambiguity.
-Its JSON costs about 60 bytes per vertex per instance, so the mesh is decimated to
+Its protobuf costs about 50 bytes per vertex per instance (indices included), so the mesh is decimated to
 ``max_faces`` for this file (the simulator's model.stl keeps more detail).
+
+Why the cache (mrg_pipeline.codecs) does not use the SDK too: a cache entry must decode back
+into the exact artefact (float64 arrays, labels, extra fields), the SDK only writes, and its
+well-known types hold none of the pipeline's own artefacts; the cache's JSON messages also
+open in Foxglove as they are.
 
 File metadata ``mrg_scene``: units, model names, instance count, frame.
 """
@@ -35,14 +42,34 @@ File metadata ``mrg_scene``: units, model names, instance count, frame.
 from __future__ import annotations
 
 import io
-import json
 from dataclasses import dataclass
 
+import foxglove
 import numpy as np
-from mcap.writer import CompressionType, Writer
+from foxglove.channels import FrameTransformChannel, PointCloudChannel, SceneUpdateChannel
+from foxglove.mcap import MCAPCompression, MCAPWriteOptions
+from foxglove.messages import (
+    Color,
+    Duration,
+    FrameTransform,
+    KeyValuePair,
+    LinePrimitive,
+    LinePrimitiveLineType,
+    PackedElementField,
+    PackedElementFieldNumericType,
+    Point3,
+    Pose,
+    Quaternion,
+    SceneEntity,
+    SceneUpdate,
+    TextPrimitive,
+    Timestamp,
+    TriangleListPrimitive,
+    Vector3,
+)
+from foxglove.messages import PointCloud as FoxglovePointCloud
 
 from mrg_pipeline.artefacts import PointCloud, Registrations
-from mrg_pipeline.codecs import FOXGLOVE_FRAME_TRANSFORM_SCHEMA, codec_for
 from mrg_pipeline.geometry import rotation_to_quaternion
 
 FRAME = "scene"
@@ -50,123 +77,97 @@ SCAN_TOPIC, TF_TOPIC, MODELS_TOPIC = "/scan", "/tf", "/models"
 CORRESPONDENCES_TOPIC = "/correspondences"
 METADATA_NAME = "mrg_scene"
 
-# --- foxglove.SceneUpdate schema (the fields this file uses, as in Foxglove's schema) -------
-
-_NUMBER = {"type": "number"}
-_VECTOR3 = {"type": "object", "properties": {k: _NUMBER for k in "xyz"}}
-_QUATERNION = {"type": "object", "properties": {k: _NUMBER for k in "xyzw"}}
-_POSE = {"type": "object", "properties": {"position": _VECTOR3, "orientation": _QUATERNION}}
-_COLOR = {"type": "object", "properties": {k: _NUMBER for k in "rgba"}}
-_TIME = {"type": "object", "properties": {"sec": {"type": "integer", "minimum": 0},
-                                          "nsec": {"type": "integer", "minimum": 0}}}
-_DURATION = {"type": "object", "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer", "minimum": 0}}}
-_ANY_ARRAY = {"type": "array", "items": {"type": "object"}}
-_TRIANGLES = {
-    "title": "foxglove.TriangleListPrimitive", "type": "object",
-    "properties": {"pose": _POSE, "points": {"type": "array", "items": _VECTOR3}, "color": _COLOR,
-                   "colors": {"type": "array", "items": _COLOR},
-                   "indices": {"type": "array", "items": {"type": "integer", "minimum": 0}}},
-}
-_LINES = {
-    "title": "foxglove.LinePrimitive", "type": "object",
-    "properties": {"type": {"type": "integer", "enum": [0, 1, 2]}, "pose": _POSE, "thickness": _NUMBER,
-                   "scale_invariant": {"type": "boolean"}, "points": {"type": "array", "items": _VECTOR3},
-                   "color": _COLOR, "colors": {"type": "array", "items": _COLOR},
-                   "indices": {"type": "array", "items": {"type": "integer", "minimum": 0}}},
-}
-_TEXT = {
-    "title": "foxglove.TextPrimitive", "type": "object",
-    "properties": {"pose": _POSE, "billboard": {"type": "boolean"}, "font_size": _NUMBER,
-                   "scale_invariant": {"type": "boolean"}, "color": _COLOR, "text": {"type": "string"}},
-}
-SCENE_UPDATE_SCHEMA = {
-    "title": "foxglove.SceneUpdate",
-    "description": "An update to the entities displayed in a 3D scene",
-    "$comment": "Subset of https://github.com/foxglove/foxglove-sdk's schema: the fields mrg-pipeline writes",
-    "type": "object",
-    "properties": {
-        "deletions": _ANY_ARRAY,
-        "entities": {"type": "array", "items": {
-            "title": "foxglove.SceneEntity", "type": "object",
-            "properties": {
-                "timestamp": _TIME, "frame_id": {"type": "string"}, "id": {"type": "string"},
-                "lifetime": _DURATION, "frame_locked": {"type": "boolean"},
-                "metadata": {"type": "array", "items": {"type": "object", "properties": {
-                    "key": {"type": "string"}, "value": {"type": "string"}}}},
-                "arrows": _ANY_ARRAY, "cubes": _ANY_ARRAY, "spheres": _ANY_ARRAY, "cylinders": _ANY_ARRAY,
-                "lines": {"type": "array", "items": _LINES}, "triangles": {"type": "array", "items": _TRIANGLES},
-                "texts": {"type": "array", "items": _TEXT}, "models": _ANY_ARRAY,
-            },
-        }},
-    },
-}
-
-_ZERO_TIME = {"sec": 0, "nsec": 0}
-_IDENTITY_POSE = {"position": {"x": 0.0, "y": 0.0, "z": 0.0}, "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}
+_NUMERIC_TYPES = {np.dtype(np.uint8): PackedElementFieldNumericType.Uint8,
+                  np.dtype(np.float32): PackedElementFieldNumericType.Float32}
 
 
-def _vector(values) -> dict:
-    return {"x": float(values[0]), "y": float(values[1]), "z": float(values[2])}
+def _zero_time() -> Timestamp:
+    return Timestamp(sec=0, nsec=0)
 
 
-def _color(rgb, alpha: float = 1.0) -> dict:
-    return {"r": float(rgb[0]), "g": float(rgb[1]), "b": float(rgb[2]), "a": float(alpha)}
+def _identity_pose() -> Pose:
+    return Pose(position=Vector3(x=0.0, y=0.0, z=0.0), orientation=Quaternion(x=0.0, y=0.0, z=0.0, w=1.0))
 
 
-def frame_transform(name: str, transform: np.ndarray) -> dict:
-    """foxglove.FrameTransform payload: ``scene`` -> ``name`` for a (4, 4) world pose."""
+def _points(values: np.ndarray) -> list[Point3]:
+    """(N, 3) float64 as Point3 messages (the SDK's triangle and line primitives take no arrays)."""
+    return [Point3(x=x, y=y, z=z) for x, y, z in np.asarray(values, np.float64).tolist()]
+
+
+def _color(rgb, alpha: float = 1.0) -> Color:
+    return Color(r=float(rgb[0]), g=float(rgb[1]), b=float(rgb[2]), a=float(alpha))
+
+
+def point_cloud(cloud: PointCloud) -> FoxglovePointCloud:
+    """foxglove.PointCloud of a cloud: packed x/y/z float32 (+ red/green/blue uint8), origin as pose."""
+    columns = [(axis, cloud.points[:, i].astype(np.float32)) for i, axis in enumerate("xyz")]
+    if cloud.colors is not None:
+        columns += [(channel, cloud.colors[:, i]) for i, channel in enumerate(("red", "green", "blue"))]
+    dtype = np.dtype({"names": [name for name, _ in columns], "formats": [column.dtype for _, column in columns]})
+    packed = np.empty(len(cloud.points), dtype=dtype)
+    for name, column in columns:
+        packed[name] = column
+    fields = [PackedElementField(name=name, offset=int(dtype.fields[name][1]),
+                                 type=_NUMERIC_TYPES[dtype.fields[name][0]]) for name, _ in columns]
+    x, y, z = (float(v) for v in cloud.origin)
+    return FoxglovePointCloud(timestamp=_zero_time(), frame_id=FRAME,
+                              pose=Pose(position=Vector3(x=x, y=y, z=z),
+                                        orientation=Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)),
+                              point_stride=int(dtype.itemsize), fields=fields, data=packed.tobytes())
+
+
+def frame_transform(name: str, transform: np.ndarray) -> FrameTransform:
+    """foxglove.FrameTransform ``scene`` -> ``name`` for a (4, 4) world pose."""
     qx, qy, qz, qw = rotation_to_quaternion(transform[:3, :3])
-    return {"timestamp": dict(_ZERO_TIME), "parent_frame_id": FRAME, "child_frame_id": name,
-            "translation": _vector(transform[:3, 3]), "rotation": {"x": qx, "y": qy, "z": qz, "w": qw}}
+    tx, ty, tz = (float(v) for v in transform[:3, 3])
+    return FrameTransform(timestamp=_zero_time(), parent_frame_id=FRAME, child_frame_id=name,
+                          translation=Vector3(x=tx, y=ty, z=tz),
+                          rotation=Quaternion(x=float(qx), y=float(qy), z=float(qz), w=float(qw)))
 
 
-def _metadata(registrations: Registrations, index: int) -> list[dict]:
+def _metadata(registrations: Registrations, index: int) -> list[KeyValuePair]:
     values = {"score": registrations.scores[index], "overlap": registrations.overlap[index],
               "rmse_m": registrations.rmse[index], "inlier_count": registrations.inlier_counts[index]}
-    return [{"key": key, "value": repr(value.item())} for key, value in values.items()]
+    return [KeyValuePair(key=key, value=repr(value.item())) for key, value in values.items()]
 
 
-def _entity(entity_id: str, frame_id: str, **primitives) -> dict:
-    entity = {"timestamp": dict(_ZERO_TIME), "frame_id": frame_id, "id": entity_id,
-              "lifetime": dict(_ZERO_TIME),  # zero: shown until replaced
-              "frame_locked": True,  # follows its frame if a user edits the transform
-              "metadata": [], "arrows": [], "cubes": [], "spheres": [], "cylinders": [], "lines": [],
-              "triangles": [], "texts": [], "models": []}
-    entity.update(primitives)
-    return entity
+def _entity(entity_id: str, frame_id: str, frame_locked: bool = True, **primitives) -> SceneEntity:
+    # lifetime zero: shown until replaced; frame_locked: follows its frame if a user edits the transform.
+    return SceneEntity(timestamp=_zero_time(), frame_id=frame_id, id=entity_id, lifetime=Duration(sec=0, nsec=0),
+                       frame_locked=frame_locked, **primitives)
 
 
 def scene_entities(names: list[str], colors: np.ndarray, registrations: Registrations,
                    meshes: list[tuple[np.ndarray, np.ndarray]], mesh_index: np.ndarray,
-                   model_names: list[str] | None = None) -> dict:
-    """foxglove.SceneUpdate payload: one entity per instance (module docstring).
+                   model_names: list[str] | None = None) -> SceneUpdate:
+    """foxglove.SceneUpdate: one entity per instance (module docstring).
 
     meshes: per model, vertices (V, 3) float64 model coordinates, metres, and faces (F, 3)
     int64; mesh_index: (J,) int64 model of each instance. Vertices are rounded to the
-    micrometre: the shorter JSON halves the file, far below scan precision.
+    micrometre, far below scan precision, as the JSON version of this file did.
     """
     drawn = []
     for vertices, faces in meshes:
-        points = [{"x": x, "y": y, "z": z} for x, y, z in np.round(vertices, 6).tolist()]
         # The label floats 10 % of the model's height above its top, over its footprint centre.
         low, high = (vertices.min(axis=0), vertices.max(axis=0)) if len(vertices) else (np.zeros(3), np.zeros(3))
-        label_at = np.array([(low[0] + high[0]) / 2, (low[1] + high[1]) / 2, high[2] + 0.1 * (high[2] - low[2])])
-        drawn.append((points, faces.reshape(-1).tolist(), label_at))
+        label_at = [(low[0] + high[0]) / 2, (low[1] + high[1]) / 2, high[2] + 0.1 * (high[2] - low[2])]
+        drawn.append((_points(np.round(vertices, 6)), faces.reshape(-1).tolist(), [float(v) for v in label_at]))
     entities = []
     for index, (name, color, mesh) in enumerate(zip(names, colors, np.asarray(mesh_index, np.int64))):
-        points, indices, label_at = drawn[mesh]
+        points, indices, (lx, ly, lz) = drawn[mesh]
         metadata = _metadata(registrations, index)
         if model_names is not None:
-            metadata.insert(0, {"key": "model", "value": model_names[mesh]})
+            metadata.insert(0, KeyValuePair(key="model", value=model_names[mesh]))
         entities.append(_entity(
             name, name, metadata=metadata,
-            triangles=[{"pose": _IDENTITY_POSE, "points": points, "color": _color(color),
-                        "colors": [], "indices": indices}],
-            texts=[{"pose": {"position": _vector(label_at), "orientation": _IDENTITY_POSE["orientation"]},
-                    "billboard": True, "font_size": 18.0, "scale_invariant": True,  # pixels
-                    "color": _color(color), "text": name}],
+            triangles=[TriangleListPrimitive(pose=_identity_pose(), points=points, color=_color(color),
+                                             indices=indices)],
+            texts=[TextPrimitive(pose=Pose(position=Vector3(x=lx, y=ly, z=lz),
+                                           orientation=Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)),
+                                 billboard=True, font_size=18.0, scale_invariant=True,  # pixels
+                                 color=_color(color), text=name)],
         ))
-    return {"deletions": [], "entities": entities}
+    return SceneUpdate(entities=entities)
 
 
 @dataclass
@@ -195,57 +196,58 @@ class CorrespondenceView:
 AGREE_COLOR, DISAGREE_COLOR = (0.173, 0.627, 0.173), (0.6, 0.6, 0.6)
 
 
-def correspondence_entities(view: CorrespondenceView) -> dict:
-    """foxglove.SceneUpdate payload: one LINE_LIST entity of the view's matches, in the scene frame."""
+def correspondence_entities(view: CorrespondenceView) -> SceneUpdate:
+    """foxglove.SceneUpdate: one LINE_LIST entity of the view's matches, in the scene frame."""
     segments = np.stack([view.starts, view.ends], axis=1).reshape(-1, 3)  # (2C, 3): 0-1, 2-3, ...
     colors = np.where(np.repeat(view.agrees, 2)[:, None], AGREE_COLOR, DISAGREE_COLOR)
-    line = {"type": 2, "pose": _IDENTITY_POSE, "thickness": 1.0, "scale_invariant": True,  # pixels
-            "points": [{"x": x, "y": y, "z": z} for x, y, z in np.round(segments, 4).tolist()],
-            "color": _color(DISAGREE_COLOR),
-            "colors": [_color(rgb) for rgb in colors.tolist()], "indices": []}
-    metadata = [{"key": "model", "value": view.model_name}, {"key": "matches", "value": str(len(view.agrees))},
-                {"key": "agreeing", "value": str(int(view.agrees.sum()))},
-                {"key": "model_shift_m", "value": " ".join(repr(float(v)) for v in view.model_shift)}]
-    return {"deletions": [], "entities": [_entity(f"{view.label}/{view.model_name}", FRAME, frame_locked=False,
-                                                   metadata=metadata, lines=[line])]}
+    line = LinePrimitive(type=LinePrimitiveLineType.LineList, pose=_identity_pose(), thickness=1.0,
+                         scale_invariant=True,  # pixels
+                         points=_points(np.round(segments, 4)), color=_color(DISAGREE_COLOR),
+                         colors=[_color(rgb) for rgb in colors.tolist()])
+    metadata = [KeyValuePair(key="model", value=view.model_name),
+                KeyValuePair(key="matches", value=str(len(view.agrees))),
+                KeyValuePair(key="agreeing", value=str(int(view.agrees.sum()))),
+                KeyValuePair(key="model_shift_m", value=" ".join(repr(float(v)) for v in view.model_shift))]
+    return SceneUpdate(entities=[_entity(f"{view.label}/{view.model_name}", FRAME, frame_locked=False,
+                                         metadata=metadata, lines=[line])])
 
 
 def scene_mcap(scan: PointCloud, names: list[str], colors: np.ndarray, registrations: Registrations,
                meshes: list[tuple[np.ndarray, np.ndarray]], mesh_index: np.ndarray, model_names: list[str],
                views: list[CorrespondenceView] = ()) -> bytes:
-    """The scene.mcap bytes (module docstring): zstd chunks, CRCs, a summary with indexes.
+    """The scene.mcap bytes (module docstring), written by the Foxglove SDK's MCAP writer.
 
     scan: the cloud to show (already subsampled); names / colors: per instance;
     registrations: the J instances; meshes: per model, its (decimated) vertices and faces;
     mesh_index: (J,) model of each instance; views: correspondence sets to draw.
     """
+    # A context of its own: the SDK's global one would also send these messages to any other
+    # sink of the process (a live Foxglove server), and its channels would outlive the file.
+    context = foxglove.Context()
     stream = io.BytesIO()
-    writer = Writer(stream, compression=CompressionType.ZSTD)
-    writer.start(profile="", library="mrg_pipeline export_sim")
-    writer.add_metadata(METADATA_NAME, {"units": "m", "frame": FRAME, "model": ",".join(model_names),
-                                        "instances": str(len(names))})
-    channels: dict[str, int] = {}
-
-    def add(topic: str, schema_name: str, schema: dict, payload: dict) -> None:
-        if topic not in channels:
-            schema_id = writer.register_schema(schema_name, "jsonschema", json.dumps(schema).encode())
-            channels[topic] = writer.register_channel(topic, "json", schema_id)
-        writer.add_message(channels[topic], 0, json.dumps(payload, allow_nan=False).encode(), 0)
-
-    (message,), _ = codec_for(PointCloud).encode(SCAN_TOPIC.lstrip("/"), scan)
-    add(SCAN_TOPIC, message.schema_name, message.schema, message.payload)
-    for name, transform in zip(names, registrations.transforms):
-        add(TF_TOPIC, "foxglove.FrameTransform", FOXGLOVE_FRAME_TRANSFORM_SCHEMA, frame_transform(name, transform))
-    add(MODELS_TOPIC, "foxglove.SceneUpdate", SCENE_UPDATE_SCHEMA,
-        scene_entities(names, colors, registrations, meshes, mesh_index, model_names))
-    for view in views:
-        topic = f"{CORRESPONDENCES_TOPIC}/{view.label}"
-        # Relative to a rounded centre in the message pose: world coordinates of a georeferenced
-        # scan would lose millimetres as float32.
-        centre = np.round(view.model_points.mean(axis=0), 0) if len(view.model_points) else np.zeros(3)
-        model_cloud = PointCloud((view.model_points - centre).astype(np.float32), origin=centre)
-        (message,), _ = codec_for(PointCloud).encode(f"{topic}/{view.model_name}".lstrip("/"), model_cloud)
-        add(f"{topic}/{view.model_name}", message.schema_name, message.schema, message.payload)
-        add(topic, "foxglove.SceneUpdate", SCENE_UPDATE_SCHEMA, correspondence_entities(view))
-    writer.finish()
+    # One compression thread: the zstd output is then the same bytes on every machine.
+    options = MCAPWriteOptions(compression=MCAPCompression.Zstd, profile="", compression_threads=0)
+    writer = foxglove.open_mcap(stream, context=context, writer_options=options)
+    try:
+        writer.write_metadata(METADATA_NAME, {"units": "m", "frame": FRAME, "model": ",".join(model_names),
+                                              "instances": str(len(names))})
+        PointCloudChannel(SCAN_TOPIC, context=context).log(point_cloud(scan), log_time=0)
+        transforms = FrameTransformChannel(TF_TOPIC, context=context)
+        for name, transform in zip(names, registrations.transforms):
+            transforms.log(frame_transform(name, transform), log_time=0)
+        SceneUpdateChannel(MODELS_TOPIC, context=context).log(
+            scene_entities(names, colors, registrations, meshes, mesh_index, model_names), log_time=0)
+        line_channels: dict[str, SceneUpdateChannel] = {}
+        for view in views:
+            topic = f"{CORRESPONDENCES_TOPIC}/{view.label}"
+            # Relative to a rounded centre in the message pose: world coordinates of a
+            # georeferenced scan would lose millimetres as float32.
+            centre = np.round(view.model_points.mean(axis=0), 0) if len(view.model_points) else np.zeros(3)
+            model_cloud = PointCloud((view.model_points - centre).astype(np.float32), origin=centre)
+            PointCloudChannel(f"{topic}/{view.model_name}", context=context).log(point_cloud(model_cloud), log_time=0)
+            if topic not in line_channels:
+                line_channels[topic] = SceneUpdateChannel(topic, context=context)
+            line_channels[topic].log(correspondence_entities(view), log_time=0)
+    finally:
+        writer.close()
     return stream.getvalue()

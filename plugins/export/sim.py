@@ -43,7 +43,7 @@ class ExportSimConfig:
     max_surface_samples: int = 2_000_000
     # model.stl / scene.xml mesh: MuJoCo's STL reader refuses more than 200 000 faces.
     max_mesh_faces: int = 200_000
-    # scene.mcap triangle lists are JSON (about 60 bytes per vertex per instance): 50 000
+    # scene.mcap triangle lists are protobuf (about 50 bytes per vertex per instance): 50 000
     # faces keep a robot recognisable at a few MB per instance.
     max_view_faces: int = 50_000
     # scene.mcap scan: random subsample cap; Foxglove stays fluid around a million points.
@@ -66,7 +66,7 @@ class ExportSimConfig:
     # Correspondences drawn in scene.mcap (a debugging view): one label per wired set, e.g.
     # [putative] for FPFH, [coarse, dense] for MRG; a missing label is the set's index.
     correspondence_labels: list[str] = field(default_factory=lambda: ["putative"])
-    # Lines drawn per set and model (random subsample): JSON costs ~100 bytes a line.
+    # Lines drawn per set and model (random subsample): protobuf costs ~130 bytes a line.
     max_correspondence_lines: int = 5000
     # A match agrees with an instance when the instance maps its model point within this of
     # its scan point (metres): two coarse voxels, the estimators' inlier rule.

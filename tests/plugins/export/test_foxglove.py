@@ -1,10 +1,14 @@
-"""export_sim's scene.mcap: every message valid against Foxglove's official JSON schemas, read back
-by our reader (the Python ``mcap`` package) and by the official TypeScript one (``@mcap/core``).
+"""export_sim's scene.mcap: written by the Foxglove SDK, every message decoded from the protobuf
+schema the file carries and valid against Foxglove's official JSON schemas, read back by an
+independent reader (the Python ``mcap`` package with ``mcap-protobuf-support``, which decodes with
+Google's ``protobuf``) and by the official TypeScript one (``@mcap/core``, ``protobufjs``).
 
 The schemas in ``foxglove_schemas/`` are copied from the npm package ``@foxglove/schemas`` (see
-the README there). The TypeScript check needs ``node`` and ``npm`` on PATH; it installs the
-pinned ``mcap_js/package-lock.json`` once into a user cache directory (the npm registry is
-reachable on CI) and is skipped where it cannot.
+the README there). A protobuf message is checked against them in Foxglove's JSON form (the
+mapping Foxglove's own JSON encoding uses: field names as in the schema, times as
+``{sec, nsec}``, bytes as base64, enums as numbers, every field present). The TypeScript check
+needs ``node`` and ``npm`` on PATH; it installs the pinned ``mcap_js/package-lock.json`` once
+into a user cache directory (the npm registry is reachable on CI) and is skipped where it cannot.
 """
 
 from __future__ import annotations
@@ -22,7 +26,9 @@ import jsonschema
 import numpy as np
 import pytest
 import trimesh
+from google.protobuf.descriptor import FieldDescriptor
 from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory
 
 from mrg_pipeline.artefacts import Correspondences, PointCloud, Registrations, TriangleMesh
 from mrg_pipeline.codecs import codec_for
@@ -41,14 +47,35 @@ def scene_mcap(registrations, scene, model, **config) -> bytes:
         "files"].files["scene.mcap"]
 
 
+def foxglove_json(message) -> dict:
+    """A decoded protobuf message in Foxglove's JSON form (module docstring), every field present."""
+    if message.DESCRIPTOR.full_name in ("google.protobuf.Timestamp", "google.protobuf.Duration"):
+        return {"sec": message.seconds, "nsec": message.nanos}
+
+    def value(field, item):
+        if field.type == FieldDescriptor.TYPE_MESSAGE:
+            return foxglove_json(item)
+        if field.type == FieldDescriptor.TYPE_BYTES:
+            return base64.b64encode(item).decode()
+        return item
+
+    document = {}
+    for field in message.DESCRIPTOR.fields:
+        item = getattr(message, field.name)
+        repeated = field.is_repeated if hasattr(field, "is_repeated") else field.label == field.LABEL_REPEATED
+        document[field.name] = [value(field, x) for x in item] if repeated else value(field, item)
+    return document
+
+
 def read_ours(data: bytes) -> dict:
-    """Schemas, channels, messages (decoded JSON) and metadata, by the Python mcap reader with CRC checks."""
-    reader = make_reader(io.BytesIO(data), validate_crcs=True)
+    """Schemas, channels, messages (decoded protobuf, in Foxglove's JSON form) and metadata, by the
+    Python mcap reader with CRC checks and its protobuf decoder (the schema from the file)."""
+    reader = make_reader(io.BytesIO(data), validate_crcs=True, decoder_factories=[DecoderFactory()])
     summary = reader.get_summary()
     messages = [{"topic": channel.topic, "schema": schema.name, "encoding": channel.message_encoding,
-                 "schema_encoding": schema.encoding, "schema_data": json.loads(schema.data),
-                 "log_time": message.log_time, "payload": json.loads(message.data)}
-                for schema, channel, message in reader.iter_messages(log_time_order=False)]
+                 "schema_encoding": schema.encoding, "proto_name": proto.DESCRIPTOR.full_name,
+                 "log_time": message.log_time, "payload": foxglove_json(proto)}
+                for schema, channel, message, proto in reader.iter_decoded_messages(log_time_order=False)]
     metadata = {record.name: dict(record.metadata) for record in reader.iter_metadata()}
     return {"summary": summary, "messages": messages, "metadata": metadata, "header": reader.get_header()}
 
@@ -68,15 +95,14 @@ def test_vendored_schemas_are_the_official_ones():
 
 def test_every_message_is_valid_against_the_official_schemas(scenes):
     document = read_ours(scene_mcap(scenes.make_registrations(), scenes.make_scene(colors=True), scenes.box_model()))
-    assert document["header"].profile == ""
+    assert document["header"].profile == "" and document["header"].library.startswith("foxglove-sdk-python/")
     counts = {}
     for message in document["messages"]:
-        assert TOPICS[message["topic"]] == message["schema"]
-        assert message["encoding"] == "json" and message["schema_encoding"] == "jsonschema"
+        assert TOPICS[message["topic"]] == message["schema"] == message["proto_name"]
+        assert message["encoding"] == "protobuf" and message["schema_encoding"] == "protobuf"
         official_validator(message["schema"]).validate(message["payload"])
-        # The schema embedded in the file (what Foxglove reads) also accepts the message.
-        assert message["schema_data"]["title"] == message["schema"]
-        jsonschema.validate(message["payload"], message["schema_data"])
+        # The file's protobuf schema and the official JSON schema name the same fields.
+        assert set(message["payload"]) == set(SCHEMAS[message["schema"].removeprefix("foxglove.")]["properties"])
         counts[message["topic"]] = counts.get(message["topic"], 0) + 1
     assert counts == {"/scan": 1, "/tf": 2, "/models": 1}
     assert document["metadata"][METADATA_NAME] == {"units": "m", "frame": "scene", "model": "ur10", "instances": "2"}
@@ -90,6 +116,8 @@ def test_scan_message_is_the_scan(scenes):
     assert scan["frame_id"] == "scene"
     assert scan["pose"]["position"] == {"x": origin[0], "y": origin[1], "z": origin[2]}
     assert {f["name"] for f in scan["fields"]} == {"x", "y", "z", "red", "green", "blue"}
+    # Foxglove's numeric types: FLOAT32 = 7 for positions, UINT8 = 1 for colours.
+    assert {f["name"]: f["type"] for f in scan["fields"]} == {"x": 7, "y": 7, "z": 7, "red": 1, "green": 1, "blue": 1}
     decoded = codec_for(PointCloud).decode("scan", {"/scan": [scan]}, {})
     np.testing.assert_array_equal(decoded.points, scene.points)
     np.testing.assert_array_equal(decoded.colors, scene.colors)
@@ -162,6 +190,11 @@ def test_empty_registrations_give_a_valid_file(scenes):
     assert document["messages"][1]["payload"] == {"deletions": [], "entities": []}
 
 
+def test_output_is_the_same_bytes_every_time(scenes):
+    registrations, scene, model = scenes.make_registrations(), scenes.make_scene(colors=True), scenes.box_model()
+    assert scene_mcap(registrations, scene, model) == scene_mcap(registrations, scene, model)
+
+
 # --- the official TypeScript reader -------------------------------------------------------------
 
 JS_DIR = HERE / "mcap_js"
@@ -207,9 +240,9 @@ def test_official_typescript_reader_reads_the_same_file(scenes, tmp_path, mcap_j
     path.write_bytes(data)
     theirs = read_typescript(path, mcap_js_modules)
     ours = read_ours(data)
-    assert theirs["library"] == "mrg_pipeline export_sim"
-    assert theirs["schemas"] == {name: "jsonschema" for name in TOPICS.values()}
-    assert theirs["channels"] == {topic: {"schema": name, "encoding": "json"} for topic, name in TOPICS.items()}
+    assert theirs["library"] == ours["header"].library
+    assert theirs["schemas"] == {name: "protobuf" for name in TOPICS.values()}
+    assert theirs["channels"] == {topic: {"schema": name, "encoding": "protobuf"} for topic, name in TOPICS.items()}
     assert [(m["topic"], m["logTime"], m["payload"]) for m in theirs["messages"]] == [
         (m["topic"], m["log_time"], m["payload"]) for m in ours["messages"]]
     assert theirs["metadata"] == ours["metadata"]
@@ -250,7 +283,6 @@ def test_several_models_and_correspondence_lines_are_valid_foxglove(scenes):
     topics = {}
     for message in document["messages"]:
         official_validator(message["schema"]).validate(message["payload"])
-        jsonschema.validate(message["payload"], message["schema_data"])
         topics.setdefault(message["topic"], []).append(message)
     assert set(topics) == {"/scan", "/tf", "/models", "/correspondences/putative",
                            "/correspondences/putative/ur10", "/correspondences/putative/ur5"}
