@@ -13,6 +13,7 @@ distributions (``example-robot-data`` ships a cmeel prefix with
 from __future__ import annotations
 
 import functools
+import io
 import importlib.metadata
 import importlib.util
 import os
@@ -32,6 +33,8 @@ __all__ = [
     "resolve_urdf",
     "robot_mesh",
     "load_robot",
+    "is_builtin",
+    "builtin_spec",
 ]
 
 # A robot mesh above this is decimated: ray casting and surface sampling costs
@@ -47,16 +50,20 @@ class RobotSpec:
         name: human-readable identifier.
         urdf: URDF path relative to the data root of ``package``, or absolute
             when ``package`` is None.
-        package: ``"example-robot-data"``, ``"pybullet_data"`` or None.
+        package: ``"example-robot-data"``, ``"pybullet_data"``, ``"rtb-data"`` or None.
         joints: ``(joint_name, value)`` pairs, radians (metres for prismatic
             joints); actuated joints not listed are 0. A tuple (not a dict) so
             the spec is hashable and can key the mesh cache.
+        geometry: ``"visual"`` (the default; collision meshes only when no link
+            has a visual one) or ``"collision"``, for URDFs whose visual meshes
+            are in another unit than their kinematics (rtb-data's KR 210).
     """
 
     name: str
     urdf: str
     package: str | None = None
     joints: tuple[tuple[str, float], ...] = ()
+    geometry: str = "visual"
 
 
 _ERD = "example-robot-data/robots"
@@ -181,6 +188,11 @@ def data_root(package: str) -> Path:
         if spec is not None and spec.submodule_search_locations:
             return Path(list(spec.submodule_search_locations)[0]).resolve()
         raise ValueError("pybullet_data is not installed (pip install pybullet)")
+    if package == "rtb-data":
+        spec = importlib.util.find_spec("rtbdata")
+        if spec is not None and spec.submodule_search_locations:
+            return Path(list(spec.submodule_search_locations)[0]).resolve()
+        raise ValueError("rtb-data is not installed (pip install rtb-data)")
     raise ValueError(f"unknown robot data package {package!r}")
 
 
@@ -207,7 +219,10 @@ def _make_filename_handler(urdf_path: Path, package: str | None):
     """Map URDF mesh URIs to files.
 
     ``package://PKG/rest`` is looked up under the spec's data root and under
-    every ancestor of the URDF (ROS layout: PKG is a folder above the URDF).
+    every ancestor of the URDF (ROS layout: PKG is a folder above the URDF);
+    failing that, ``rest`` under the folder above the URDF's own folder (the
+    URDF's package, when a distribution renamed it: rtb-data ships
+    ``kuka_kr16_support`` as ``kuka_kr16``).
     """
     roots: list[Path] = []
     if package is not None:
@@ -226,6 +241,9 @@ def _make_filename_handler(urdf_path: Path, package: str | None):
                     return str(r / rest)
                 if r.name == pkg and (r.parent / rest).exists():
                     return str(r.parent / rest)
+            own = urdf_path.parent.parent / rest.split("/", 1)[-1]
+            if own.exists():
+                return str(own)
             return str(roots[0] / rest) if roots else rest
         p = Path(fname)
         return str(p if p.is_absolute() else base / p)
@@ -271,6 +289,34 @@ def _decimate(
     return np.asarray(m.vertices, np.float64), np.asarray(m.triangles, np.int64)
 
 
+def expand_xacro(path: Path) -> io.StringIO:
+    """The URDF a ``.xacro`` file expands to, as a stream for yourdfpy.
+
+    ``$(find PKG)`` resolves to a sibling folder of the file's package (``PKG``, or ``PKG``
+    without ``_support``, as rtb-data names the ROS-Industrial support packages), not through
+    a ROS installation, which this project does not have.
+    """
+    try:
+        import xacro
+        import xacro.substitution_args as substitution
+    except ImportError as error:  # pragma: no cover - xacro is a dependency
+        raise ValueError(f"{path}: reading .xacro files needs the xacro package (pip install xacro)") from error
+    packages = path.resolve().parent.parent.parent
+
+    def find(package: str) -> str:
+        for candidate in (packages / package, packages / package.replace("_support", "")):
+            if candidate.is_dir():
+                return str(candidate)
+        raise ValueError(f"{path}: $(find {package}) names no folder beside {packages}")
+
+    saved = substitution._eval_find
+    substitution._eval_find = find
+    try:
+        return io.StringIO(xacro.process_file(str(path)).toxml())
+    finally:
+        substitution._eval_find = saved
+
+
 @functools.lru_cache(maxsize=32)
 def robot_mesh(spec: RobotSpec) -> tuple[np.ndarray, np.ndarray]:
     """Posed robot as one rigid triangle mesh.
@@ -297,7 +343,7 @@ def robot_mesh(spec: RobotSpec) -> tuple[np.ndarray, np.ndarray]:
             # yourdfpy calls a trimesh API that trimesh deprecates; not ours to fix
             warnings.simplefilter("ignore", DeprecationWarning)
             urdf = yourdfpy.URDF.load(
-                str(path),
+                expand_xacro(path) if path.suffix == ".xacro" else str(path),
                 filename_handler=handler,
                 build_scene_graph=True,
                 load_meshes=True,
@@ -320,7 +366,10 @@ def robot_mesh(spec: RobotSpec) -> tuple[np.ndarray, np.ndarray]:
         )
 
     v, f = (np.zeros((0, 3)), np.zeros((0, 3), np.int64))
-    for scene in (urdf.scene, urdf.collision_scene):
+    scenes = (urdf.scene, urdf.collision_scene)
+    if spec.geometry == "collision":
+        scenes = scenes[::-1]
+    for scene in scenes:
         if scene is not None:
             v, f = _scene_to_arrays(scene)
             if len(f):
@@ -331,6 +380,25 @@ def robot_mesh(spec: RobotSpec) -> tuple[np.ndarray, np.ndarray]:
     v.flags.writeable = False
     f.flags.writeable = False
     return v, f
+
+
+def is_builtin(name: str) -> bool:
+    """True for a name of :data:`BUILTIN_ROBOTS` or of the arm catalogue (``plugins.synth.catalogue``)."""
+    from .catalogue import CATALOGUE
+
+    return name in BUILTIN_ROBOTS or name in CATALOGUE
+
+
+def builtin_spec(name: str) -> RobotSpec:
+    """The :class:`RobotSpec` of a builtin or catalogue name, at its working (home) configuration."""
+    from .catalogue import CATALOGUE
+
+    if name in BUILTIN_ROBOTS:
+        return BUILTIN_ROBOTS[name]
+    if name in CATALOGUE:
+        return CATALOGUE[name].spec
+    raise ValueError(f"{name!r} is neither a builtin robot {sorted(BUILTIN_ROBOTS)} nor a catalogue arm "
+                     "(python -m plugins.synth.catalogue lists them)")
 
 
 def load_robot(
@@ -346,11 +414,11 @@ def load_robot(
     Returns:
         ``(vertices (V,3) float64 metres, faces (F,3) int64)`` as :func:`robot_mesh`.
     """
-    if name_or_urdf in BUILTIN_ROBOTS:
-        spec = BUILTIN_ROBOTS[name_or_urdf]
+    if is_builtin(name_or_urdf):
+        spec = builtin_spec(name_or_urdf)
         if joints is not None:
             merged = dict(spec.joints) | {k: float(x) for k, x in joints.items()}
-            spec = RobotSpec(spec.name, spec.urdf, spec.package, tuple(sorted(merged.items())))
+            spec = RobotSpec(spec.name, spec.urdf, spec.package, tuple(sorted(merged.items())), spec.geometry)
         return robot_mesh(spec)
     p = Path(name_or_urdf).expanduser()
     if p.suffix.lower() in (".stl", ".obj", ".ply", ".glb", ".gltf", ".off"):
@@ -360,8 +428,8 @@ def load_robot(
         return _plain_mesh(str(p.resolve()))
     if p.suffix.lower() != ".urdf" and not p.exists():
         raise ValueError(
-            f"{name_or_urdf!r} is neither a builtin robot {sorted(BUILTIN_ROBOTS)} "
-            "nor a URDF path"
+            f"{name_or_urdf!r} is neither a builtin robot {sorted(BUILTIN_ROBOTS)}, "
+            "a catalogue arm (python -m plugins.synth.catalogue lists them) nor a URDF path"
         )
     spec = RobotSpec(
         name=p.stem,
