@@ -228,11 +228,21 @@ def _metrics_of(result: RunResult, name: str) -> Metrics:
 
 
 def _score_as_empty(pipeline: Pipeline, cache: Cache, node: str, metrics_node: str) -> Metrics:
-    """A failed scene counts as no predictions: its ground truth is read and every instance missed."""
-    source = run_pipeline(pipeline, cache, requested=[node], progress=False).outputs[node]
-    truth = next(v for v in source.values() if isinstance(v, GroundTruth))
-    spec = pipeline.nodes[metrics_node]
-    return spec.spec.func(spec.config, registrations=Registrations.empty(), ground_truth=truth)["metrics"]
+    """A failed scene counts as no predictions: its ground truth is read and every instance missed.
+
+    The metrics node's models are read too when it is wired to them (several models, or ground
+    truth that names its models, need them): one empty Registrations per model."""
+    evaluate = pipeline.nodes[metrics_node]
+    models_source = evaluate.wiring.get("model")
+    sources = [] if models_source is None else (models_source if isinstance(models_source, list) else [models_source])
+    requested = list(dict.fromkeys([node, *(source for source, _ in sources)]))
+    outputs = run_pipeline(pipeline, cache, requested=requested, progress=False).outputs
+    truth = next(v for v in outputs[node].values() if isinstance(v, GroundTruth))
+    if not sources:
+        return evaluate.spec.func(evaluate.config, registrations=Registrations.empty(), ground_truth=truth)["metrics"]
+    models = [outputs[source][port] for source, port in sources]
+    return evaluate.spec.func(evaluate.config, registrations=[Registrations.empty() for _ in models],
+                              ground_truth=truth, model=models)["metrics"]
 
 
 def _run_scene(cfg: DictConfig, bench: BenchmarkConfig, cache: Cache, scene: BenchmarkScene) -> dict:

@@ -151,6 +151,9 @@ def write_atomic(path: str | os.PathLike, write) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     descriptor, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
+        # mkstemp creates 0600; the file gets the mode open() would give it, so that other users
+        # can read outputs and entries of a shared cache when the umask allows it.
+        os.fchmod(descriptor, 0o666 & ~current_umask())
         with os.fdopen(descriptor, "wb") as stream:
             write(stream)
             stream.flush()
@@ -163,6 +166,20 @@ def write_atomic(path: str | os.PathLike, write) -> None:
             raise CacheWriteError(error.errno, f"no space left to write {path}; free disk space or move "
                                   f"the cache (cache.dir=...)") from error
         raise
+
+
+def current_umask() -> int:
+    """The process's umask, read without changing it where /proc allows (os.umask can only set it)."""
+    try:
+        with open("/proc/self/status") as status:
+            for line in status:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    mask = os.umask(0o022)  # no /proc: set and restore (not atomic, so only as the fallback)
+    os.umask(mask)
+    return mask
 
 
 def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> None:

@@ -8,8 +8,12 @@ when the scene's ground truth is known.
 
 from __future__ import annotations
 
+import fnmatch
 import json
 import logging
+import os
+import re
+import stat
 import sys
 from pathlib import Path
 
@@ -26,13 +30,41 @@ from .config import conf_dir, register_schemas
 from .dag import Pipeline, PipelineError, build_pipeline
 from .models import expand_models
 from .registry import RUN_FILE_FINALISERS, RegistryError
-from .runner import RunResult, StageError, run_pipeline
+from .runner import Interrupted, RunResult, StageError, run_pipeline
 
 log = logging.getLogger("mrg_pipeline")
 
 
 class UserError(Exception):
     """An error the user can fix; printed as one line, exit status 2."""
+
+
+# The files of a run directory that are a contract (README, "out/ then holds"), plus the
+# benchmark's and the comparison's reports: a run into a used directory removes every one of
+# them it does not write itself, so no file there is from an earlier run. Other files are the
+# user's and stay.
+RUN_OUTPUTS = ("instances.json", "instances.csv", "scene.glb", "residual.ply", "scene.xml", "model.stl",
+               "scene.mcap", "top.png", "perspective.png", "report.md", "manifest.json", "metrics.json",
+               "benchmark.json", "benchmark.md", "compare.json", "compare.md")
+RUN_OUTPUT_PATTERNS = ("model_*.stl",)
+
+
+def remove_earlier_outputs(output_dir: Path) -> list[str]:
+    """Delete the contract files (and the temporaries of their atomic writes) that an earlier run
+    left in ``output_dir``; returns the names removed. Called before a run writes anything."""
+    if not output_dir.is_dir():
+        return []
+    removed = []
+    for entry in output_dir.iterdir():
+        temporary = re.fullmatch(r"\.(.+)\.[^.]+\.tmp", entry.name)  # write_atomic's .<name>.<random>.tmp
+        owner = temporary.group(1) if temporary else entry.name
+        ours = owner in RUN_OUTPUTS or any(fnmatch.fnmatchcase(owner, p) for p in RUN_OUTPUT_PATTERNS)
+        if ours and (entry.is_file() or entry.is_symlink()):
+            entry.unlink()
+            removed.append(entry.name)
+    if removed:
+        log.info("removed the earlier run's %s from %s", ", ".join(sorted(removed)), output_dir)
+    return sorted(removed)
 
 
 def resolve_cache_dir(directory: str) -> Path:
@@ -55,7 +87,11 @@ def requested_nodes(pipeline: Pipeline) -> list[str]:
 
 
 def execute(cfg: DictConfig, output_dir: Path) -> RunResult:
-    """Build, run and write one pipeline run into ``output_dir``; shared by the CLI and the tests."""
+    """Build, run and write one pipeline run into ``output_dir``; shared by the CLI and the tests.
+
+    ``output_dir`` then holds this run's outputs only: what an earlier run wrote there and this
+    one does not (``metrics.json`` of a run with ground truth, ...) is removed first."""
+    remove_earlier_outputs(output_dir)
     pipeline = build_pipeline(cfg)
     cache = Cache(resolve_cache_dir(cfg.cache.dir), enabled=cfg.cache.enabled, refresh=cfg.cache.refresh)
     result = run_pipeline(pipeline, cache, requested=requested_nodes(pipeline), progress=cfg.progress)
@@ -149,22 +185,197 @@ def summary(result: RunResult, model_name: str = "instance") -> str:
 def hydra_app(run, what: str):
     """A Hydra app over ``conf/`` that returns ``run(cfg, output_dir)``: the entry points of the CLI,
     the benchmark and the comparison. Errors a user can act on end in one line on stderr and exit
-    status 2; the traceback goes to the job log for developers."""
+    status 2; the traceback goes to the job log for developers. Ctrl-C is one line and exit status
+    130. Before Hydra parses the command line, values with non-ASCII characters are quoted for its
+    lexer and the output dir is checked (Hydra's own failure there is a double traceback)."""
 
     @hydra.main(config_path=str(conf_dir()), config_name="config", version_base="1.3")
     def _app(cfg: DictConfig) -> float:
         try:
             return run(cfg, Path(HydraConfig.get().runtime.output_dir))
+        except KeyboardInterrupt as error:
+            log.debug("%s interrupted", what, exc_info=True)
+            print(interrupted_message(error, bool(cfg.get("cache", {}).get("enabled", True))), file=sys.stderr)
+            sys.exit(130)
         except (PipelineError, RegistryError, StageError, UserError, OSError, ValueError) as error:
             log.debug("%s failed", what, exc_info=True)
             print(f"error: {error}", file=sys.stderr)
             sys.exit(2)
 
-    return _app
+    def entry() -> None:
+        try:
+            sys.argv[1:] = quote_overrides(sys.argv[1:])
+            check_output_dir(sys.argv[1:])
+        except UserError as error:
+            print(f"error: {error}", file=sys.stderr)
+            sys.exit(2)
+        try:
+            register_schemas()
+            _app()
+        except KeyboardInterrupt as error:  # while Hydra composes the config or sets up the job
+            print(interrupted_message(error, True), file=sys.stderr)
+            sys.exit(130)
+
+    return entry
+
+
+def interrupted_message(error: KeyboardInterrupt, cache_enabled: bool) -> str:
+    """The one line for Ctrl-C: which node was running (when the runner was), and what was kept."""
+    node = getattr(error, "node", None) if isinstance(error, Interrupted) else None
+    where = f" during {node}" if node else ""
+    if not cache_enabled:
+        return f"interrupted{where}; nothing was stored (cache.enabled=false)"
+    return f"interrupted{where}; finished stages are cached, rerun to resume"
+
+
+# --- the command line, before Hydra reads it ---------------------------------------------------
+
+_OVERRIDE = re.compile(r"(?P<key>[~+]{0,2}[^=~+'\"\s][^=]*)=(?P<value>.*)", re.S)
+
+
+def _parsed_value(override: str):
+    """What Hydra's override parser reads from ``override``, or raises its OverrideParseException."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    return OverridesParser.create().parse_overrides([override])[0].value()
+
+
+def _parses(override: str) -> bool:
+    from hydra.errors import HydraException
+
+    try:
+        _parsed_value(override)
+    except HydraException:
+        return False
+    return True
+
+
+def _quoted(key: str, text: str) -> str | None:
+    """``text`` as one Hydra quoted string that reads back as ``text`` exactly, or None."""
+    escaped = text.replace("\\", "\\\\").replace("'", "\\'")
+    for candidate in (f"'{text}'", f'"{text}"', f"'{escaped}'"):
+        try:
+            if str(_parsed_value(f"{key}={candidate}")) == text:
+                return candidate
+        except Exception:  # noqa: BLE001 - any parse failure: try the next form
+            continue
+    return None
+
+
+def _quote_items(key: str, text: str) -> str | None:
+    """Each comma-separated item of ``text`` that is not ASCII, quoted; None when an item is itself
+    structured (brackets, braces) and so cannot be quoted without changing what it means."""
+    items = []
+    for item in text.split(","):
+        stripped = item.strip()
+        if stripped.isascii() or (len(stripped) > 1 and stripped[0] == stripped[-1] and stripped[0] in "'\""):
+            items.append(item)
+            continue
+        if any(c in stripped for c in "[]{}"):
+            return None
+        quoted = _quoted(key, stripped)
+        if quoted is None:
+            return None
+        items.append(quoted)
+    return ",".join(items)
+
+
+def quote_overrides(argv: list[str]) -> list[str]:
+    """The command line with every override value that Hydra's lexer rejects for non-ASCII
+    characters (``input.scene=in/ünï/scène.ply``) quoted (``input.scene='in/ünï/scène.ply'``),
+    item by item in lists (``[a,b]``) and sweeps (``a,b``); everything else as given. Raises
+    UserError with the form to type when a value is too structured to quote safely."""
+    out = []
+    for arg in argv:
+        match = _OVERRIDE.fullmatch(arg)
+        if arg.startswith("-") or match is None or arg.isascii() or _parses(arg):
+            out.append(arg)
+            continue
+        key, value = match["key"], match["value"]
+        if len(value) > 1 and value[0] == "[" and value[-1] == "]":
+            inner = _quote_items(key, value[1:-1])
+            quoted = None if inner is None else f"[{inner}]"
+        else:
+            quoted = _quote_items(key, value)
+        if quoted is None or not _parses(f"{key}={quoted}"):
+            raise UserError(f"the override {arg!r} has non-ASCII characters, which Hydra reads only inside "
+                            f"quotes; quote each path or name in it, e.g. {key}='in/scène.ply' (in the shell: "
+                            f"\"{key}='in/scène.ply'\")")
+        log.debug("override %r passed to Hydra as %r", arg, f"{key}={quoted}")
+        out.append(f"{key}={quoted}")
+    return out
+
+
+# Hydra flags after which nothing is run, so no output dir is made.
+_NO_RUN_FLAGS = ("--cfg", "-c", "--help", "-h", "--hydra-help", "--info", "-i", "--version",
+                 "--shell-completion", "-sc")
+
+
+def _unquote(value: str) -> str:
+    value = value.strip()
+    if len(value) > 1 and value[0] == value[-1] and value[0] in "'\"":
+        return value[1:-1]
+    return value
+
+
+def _configured_dir(key: str) -> str | None:
+    """``hydra.run.dir`` / ``hydra.sweep.dir`` as conf/config.yaml sets it (uninterpolated)."""
+    try:
+        value = OmegaConf.select(OmegaConf.load(conf_dir() / "config.yaml"), key)
+    except Exception:  # noqa: BLE001 - no readable config: Hydra will say so itself
+        return None
+    return str(value) if value is not None else None
+
+
+def _why_not_writable(path: Path) -> str | None:
+    """Why a folder cannot be made or written at ``path`` (its nearest existing ancestor named), or None."""
+    existing = path
+    while True:
+        try:
+            mode = existing.stat().st_mode
+            break
+        except (FileNotFoundError, NotADirectoryError):
+            if existing.parent == existing:
+                return f"{existing} does not exist"
+            existing = existing.parent
+        except OSError as error:
+            return f"{os.path.abspath(existing)}: {error.strerror or error}"
+    shown = os.path.abspath(existing)
+    if not stat.S_ISDIR(mode):
+        return f"{shown} is not a folder"
+    if not os.access(existing, os.W_OK | os.X_OK):
+        return f"{shown} is not writable"
+    return None
+
+
+def check_output_dir(argv: list[str]) -> None:
+    """Raise UserError (one line naming the dir and the override to change) when the run's output
+    dir (``hydra.run.dir``, with -m ``hydra.sweep.dir``) can neither be created nor written."""
+    if any(arg in _NO_RUN_FLAGS or arg.startswith(("--cfg=", "--info=")) for arg in argv):
+        return
+    key = "hydra.sweep.dir" if ("-m" in argv or "--multirun" in argv) else "hydra.run.dir"
+    value = None
+    for arg in argv:
+        name, equals, given = arg.partition("=")
+        if equals and name.lstrip("+") == key:
+            value = _unquote(given)
+    if value is None:
+        value = _configured_dir(key)
+    if not value:
+        return
+    static = value.split("${", 1)[0]  # interpolations (${now:...}) resolve later; check what precedes them
+    if "${" in value:
+        static = static if static.endswith("/") else os.path.dirname(static)
+        if not static:
+            return
+    problem = _why_not_writable(Path(static))
+    if problem:
+        raise UserError(f"cannot write the output dir {value} ({key}): {problem}; choose another with {key}=...")
 
 
 def run_cli(cfg: DictConfig, output_dir: Path) -> float:
     """The main job: one pipeline run (or, with ``compare`` / ``benchmark`` in the config, those)."""
+    remove_earlier_outputs(output_dir)
     if cfg.get("compare") is not None:  # +experiment=compare_methods: every estimator (mrg_pipeline/compare.py)
         from .compare import run_compare_cli
 
@@ -188,5 +399,4 @@ def _model_name(result: RunResult) -> str:
 
 
 def main() -> None:
-    register_schemas()
     hydra_app(run_cli, "run")()

@@ -30,6 +30,17 @@ class InputFileError(StageError):
     """A file named in the config cannot be read."""
 
 
+class Interrupted(KeyboardInterrupt):
+    """Ctrl-C (SIGINT) while the runner worked on ``node``; the entries already stored stay valid.
+
+    A KeyboardInterrupt, so code that handles Ctrl-C handles this too; the CLI turns it into one line.
+    """
+
+    def __init__(self, node: str) -> None:
+        super().__init__(node)
+        self.node = node
+
+
 @dataclass
 class StageRecord:
     name: str
@@ -102,6 +113,14 @@ def run_pipeline(
     def materialise(name: str) -> dict[str, Artefact]:
         if name in values:
             return values[name]
+        try:
+            return compute(name)
+        except Interrupted:  # an upstream node's, already named
+            raise
+        except KeyboardInterrupt:
+            raise Interrupted(name) from None
+
+    def compute(name: str) -> dict[str, Artefact]:
         node = pipeline.nodes[name]
         record = records[name]
         bar.set_postfix_str(name)
@@ -133,16 +152,17 @@ def run_pipeline(
         bar.update(1)
         return outputs
 
-    for name in wanted:
-        materialise(name)
+    try:
+        for name in wanted:
+            materialise(name)
+    finally:
+        bar.close()  # also on errors and Ctrl-C: no half-drawn bar before the error line
     for name, record in records.items():
         stage_name = pipeline.nodes[name].spec.name
         if record.status == "skipped" and cache.has(stage_name, keys[name]):
             record.status = "cached"
         if record.status == "cached":
             record.compute_seconds = cache.compute_seconds(stage_name, keys[name])
-    bar.update(len(pipeline.nodes) - bar.n)
-    bar.close()
     return RunResult(values, records, time.perf_counter() - started, keys,
                      str(cache.directory.resolve()) if cache.enabled else None)
 
@@ -177,4 +197,4 @@ def _metadata(node: Node, key: str) -> dict:
     }
 
 
-__all__ = ["run_pipeline", "compute_keys", "RunResult", "StageRecord", "StageError", "InputFileError"]
+__all__ = ["run_pipeline", "compute_keys", "RunResult", "StageRecord", "StageError", "InputFileError", "Interrupted"]
