@@ -172,11 +172,15 @@ def summary(result: RunResult, model_name: str = "instance") -> str:
             lines.append(row)
     if metrics is not None and metrics.scalars:
         s = metrics.scalars
+
+        def value(name: str) -> str:  # "-": undefined (recall without a ground-truth instance)
+            number = float(s.get(name, float("nan")))
+            return f"{number:.3f}" if np.isfinite(number) else "-"
+
         lines.append(
             f"ground truth: {int(s.get('n_gt', 0))} instance(s); one-to-one at RE<=15 deg, TE<=0.2 m: "
-            f"recall {s.get('recall_o2o', float('nan')):.3f}, precision {s.get('precision_o2o', float('nan')):.3f}; "
-            f"at RE<=2 deg, TE<=2 cm: recall {s.get('recall_o2o_strict', float('nan')):.3f}, "
-            f"precision {s.get('precision_o2o_strict', float('nan')):.3f}")
+            f"recall {value('recall_o2o')}, precision {value('precision_o2o')}; "
+            f"at RE<=2 deg, TE<=2 cm: recall {value('recall_o2o_strict')}, precision {value('precision_o2o_strict')}")
     cached = sum(r.status == "cached" for r in result.records.values())
     lines.append(f"{len(result.records)} stages ({cached} from cache) in {result.total_seconds:.1f} s")
     return "\n".join(lines)

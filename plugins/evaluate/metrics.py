@@ -20,11 +20,14 @@ Two ways of counting successes, each at two threshold pairs (the paper's Welding
     summed TE. Unmatched predictions (duplicates included) are false positives.
     ``precision = successes / n_pred``, ``recall = successes / n_gt``.
 
-Conventions for empty sets (so that every scene has a value to average): precision is
-1.0 when ``n_pred == 0`` and ``n_gt == 0`` (nothing to find, nothing claimed) and 0.0 when
-``n_pred == 0 < n_gt``; recall is 1.0 when ``n_gt == 0``. F1 is ``2 P R / (P + R)``, 0.0
-when ``P + R == 0``. (PointCLM's code scores a scene without predictions 0/0; scenes
-without ground truth do not occur in its benchmarks.)
+Conventions for empty sets. A scene whose ground truth is known but holds no instance (a
+scan of distractors only) has no recall: ``recall`` is NaN (``null`` in ``metrics.json``)
+when ``n_gt == 0``, and so is F1, as PointCLM's and MIRETR's evaluation code give 0/0 there.
+Such a scene counts in precision only, so it cannot earn recall it was never asked for, and
+``aggregate`` leaves it out of the recall mean. Precision is 1.0 when ``n_pred == 0`` and
+``n_gt == 0`` (nothing claimed, nothing wrong), 0.0 when ``n_pred == 0 < n_gt`` (PointCLM's
+0/0 there would drop a scene whose robots were all missed from the precision mean). F1 is
+``2 P R / (P + R)``, 0.0 when ``P + R == 0``.
 
 Scalars per scene: ``n_gt``, ``n_pred``, and for each ``<mode>`` in ``o2o``, ``pointclm``,
 ``o2o_strict``, ``pointclm_strict``: ``recall_<mode>``, ``precision_<mode>``, ``f1_<mode>``,
@@ -179,11 +182,11 @@ def one_to_one(hits: np.ndarray, te: np.ndarray, translation_threshold: float) -
 def _counts(mode: str, successes: int, recalled: int, n_pred: int, n_gt: int) -> dict[str, float]:
     """recall/precision/f1/successes of one counting mode, with the empty-set conventions."""
     precision = successes / n_pred if n_pred else (1.0 if n_gt == 0 else 0.0)
-    recall = recalled / n_gt if n_gt else 1.0
+    recall = recalled / n_gt if n_gt else float("nan")  # no instance to recall: undefined, not 1
     return {
         f"recall_{mode}": recall,
         f"precision_{mode}": precision,
-        f"f1_{mode}": _harmonic(precision, recall),
+        f"f1_{mode}": _harmonic(precision, recall) if n_gt else float("nan"),
         f"successes_{mode}": successes,
     }
 
@@ -198,25 +201,31 @@ def aggregate(per_scene: list[Metrics]) -> dict[str, float]:
     For each counting mode ``<mode>`` (``o2o``, ``pointclm``, ``o2o_strict``,
     ``pointclm_strict``): ``MR_<mode>`` and ``MP_<mode>``, the means of the per-scene recall
     and precision, and ``MF_<mode> = 2 MR MP / (MR + MP)`` computed from those two means
-    (not the mean of per-scene F1; 0.0 when MR + MP == 0). Also ``n_scenes`` (scenes with
-    ground truth), ``n_gt`` / ``n_pred`` (totals), and ``mean_re_deg`` / ``mean_te_m``
-    (mean over scenes that have one-to-one hits). Scenes whose ground truth is unknown
-    (empty scalars) are skipped; with none left every mean is NaN.
+    (not the mean of per-scene F1; 0.0 when MR + MP == 0). A scene without ground-truth
+    instances has no recall (module docstring): it is left out of MR and counts in MP. Also
+    ``n_scenes`` (scenes with ground truth), ``n_scenes_recall`` (those with at least one
+    instance, the scenes MR averages), ``n_gt`` / ``n_pred`` (totals), and ``mean_re_deg`` /
+    ``mean_te_m`` (mean over scenes that have one-to-one hits). Scenes whose ground truth is
+    unknown (empty scalars) are skipped; a mean over no scene is NaN, and so is MF then.
     """
     scenes = [m.scalars for m in per_scene if m.scalars]
     result: dict[str, float] = {"n_scenes": len(scenes)}
     for mode in MODES:
-        if scenes:
-            mean_recall = float(np.mean([s[f"recall_{mode}"] for s in scenes]))
-            mean_precision = float(np.mean([s[f"precision_{mode}"] for s in scenes]))
-            mean_f = _harmonic(mean_precision, mean_recall)
-        else:
-            mean_recall = mean_precision = mean_f = float("nan")
+        mean_recall = _finite_mean([s[f"recall_{mode}"] for s in scenes])
+        mean_precision = _finite_mean([s[f"precision_{mode}"] for s in scenes])
+        mean_f = (_harmonic(mean_precision, mean_recall)
+                  if np.isfinite(mean_recall) and np.isfinite(mean_precision) else float("nan"))
         result[f"MR_{mode}"], result[f"MP_{mode}"], result[f"MF_{mode}"] = mean_recall, mean_precision, mean_f
+    result["n_scenes_recall"] = sum(bool(s["n_gt"]) for s in scenes)
     result["n_gt"] = float(sum(s["n_gt"] for s in scenes))
     result["n_pred"] = float(sum(s["n_pred"] for s in scenes))
     for name in ("mean_re_deg", "mean_te_m"):
-        values = np.array([s[name] for s in scenes], dtype=np.float64)
-        values = values[np.isfinite(values)]
-        result[name] = float(values.mean()) if len(values) else float("nan")
+        result[name] = _finite_mean([s[name] for s in scenes])
     return result
+
+
+def _finite_mean(values: list[float]) -> float:
+    """Mean of the finite values (NaN marks a scene where the quantity is undefined); NaN if none."""
+    array = np.asarray(values, dtype=np.float64)
+    array = array[np.isfinite(array)]
+    return float(array.mean()) if len(array) else float("nan")

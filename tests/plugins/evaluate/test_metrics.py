@@ -153,12 +153,13 @@ def test_one_to_one_tie_break_by_translation_error():
 
 def test_empty_set_conventions():
     empty_gt = score(predictions(), gt=[]).scalars
-    assert empty_gt["precision_o2o"] == 1.0 and empty_gt["recall_o2o"] == 1.0 and empty_gt["f1_o2o"] == 1.0
+    # No instance to recall: recall and F1 undefined (the scene counts in precision only).
+    assert empty_gt["precision_o2o"] == 1.0 and math.isnan(empty_gt["recall_o2o"]) and math.isnan(empty_gt["f1_o2o"])
     no_pred = score(predictions()).scalars
     assert no_pred["precision_o2o"] == 0.0 and no_pred["recall_o2o"] == 0.0 and no_pred["f1_o2o"] == 0.0
     assert math.isnan(no_pred["mean_re_deg"]) and math.isnan(no_pred["mean_te_m"])
     spurious = score(predictions(GT[0]), gt=[])
-    assert spurious.scalars["precision_pointclm"] == 0.0 and spurious.scalars["recall_pointclm"] == 1.0
+    assert spurious.scalars["precision_pointclm"] == 0.0 and math.isnan(spurious.scalars["recall_pointclm"])
     np.testing.assert_array_equal(spurious.matched_ground_truth, [-1])
     assert np.isnan(spurious.rotation_error_deg).all() and np.isnan(spurious.translation_error_m).all()
 
