@@ -43,6 +43,9 @@ class Sample:
     gt_poses:         (J, 4, 4) float64 model-to-scene transforms (x_scene = R x_model + t).
     visible_fraction: (J,) float64 in [0, 1].
     scene_id, tier:   from index.json.
+    joints:           (J, A) float64 each instance's joint configuration (rad, m) in posed-arm
+                      datasets, columns ``joint_names``; (J, 0) where instances are rigid copies.
+    robot:            the scene's target robot (builtin / catalogue name or file stem).
     """
 
     scene_points: np.ndarray
@@ -52,6 +55,9 @@ class Sample:
     visible_fraction: np.ndarray
     scene_id: str
     tier: str
+    joints: np.ndarray | None = None
+    joint_names: list[str] | None = None
+    robot: str = ""
 
 
 def voxel_downsample(points: np.ndarray, voxel_size: float, *columns: np.ndarray):
@@ -150,8 +156,11 @@ class SceneDataset:
         return sample
 
     def _sample(self, record, points, labels, model_points, poses, visible) -> Sample:
+        poses = np.asarray(poses, np.float64)
+        joints = np.asarray(record.get("joints", np.zeros((len(poses), 0))), np.float64).reshape(len(poses), -1)
         return Sample(np.asarray(points, np.float32), np.asarray(labels, np.int32), np.asarray(model_points, np.float32),
-                      np.asarray(poses, np.float64), np.asarray(visible, np.float64), record["scene_id"], record["tier"])
+                      poses, np.asarray(visible, np.float64), record["scene_id"], record["tier"], joints,
+                      list(record.get("joint_names", [])), record.get("robot", ""))
 
     def _model_points(self, model) -> np.ndarray:
         digest = hashlib.sha1(model.vertices.tobytes() + model.faces.tobytes()).hexdigest()

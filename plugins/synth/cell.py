@@ -60,6 +60,15 @@ class CellConfig:
     rail_height_m: float = 0.2  # top of the track beams above the floor
     rail_width_m: float = 0.5
     rail_carriage_height_m: float = 0.05  # plate on the track the robot base stands on
+    # Wall and ceiling mounts: each robot (drawn after the rail draw) hangs from a gantry beam
+    # (base z axis down, lowest link 0.2-1.0 m above the floor) or sits on the side of a column
+    # (base z axis horizontal) with these probabilities. Both 0 draw nothing, as rails.
+    ceiling_mount_probability: float = 0.0
+    wall_mount_probability: float = 0.0
+    # Grow the floor (both sides by one factor) until the fenced area is at least this many
+    # times the robots' footprint discs (radius + clearance), so cells of large arms or many
+    # robots fit; 0 keeps the configured floor.
+    floor_robot_area_factor: float = 0.0
     fences: bool = True
     fence_inset_m: float = 0.4  # floor visible outside the fence, as in a hall
     fence_height_m: float = 2.0
@@ -67,6 +76,9 @@ class CellConfig:
     fence_wire_pitch_m: float = 0.05  # horizontal wires; vertical ones at twice this
     fence_wire_width_m: float = 0.004
     fence_door_width_m: float = 1.2
+    # Opaque welding screens (1-2.4 m wide, 1.8-2.4 m tall) standing right next to robots,
+    # as tables do: the heavy-occlusion cells. 0 draws nothing.
+    n_screens: int = 0
     n_welding_tables: int = 3
     n_fixtures: int = 2
     n_car_bodies: int = 1
@@ -104,6 +116,8 @@ class CellLayout:
             Defaults to all 0.
         extra_models: the extra target models ``(vertices (V,3) float64, faces (F,3) int64)``,
             model frame, as passed to :func:`build_cell`.
+        floor_xy_m: (2,) float64 the floor's sides as built (larger than the config's when
+            ``floor_robot_area_factor`` grew it).
     """
 
     meshes: list[Mesh]
@@ -118,6 +132,7 @@ class CellLayout:
     fence_xy: np.ndarray = field(default_factory=lambda: np.zeros(4))
     instance_models: np.ndarray | None = None
     extra_models: list[Mesh] = field(default_factory=list)
+    floor_xy_m: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if self.instance_models is None:
@@ -462,6 +477,17 @@ def _pallet(rng: np.random.Generator) -> tuple[Mesh, float, float]:
     return _boxes(c, s), L, W
 
 
+def _screen(rng: np.random.Generator) -> tuple[Mesh, float, float]:
+    """Welding screen: an opaque panel on a tube frame with two feet. Returns mesh, width, depth."""
+    L, H, D = rng.uniform(1.0, 2.4), rng.uniform(1.8, 2.4), 0.5
+    c = [[0, 0, 0.15 + (H - 0.15) / 2], [0, 0, H], [-L / 2, 0, H / 2], [L / 2, 0, H / 2]]
+    s = [[L, 0.01, H - 0.15], [L, 0.04, 0.04], [0.04, 0.04, H], [0.04, 0.04, H]]
+    for x in (-L / 2 + 0.02, L / 2 - 0.02):
+        c.append([x, 0, 0.02])
+        s.append([0.05, D, 0.04])
+    return _boxes(c, s), L, D
+
+
 def _cable_tray(length: float, height: float) -> Mesh:
     """Overhead U-channel tray on two floor posts, along local x."""
     w, side = 0.3, 0.08
@@ -553,7 +579,22 @@ def build_cell(
             f"extra_counts {extra_counts} must give one count >= 0 per extra target ({len(extras)})"
         )
     n_targets = cfg.n_instances + sum(extra_counts)
-    hx, hy = cfg.floor_x_m / 2, cfg.floor_y_m / 2
+    floor_x, floor_y = cfg.floor_x_m, cfg.floor_y_m
+    if cfg.floor_robot_area_factor > 0:
+        radii = [_robot_geometry(tv)[0]] * cfg.n_instances
+        radii += [_robot_geometry(v)[0] for (v, _), n in zip(extras, extra_counts) for _ in range(n)]
+        radii += [_robot_geometry(np.asarray(distractors[i % len(distractors)][0], float))[0]
+                  for i in range(cfg.n_distractors)] if distractors else []
+        needed = cfg.floor_robot_area_factor * np.pi * np.sum((np.asarray(radii) + cfg.instance_clearance_m) ** 2)
+        margin = 2 * (cfg.fence_inset_m + 0.1 + cfg.wall_margin_m) if cfg.fences else 2 * (0.1 + cfg.wall_margin_m)
+        grow = 1.0
+        while (floor_x * grow - margin) * (floor_y * grow - margin) < needed:
+            grow *= 1.1
+        # the widest robot must fit across the fence too
+        while min(floor_x, floor_y) * grow - margin < 2.5 * (max(radii, default=0.0) + cfg.instance_clearance_m):
+            grow *= 1.1
+        floor_x, floor_y = floor_x * grow, floor_y * grow
+    hx, hy = floor_x / 2, floor_y / 2
     fence = np.array([-hx, hx, -hy, hy], float)
     if cfg.fences:
         fence += [cfg.fence_inset_m, -cfg.fence_inset_m, cfg.fence_inset_m, -cfg.fence_inset_m]
@@ -621,6 +662,31 @@ def build_cell(
                 local = np.concatenate([[[offset, 0.0, r_body]], _rect_circles(length, cfg.rail_width_m)])
                 got = _place(rng, occ, local, _uniform(robot_inside[:2], robot_inside[2:]),
                              robot_inside, cfg.instance_clearance_m, False, tries)
+            mount = None
+            if got is None and (cfg.ceiling_mount_probability > 0 or cfg.wall_mount_probability > 0):
+                u = rng.random()
+                if u < cfg.ceiling_mount_probability:
+                    mount = "ceiling"
+                elif u < cfg.ceiling_mount_probability + cfg.wall_mount_probability:
+                    mount = "wall"
+            if mount is not None:
+                T, structure, circ = _mounted(cfg, mount, v, r_body, height, rng, occ, robot_inside, tries)
+                if T is None:
+                    mount = None  # no spot for the structure: placed as on the floor below
+                else:
+                    placed.append((structure, LABEL_BACKGROUND, "gantry" if mount == "ceiling" else "wall_column",
+                                   circ[1:]))
+                    xy = T[:2, 3].copy()
+                    placed.append(((v @ T[:3, :3].T + T[:3, 3], f), label,
+                                   f"{kind}_{label}" if label >= 0 else kind, circ[:1]))
+                    robots.append((circ[0, :2], float(circ[0, 2]), float((v @ T[:3, :3].T + T[:3, 3])[:, 2].max())))
+                    if label >= 0:
+                        inst_poses.append(T)
+                        inst_radii.append(r_body)
+                        inst_models.append(model)
+                    else:
+                        distr_poses.append(T)
+                    continue
             if got is not None:
                 rail_xy, rail_yaw, rail_circ = got
                 occ.add(rail_circ[:1], soft_extra=cfg.robot_envelope_margin_m)
@@ -666,7 +732,8 @@ def build_cell(
         if not with_car or cfg.n_car_bodies == 0:
             raise ValueError(
                 f"could not place target instance {failed[0]} of {n_targets} (radius "
-                f"{failed[1]:.2f} m) on a {cfg.floor_x_m} x {cfg.floor_y_m} m floor"
+                f"{failed[1]:.2f} m) on a {floor_x:.1f} x {floor_y:.1f} m floor; raise "
+                "cell.floor_x_m / floor_y_m or set cell.floor_robot_area_factor (e.g. 4)"
             )
     for mesh, label, name, circ in placed:
         emit(mesh, label, name)
@@ -688,7 +755,8 @@ def build_cell(
     order = rng.permutation(len(robots)) if robots else np.zeros(0, int)
     k = 0
     for maker, count, name in ((_welding_table, cfg.n_welding_tables, "table"),
-                               (_fixture, cfg.n_fixtures, "fixture")):
+                               (_fixture, cfg.n_fixtures, "fixture"),
+                               (_screen, cfg.n_screens, "screen")):
         for _ in range(count):
             mesh, L, W = maker(rng)
             local = _rect_circles(L, W)
@@ -775,4 +843,56 @@ def build_cell(
         fence_xy=fence,
         instance_models=np.asarray(inst_models, np.int64),
         extra_models=extras,
+        floor_xy_m=np.array([floor_x, floor_y]),
     )
+
+
+def _mounted(cfg: CellConfig, mount: str, v: np.ndarray, r_body: float, height: float,
+             rng: np.random.Generator, occ: "_Occupancy", inside, tries: int):
+    """A robot (model vertices (V, 3)) hung from a gantry or fixed to a column side.
+
+    Returns (model-to-world pose (4, 4) of the robot base, structure mesh, circles (k, 3): the
+    robot's floor disc first, then the structure's), or (None, None, None) when nothing fits.
+    The pose is the robot's base frame: z down under a gantry, horizontal on a column.
+    """
+    if mount == "ceiling":
+        beam_z = height + float(rng.uniform(0.2, 1.0))  # base plane; lowest link 0.2-1.0 m up
+        half = r_body + 0.3
+        local = np.array([[0.0, 0.0, r_body], [-half, 0.0, 0.15], [half, 0.0, 0.15]])
+        flip = np.diag([1.0, -1.0, -1.0])                # rotation by pi about x: z points down
+        offset = np.zeros(3)
+    else:
+        mount_z = r_body + float(rng.uniform(0.1, 0.8))  # base centre height on the column
+        # rotation by pi/2 about y: the base z axis points along the column's outward x
+        flip = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
+        offset = np.array([0.2, 0.0, mount_z])
+        reach = v @ flip.T + offset
+        lo, hi = reach[:, :2].min(axis=0), reach[:, :2].max(axis=0)
+        centre = (lo + hi) / 2
+        radius = float(np.linalg.norm(reach[:, :2] - centre, axis=1).max())
+        local = np.array([[centre[0], centre[1], radius], [0.0, 0.0, 0.3]])
+    got = _place(rng, occ, local, _uniform(inside[:2], inside[2:]), inside, cfg.instance_clearance_m, False, tries)
+    if got is None:
+        return None, None, None
+    xy, yaw, circ = got
+    occ.add(circ[:1], soft_extra=cfg.robot_envelope_margin_m)
+    occ.add(circ[1:])
+    if mount == "ceiling":
+        a = 0.3
+        structure = _merge([
+            _boxes([[0, 0, beam_z + 0.02]], [[a, a, 0.04]]),                         # mounting plate
+            _boxes([[0, 0, beam_z + 0.14]], [[2 * half, 0.2, 0.2]]),                  # beam
+            _boxes([[-half, 0, (beam_z + 0.24) / 2], [half, 0, (beam_z + 0.24) / 2]],
+                   [[0.2, 0.2, beam_z + 0.24], [0.2, 0.2, beam_z + 0.24]]),           # posts
+        ])
+        base = np.array([0.0, 0.0, beam_z])
+    else:
+        top = offset[2] + r_body + 0.3
+        structure = _merge([_boxes([[0, 0, top / 2]], [[0.4, 0.4, top]]),             # column
+                            _boxes([[0.19, 0, offset[2]]], [[0.02, 0.5, 0.5]])])        # plate
+        base = offset
+    T = _pose(yaw, [*xy, 0.0])
+    T[:3, :3] = T[:3, :3] @ flip
+    T[:3, 3] = _rigid(base[None], yaw, [*xy, 0.0])[0]
+    structure = (_rigid(structure[0], yaw, [*xy, 0.0]), structure[1])
+    return T, structure, circ

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from .cell import CellConfig, build_cell
-from .robots import BUILTIN_ROBOTS, load_robot
+from .robots import is_builtin, load_robot
 from .scanner import ScannerConfig, scan_cell
 
 __all__ = ["DemoConfig", "DemoScene", "make_demo_scene"]
@@ -46,6 +46,12 @@ class DemoConfig:
     n_extra_instances: int = 2
     cell: CellConfig = field(default_factory=CellConfig)
     scanner: ScannerConfig = field(default_factory=ScannerConfig)
+    # Posed arms: each instance of ``robot`` in its own joint configuration, drawn uniformly
+    # within +-joint_spread_rad of the home pose (wrist joints x wrist_spread_factor), inside
+    # the URDF's limits, above the base plane (plugins.synth.articulation). 0: every instance
+    # at the home pose, as the model (the scene of a config without this field).
+    joint_spread_rad: float = 0.0
+    wrist_spread_factor: float = 2.0
 
 
 @dataclass
@@ -83,6 +89,11 @@ class DemoScene:
     station_index: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int16))
     gt_model_names: list[str] = field(default_factory=list)
     extra_models: list[tuple[str, np.ndarray, np.ndarray]] = field(default_factory=list)
+    # Posed arms: (J, A) float64 each instance's actuated joints (rad, m), columns joint_names;
+    # (J, 0) when the instances are rigid copies of the model.
+    gt_joints: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    joint_names: list[str] = field(default_factory=list)
+    floor_m: np.ndarray = field(default_factory=lambda: np.zeros(2))  # (2,) floor sides as built
 
 
 def _as_dataclass(cls, value):
@@ -94,12 +105,12 @@ def _as_dataclass(cls, value):
 
 def robot_name(spec: str) -> str:
     """Display name of a robot given as ``DemoConfig.robot``: the builtin name or the file stem."""
-    return spec if spec in BUILTIN_ROBOTS else Path(spec).stem
+    return spec if is_builtin(spec) else Path(spec).stem.removesuffix(".urdf")
 
 
 def _model_key(spec: str) -> str:
-    """Identity of a robot model: the builtin name, or the resolved file path."""
-    return spec if spec in BUILTIN_ROBOTS else str(Path(spec).expanduser().resolve())
+    """Identity of a robot model: the builtin or catalogue name, or the resolved file path."""
+    return spec if is_builtin(spec) else str(Path(spec).expanduser().resolve())
 
 
 def make_demo_scene(cfg: DemoConfig) -> DemoScene:
@@ -127,7 +138,25 @@ def make_demo_scene(cfg: DemoConfig) -> DemoScene:
     if bad:
         raise ValueError(f"distractors {bad} are target models {target_names}; a distractor must not be one")
     rng = np.random.default_rng(cfg.seed)
-    target = load_robot(cfg.robot)
+    posed = cfg.joint_spread_rad > 0
+    if posed:
+        from .articulation import arm_model
+        from .robots import RobotSpec, builtin_spec
+
+        if not (is_builtin(cfg.robot) or cfg.robot.endswith((".urdf", ".xacro"))):
+            raise ValueError(f"joint_spread_rad={cfg.joint_spread_rad} needs a robot with joints (a builtin or "
+                             f"catalogue name, or a URDF), not {cfg.robot!r}")
+        spec = builtin_spec(cfg.robot) if is_builtin(cfg.robot) else RobotSpec(
+            name, str(Path(cfg.robot).expanduser().resolve()))
+        arm = arm_model(spec)
+        # a stream of its own: the layout draws stay those of the unposed scene
+        pose_rng = np.random.default_rng([cfg.seed, 0x90_5E])
+        joints = np.array([arm.sample_configuration(pose_rng, cfg.joint_spread_rad, cfg.wrist_spread_factor)
+                           for _ in range(cfg.n_instances)]).reshape(cfg.n_instances, len(arm.joint_names))
+        target = arm.mesh(arm.home)
+        posed_meshes = [arm.mesh(q) for q in joints]
+    else:
+        target = load_robot(cfg.robot)
     extras = [load_robot(r) for r in extra_specs]
     distractors = []
     if cfg.n_distractors > 0:
@@ -144,8 +173,15 @@ def make_demo_scene(cfg: DemoConfig) -> DemoScene:
     cell_cfg = replace(
         _as_dataclass(CellConfig, cfg.cell), n_instances=cfg.n_instances, n_distractors=cfg.n_distractors
     )
-    layout = build_cell(cell_cfg, target, distractors, rng, extra_targets=extras,
-                        extra_counts=[cfg.n_extra_instances] * len(extras))
+    if posed:  # every instance its own model: the posed mesh is the surface the scanner sees
+        layout = build_cell(replace(cell_cfg, n_instances=0), target, distractors, rng,
+                            extra_targets=posed_meshes + extras,
+                            extra_counts=[1] * len(posed_meshes) + [cfg.n_extra_instances] * len(extras))
+        model_names = [name] * (1 + len(posed_meshes)) + extra_names
+    else:
+        layout = build_cell(cell_cfg, target, distractors, rng, extra_targets=extras,
+                            extra_counts=[cfg.n_extra_instances] * len(extras))
+        model_names = target_names
     scan = scan_cell(layout, _as_dataclass(ScannerConfig, cfg.scanner), rng)
     return DemoScene(
         scene_points=scan.points,
@@ -157,6 +193,9 @@ def make_demo_scene(cfg: DemoConfig) -> DemoScene:
         robot_name=name,
         stations=scan.stations,
         station_index=scan.station_index,
-        gt_model_names=[target_names[m] for m in layout.instance_models],
+        gt_model_names=[model_names[m] for m in layout.instance_models],
         extra_models=[(n, np.array(v, np.float64), np.array(f, np.int64)) for n, (v, f) in zip(extra_names, extras)],
+        gt_joints=joints if posed else np.zeros((len(layout.instance_poses), 0)),
+        joint_names=list(arm.joint_names) if posed else [],
+        floor_m=np.asarray(layout.floor_xy_m, np.float64),
     )

@@ -80,6 +80,9 @@ class ScannerConfig:
     # photogrammetry meshes look, which the network must not mistake for something else.
     mode: str = "tls"
     surface_density_per_m2: float = 10000.0
+    # Export as TLS software does: the merged cloud subsampled to one point per voxel of this
+    # edge (metres; the first point of each voxel, a real return, is kept), e.g. 0.01. 0: raw.
+    export_voxel_m: float = 0.0
 
 
 @dataclass
@@ -399,6 +402,16 @@ def _sample_cell(layout: CellLayout, cfg: ScannerConfig, rng: np.random.Generato
                       stations=np.zeros((0, 3)), visible_fraction=vis)
 
 
+def _first_per_voxel(points: np.ndarray, voxel: float) -> np.ndarray:
+    """(K,) int64 sorted indices of the first point (N, 3) in each occupied voxel of edge ``voxel``."""
+    cells = np.floor(points / voxel).astype(np.int64)
+    cells -= cells.min(axis=0)
+    extent = cells.max(axis=0) + 1
+    keys = (cells[:, 0] * extent[1] + cells[:, 1]) * extent[2] + cells[:, 2]
+    _, first = np.unique(keys, return_index=True)
+    return np.sort(first)
+
+
 def scan_cell(layout: CellLayout, cfg: ScannerConfig, rng: np.random.Generator) -> ScanResult:
     """Simulate a registered multi-station TLS survey of a cell.
 
@@ -429,14 +442,18 @@ def scan_cell(layout: CellLayout, cfg: ScannerConfig, rng: np.random.Generator) 
         sta.append(np.full(len(p), s, np.int16))
     points = np.concatenate(pts)
     labels = np.concatenate(labs)
+    station_index, range_sigma = np.concatenate(sta), np.concatenate(sig)
+    if cfg.export_voxel_m > 0:
+        keep = _first_per_voxel(points, cfg.export_voxel_m)
+        points, labels, station_index, range_sigma = points[keep], labels[keep], station_index[keep], range_sigma[keep]
     vis = visible_fraction(
         points, labels, layout, cfg.visibility_samples, cfg.visibility_radius_m, rng
     )
     return ScanResult(
         points=points,
         labels=labels,
-        station_index=np.concatenate(sta),
-        range_sigma=np.concatenate(sig),
+        station_index=station_index,
+        range_sigma=range_sigma,
         stations=stations,
         visible_fraction=vis,
     )

@@ -59,6 +59,23 @@ class TierConfig:
     # pallets); each count is then drawn in [0.5, 1.5] x that.
     clutter_scale: float = 0.5
     pedestal_probability: float = 0.2
+    # Welding screens next to the robots (cell.n_screens = round(this x instances)): heavy occlusion.
+    screens_per_robot: float = 0.0
+
+
+@dataclass
+class ScannerVariation:
+    """Per-scene scanner settings, drawn from the scene's seed (uniform in [low, high], or one of
+    ``export_voxel_m``'s values). An empty list keeps the base ``scanner``'s value; all empty
+    draws nothing, so scenes stay those of a config without this field."""
+
+    angular_step_deg: List[float] = field(default_factory=list)        # [low, high]
+    range_noise_sigma_m: List[float] = field(default_factory=list)     # [low, high]
+    registration_sigma_m: List[float] = field(default_factory=list)    # [low, high] per-station pose error
+    registration_sigma_deg: List[float] = field(default_factory=list)  # [low, high]
+    mixed_pixel_probability: List[float] = field(default_factory=list)  # [low, high]
+    export_voxel_m: List[float] = field(default_factory=list)          # choices: 0 raw, 0.01 a 1 cm export
+    stations: List[int] = field(default_factory=list)                  # [low, high], replaces the tier's
 
 
 def _default_tiers() -> dict[str, TierConfig]:
@@ -94,6 +111,13 @@ class DatasetConfig:
     # larger per side, at most this many times, before the scene fails.
     floor_growth: float = 1.25
     floor_growth_attempts: int = 3
+    # Several target robots: each scene's robot is drawn from this list (builtin, catalogue or
+    # URDF names; plugins/dataset/SPLITS.md names the family splits). Empty: every scene `robot`.
+    robots: List[str] = field(default_factory=list)
+    # Posed arms (plugins.synth.demo.DemoConfig.joint_spread_rad): 0 rigid copies of the model.
+    joint_spread_rad: float = 0.0
+    wrist_spread_factor: float = 2.0
+    scanner_variation: ScannerVariation = field(default_factory=ScannerVariation)
     # --- not in the key ---
     n_scenes: int = 100                 # total over train/val/test, split by the fractions below
     train_fraction: float = 0.7         # the paper's 70/10/20 (Section 4.1)
@@ -154,6 +178,23 @@ def _check(cfg: DatasetConfig) -> None:
                         f"and {cfg.floor_growth_attempts}")
     if cfg.n_scenes < 0:
         problems.append(f"n_scenes must be >= 0, got {cfg.n_scenes}")
+    from plugins.synth.robots import is_builtin
+
+    for name in [*cfg.robots, *cfg.distractors]:
+        if not is_builtin(name) and not Path(name).expanduser().is_file():
+            problems.append(f"robot '{name}' is neither a builtin or catalogue arm (python -m plugins.synth.catalogue "
+                            "lists them) nor an existing URDF / mesh file")
+    if cfg.joint_spread_rad < 0 or cfg.wrist_spread_factor < 0:
+        problems.append(f"joint_spread_rad and wrist_spread_factor must be >= 0, got {cfg.joint_spread_rad} and "
+                        f"{cfg.wrist_spread_factor}")
+    variation = cfg.scanner_variation
+    for name in ("angular_step_deg", "range_noise_sigma_m", "registration_sigma_m", "registration_sigma_deg",
+                 "mixed_pixel_probability", "stations"):
+        bounds = getattr(variation, name)
+        if bounds and (len(bounds) != 2 or bounds[0] > bounds[1] or bounds[0] < 0):
+            problems.append(f"scanner_variation.{name} must be [low, high] with 0 <= low <= high, got {list(bounds)}")
+    if variation.stations and variation.stations[0] < 1:
+        problems.append(f"scanner_variation.stations must start at >= 1, got {list(variation.stations)}")
     if problems:
         raise ValueError("dataset config: " + "; ".join(problems))
 
@@ -194,7 +235,7 @@ def dataset_key(cfg: DatasetConfig) -> str:
     """sha256 of what defines the scenes: the key config, the format version, the code hash of
     this package and plugins.synth (through load_dataset_scene's), and the content of user URDFs."""
     files = {}
-    for path in [cfg.robot, *cfg.distractors]:
+    for path in [cfg.robot, *cfg.robots, *cfg.distractors]:
         if path.endswith(".urdf") or os.sep in path:
             files[path] = file_content_hash(path)  # meshes the URDF references are not hashed
     spec = _stage.load_dataset_scene.stage_spec
@@ -220,12 +261,35 @@ def _demo_config(cfg: DatasetConfig, plan: ScenePlan) -> DemoConfig:
     for name in CLUTTER_FIELDS:
         mean = getattr(cfg.cell, name) * tier.clutter_scale
         clutter[name] = int(rng.integers(int(round(0.5 * mean)), int(round(1.5 * mean)) + 1))
+    if tier.screens_per_robot > 0:
+        clutter["n_screens"] = int(round(tier.screens_per_robot * n_instances))
     cell = replace(cfg.cell, n_instances=n_instances, n_distractors=n_distractors,
                    pedestal_probability=tier.pedestal_probability, **clutter)
+    scanner = replace(cfg.scanner, **{"n_stations": n_stations, **_scanner_draw(cfg.scanner_variation, plan.seed)})
+    robot = cfg.robot
+    if cfg.robots:
+        robot = cfg.robots[int(np.random.default_rng([plan.seed, 0x20B0]).integers(len(cfg.robots)))]
     return DemoConfig(
-        robot=cfg.robot, n_instances=n_instances, seed=plan.seed, distractors=list(cfg.distractors),
-        n_distractors=n_distractors, cell=cell, scanner=replace(cfg.scanner, n_stations=n_stations),
+        robot=robot, n_instances=n_instances, seed=plan.seed, distractors=list(cfg.distractors),
+        n_distractors=n_distractors, cell=cell, scanner=scanner,
+        joint_spread_rad=cfg.joint_spread_rad, wrist_spread_factor=cfg.wrist_spread_factor,
     )
+
+
+def _scanner_draw(variation: ScannerVariation, seed: int) -> dict:
+    """ScannerConfig overrides of one scene (see ScannerVariation), from a stream of their own."""
+    rng = np.random.default_rng([seed, 0x5CA7])
+    out: dict = {}
+    for name in ("angular_step_deg", "range_noise_sigma_m", "registration_sigma_m", "registration_sigma_deg",
+                 "mixed_pixel_probability"):
+        bounds = getattr(variation, name)
+        if bounds:
+            out[name] = float(rng.uniform(bounds[0], bounds[-1]))
+    if variation.export_voxel_m:
+        out["export_voxel_m"] = float(variation.export_voxel_m[int(rng.integers(len(variation.export_voxel_m)))])
+    if variation.stations:
+        out["n_stations"] = int(rng.integers(variation.stations[0], variation.stations[-1] + 1))
+    return out
 
 
 def _does_not_fit(error: ValueError) -> bool:
@@ -273,11 +337,51 @@ def make_scene(cfg: DatasetConfig, plan: ScenePlan):
         "n_points": int(len(labels)),
         "n_instance_points": int((labels >= 0).sum()),
         "visible_fraction": [round(float(v), 4) for v in scene.visible_fraction],
-        "floor_m": [round(attempt_cfg.cell.floor_x_m, 3), round(attempt_cfg.cell.floor_y_m, 3)],
+        "floor_m": [round(float(scene.floor_m[0]), 3), round(float(scene.floor_m[1]), 3)],
         "clutter": {name: getattr(attempt_cfg.cell, name) for name in CLUTTER_FIELDS},
         "robot": scene.robot_name,
     }
+    if attempt_cfg.cell.n_screens:
+        record["clutter"]["n_screens"] = attempt_cfg.cell.n_screens
+    if cfg.robots:
+        record["family"] = _family(scene.robot_name)
+    if scene.joint_names:
+        record["joint_names"] = list(scene.joint_names)
+        record["joints"] = [[round(float(x), 6) for x in row] for row in scene.gt_joints]
+    if any(getattr(cfg.scanner_variation, f.name) for f in dataclasses.fields(ScannerVariation)):
+        drawn = _scanner_draw(cfg.scanner_variation, plan.seed)
+        record["scanner"] = {name: getattr(attempt_cfg.scanner, name) for name in drawn}
+    record["mounts"] = mount_kinds(scene.gt_poses)
+    record["point_spacing_m"] = instance_point_spacing(scene.scene_points, labels)
     return artefacts, record, attempt_cfg
+
+
+def _family(robot: str) -> str:
+    from plugins.synth.catalogue import CATALOGUE
+
+    return CATALOGUE[robot].family if robot in CATALOGUE else robot
+
+
+def mount_kinds(poses: np.ndarray) -> list[str]:
+    """Per instance (J, 4, 4) model-to-world pose: ``floor`` (base on the floor), ``raised``
+    (pedestal or rail), ``ceiling`` (base z axis down) or ``wall`` (base z axis horizontal)."""
+    z_axis = poses[:, 2, 2]
+    return ["ceiling" if z < -0.5 else "wall" if z < 0.5 else "raised" if t > 0.02 else "floor"
+            for z, t in zip(z_axis, poses[:, 2, 3])]
+
+
+def instance_point_spacing(points: np.ndarray, labels: np.ndarray) -> float | None:
+    """Median distance (metres) from a target-instance point to its nearest neighbour on the same
+    instance: the point spacing the scan has on the robots. None without instance points."""
+    from scipy.spatial import cKDTree
+
+    spacings = []
+    for j in np.unique(labels[labels >= 0]):
+        own = points[labels == j]
+        if len(own) > 1:
+            d, _ = cKDTree(own).query(own, k=2)
+            spacings.append(d[:, 1])
+    return round(float(np.median(np.concatenate(spacings))), 5) if spacings else None
 
 
 def _generate_one(cfg: DatasetConfig, plan: ScenePlan, root: str, key: str) -> dict:
