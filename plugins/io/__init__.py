@@ -11,6 +11,7 @@ from mrg_pipeline.artefacts import GroundTruth, PointCloud, TriangleMesh
 from mrg_pipeline.registry import stage
 from plugins.synth.demo import DemoConfig
 
+from .checks import check_sampling, drop_non_finite
 from .readers import (UNIT_SCALE, InputError, model_name_from_path, read_model, read_pose_models, read_poses,
                       read_scene)
 
@@ -55,7 +56,7 @@ def load_inputs(config: InputConfig) -> dict:
     scene_scale = _unit_scale(config.units, "input.units")
     model_scale = _unit_scale(config.model_units or config.units, "input.model_units")
 
-    raw_scene = read_scene(config.scene)
+    raw_scene = drop_non_finite(read_scene(config.scene), config.scene)
     raw_model = read_model(config.model)
     scene_points = raw_scene.points * scene_scale
     model_vertices = raw_model.vertices * model_scale
@@ -146,10 +147,8 @@ def _finite_extent(points: np.ndarray) -> float:
 
 
 def _check_extents(scene_points: np.ndarray, model_vertices: np.ndarray, config: InputConfig) -> None:
-    """Catch the usual unit mistakes before hours of computing a meaningless answer."""
-    finite_scene = np.isfinite(scene_points).all(axis=1)
-    if not finite_scene.any():
-        raise InputError(f"scene file '{config.scene}' has no finite coordinates (all NaN or Inf)")
+    """Catch the usual unit mistakes, and a scan too sparse for the model, before hours of computing
+    a meaningless answer. scene_points (N, 3) finite float64 metres; model_vertices (V, 3) float64."""
     if not np.isfinite(model_vertices).all():
         raise InputError(f"model file '{config.model}' has NaN or Inf coordinates; repair the model")
     scene_size = _finite_extent(scene_points)
@@ -170,6 +169,7 @@ def _check_extents(scene_points: np.ndarray, model_vertices: np.ndarray, config:
         raise InputError(
             f"model file '{config.model}' ({model_size:.2f} m across) is larger than the scene "
             f"'{config.scene}' ({scene_size:.2f} m across); check input.units and input.model_units")
+    check_sampling(scene_points, model_size, config.scene, config.model, config.units, config.model_units)
 
 
 def _origin_for(points: np.ndarray) -> np.ndarray:

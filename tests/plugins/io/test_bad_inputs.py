@@ -37,7 +37,7 @@ def _broken_box():
     return box, vertices, faces
 
 
-def _scan_points(n=2000, seed=0):
+def _scan_points(n=30000, seed=0):
     return np.random.default_rng(seed).uniform([-3, -3, 0], [3, 3, 2], size=(n, 3))
 
 

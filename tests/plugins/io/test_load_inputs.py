@@ -20,7 +20,7 @@ def _box_mesh(path, scale=1.0):
     return mesh
 
 
-def _scene_points(n=2000, seed=0, extent=6.0):
+def _scene_points(n=30000, seed=0, extent=6.0):
     rng = np.random.default_rng(seed)
     return rng.uniform([-extent / 2, -extent / 2, 0], [extent / 2, extent / 2, 2.0], size=(n, 3))
 
@@ -116,13 +116,13 @@ def test_truncated_e57_is_named(tmp_path):
         read_scene(str(tmp_path / "cut.e57"))
 
 
-def test_nan_rows_are_kept_for_preprocess_but_all_nan_is_an_error(tmp_path):
+def test_nan_rows_are_dropped_at_load_but_all_nan_is_an_error(tmp_path):
     points = _scene_points()
     points[::10] = np.nan
     _write_ply(tmp_path / "scan.ply", points)
     _box_mesh(tmp_path / "model.stl")
     out = _run(scene=str(tmp_path / "scan.ply"), model=str(tmp_path / "model.stl"))
-    assert np.isnan(out["scene"].points).any(axis=1).sum() == 200
+    assert len(out["scene"]) == len(points) - len(points[::10]) and np.isfinite(out["scene"].points).all()
     _write_ply(tmp_path / "nan.ply", np.full((50, 3), np.nan))
     with pytest.raises(InputError, match="no finite coordinates"):
         _run(scene=str(tmp_path / "nan.ply"), model=str(tmp_path / "model.stl"))
