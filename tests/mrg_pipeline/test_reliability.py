@@ -142,6 +142,15 @@ def test_interrupt_names_the_node_that_was_running(toy, tmp_path):
     assert len(list((tmp_path / "cache" / "toy_shift").glob("*.mcap"))) == 1
 
 
+def test_interrupt_message_says_what_was_kept():
+    from mrg_pipeline.runner import Interrupted
+
+    assert cli.interrupted_message(Interrupted("filter"), True) == f"interrupted during filter; {INTERRUPTED}"
+    assert cli.interrupted_message(KeyboardInterrupt(), True) == f"interrupted; {INTERRUPTED}"
+    assert cli.interrupted_message(Interrupted("filter"), False) == (
+        "interrupted during filter; nothing was stored (cache.enabled=false)")
+
+
 # --- item 4: an output dir that cannot be written ------------------------------------------------
 
 def test_uncreatable_output_dir_is_one_line_exit_2(tmp_path):
