@@ -287,15 +287,22 @@ def _quote_items(key: str, text: str) -> str | None:
 def quote_overrides(argv: list[str]) -> list[str]:
     """The command line with every override value that Hydra's lexer rejects for non-ASCII
     characters (``input.scene=in/ünï/scène.ply``) quoted (``input.scene='in/ünï/scène.ply'``),
-    item by item in lists (``[a,b]``) and sweeps (``a,b``); everything else as given. Raises
-    UserError with the form to type when a value is too structured to quote safely."""
+    item by item in lists (``[a,b]``) and sweeps (``a,b``), and every plain value it rejects for
+    reserved characters (``scan(1).ply``) quoted whole; everything else as given. Raises
+    UserError with the form to type when a non-ASCII value is too structured to quote safely."""
     out = []
     for arg in argv:
         match = _OVERRIDE.fullmatch(arg)
-        if arg.startswith("-") or match is None or arg.isascii() or _parses(arg):
+        if arg.startswith("-") or match is None or _parses(arg):
             out.append(arg)
             continue
         key, value = match["key"], match["value"]
+        if arg.isascii():
+            # A plain name Hydra reserves characters of (scan(1).ply, a&b.ply, ~/x.ply) is quoted
+            # whole; anything with list, sweep or call syntax is left to Hydra's own message.
+            quoted = None if any(c in value for c in ",[]{}") else _quoted(key, value.strip())
+            out.append(arg if quoted is None else f"{key}={quoted}")
+            continue
         if len(value) > 1 and value[0] == "[" and value[-1] == "]":
             inner = _quote_items(key, value[1:-1])
             quoted = None if inner is None else f"[{inner}]"

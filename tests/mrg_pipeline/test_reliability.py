@@ -190,6 +190,11 @@ def test_non_ascii_values_are_quoted_for_hydra():
     assert cli.quote_overrides(["input.scene='in/ü.ply'"]) == ["input.scene='in/ü.ply'"]  # already quoted
     with pytest.raises(cli.UserError, match=r"input.scene.*quote"):
         cli.quote_overrides(["input.scene=a'b\"ü{.ply"])
+    # ASCII names with characters Hydra reserves are quoted whole; list, sweep and call syntax is not.
+    assert cli.quote_overrides(["input.scene=scan(1).ply", "input.model=a&b.stl"]) == [
+        "input.scene='scan(1).ply'", "input.model='a&b.stl'"]
+    assert cli.quote_overrides(["filter.theta=choice(0.6,0.7", "input.scene=cell scan.ply"]) == [
+        "filter.theta=choice(0.6,0.7", "input.scene=cell scan.ply"]
 
 
 def test_non_ascii_path_reaches_the_config(tmp_path):
