@@ -9,6 +9,7 @@ defaults:
   - correspondences: null
   - estimator: mrg
   - filter: default
+  - articulate: default
   - export: default
   - evaluate: default
   - sim: default

@@ -387,10 +387,180 @@ class NetworkWeights(Artefact):
         return sum(value.nbytes for value in self.tensors.values())
 
 
+def _names(owner: str, name: str, value, count: int | None = None) -> list[str]:
+    names = [str(v) for v in (value or [])]
+    if count is not None and len(names) != count:
+        raise ValueError(f"{owner}.{name} has {len(names)} entries for {count} rows; give one per row")
+    return names
+
+
+@dataclass(eq=False)
+class KinematicModel(Artefact):
+    """A robot's kinematic tree (from a URDF) with its links' surfaces, for articulated fitting.
+
+    A model given as a plain mesh has no kinematics: no links and no joints (:meth:`none`).
+
+    name:             model name, as the rigid model's ``TriangleMesh.name``.
+    link_names:       (L,) str; link 0 is the root, the frame of the rigid model.
+    joint_names:      (J,) str in tree order: a joint's parent link is the root or an earlier joint's child.
+    joint_types:      (J,) str: ``revolute``, ``continuous``, ``prismatic`` or ``fixed``.
+    joint_parent:     (J,) int64 parent link index.
+    joint_child:      (J,) int64 child link index.
+    joint_origins:    (J, 4, 4) float64 the child link's frame in the parent's at q = 0.
+    joint_axes:       (J, 3) float64 unit axis in the joint (child) frame.
+    joint_limits:     (J, 2) float64 lower, upper (rad, or m for prismatic); -inf, inf when unlimited.
+    joint_mimic:      (J,) int64 index of the joint this one follows, -1 for none
+                      (q_j = mimic_multiplier_j * q_mimic + mimic_offset_j).
+    mimic_multiplier: (J,) float64.
+    mimic_offset:     (J,) float64.
+    nominal:          (J,) float64 the configuration the rigid model was built at.
+    vertices:         (V, 3) float32 link meshes, each vertex in its own link's frame, metres.
+    faces:            (F, 3) int32 vertex indices.
+    vertex_link:      (V,) int32 link index of each vertex.
+    samples:          (P, 3) float32 surface samples in their link's frame, metres.
+    sample_normals:   (P, 3) float32 outward unit normals, link frame.
+    sample_link:      (P,) int32 link index of each sample.
+    """
+
+    name: str
+    link_names: list[str]
+    joint_names: list[str]
+    joint_types: list[str]
+    joint_parent: np.ndarray
+    joint_child: np.ndarray
+    joint_origins: np.ndarray
+    joint_axes: np.ndarray
+    joint_limits: np.ndarray
+    joint_mimic: np.ndarray
+    mimic_multiplier: np.ndarray
+    mimic_offset: np.ndarray
+    nominal: np.ndarray
+    vertices: np.ndarray
+    faces: np.ndarray
+    vertex_link: np.ndarray
+    samples: np.ndarray
+    sample_normals: np.ndarray
+    sample_link: np.ndarray
+
+    JOINT_TYPES = ("revolute", "continuous", "prismatic", "fixed")
+
+    def __post_init__(self) -> None:
+        owner = "KinematicModel"
+        self.name = str(self.name)
+        self.link_names = _names(owner, "link_names", self.link_names)
+        self.joint_names = _names(owner, "joint_names", self.joint_names)
+        count = len(self.joint_names)
+        self.joint_types = _names(owner, "joint_types", self.joint_types, count)
+        bad = sorted(set(self.joint_types) - set(self.JOINT_TYPES))
+        if bad:
+            raise ValueError(f"{owner}.joint_types {bad} unknown; use {', '.join(self.JOINT_TYPES)}")
+        as_int = lambda v: np.ascontiguousarray(v, dtype=np.int64).reshape(-1)  # noqa: E731
+        as_float = lambda v: np.ascontiguousarray(v, dtype=np.float64).reshape(-1)  # noqa: E731
+        self.joint_parent, self.joint_child, self.joint_mimic = (
+            as_int(self.joint_parent), as_int(self.joint_child), as_int(self.joint_mimic))
+        self.mimic_multiplier, self.mimic_offset, self.nominal = (
+            as_float(self.mimic_multiplier), as_float(self.mimic_offset), as_float(self.nominal))
+        self.joint_origins = np.ascontiguousarray(self.joint_origins, dtype=np.float64).reshape(count, 4, 4)
+        self.joint_axes = _as_array("joint_axes", np.reshape(self.joint_axes, (count, 3)), np.float64, (3,), owner)
+        self.joint_limits = _as_array("joint_limits", np.reshape(self.joint_limits, (count, 2)), np.float64, (2,),
+                                      owner)
+        _check_rows(owner, count, joint_parent=self.joint_parent, joint_child=self.joint_child,
+                    joint_mimic=self.joint_mimic, mimic_multiplier=self.mimic_multiplier,
+                    mimic_offset=self.mimic_offset, nominal=self.nominal)
+        self.vertices = _as_array("vertices", self.vertices, np.float32, (3,), owner)
+        self.faces = _as_array("faces", self.faces, np.int32, (3,), owner)
+        self.vertex_link = _as_array("vertex_link", self.vertex_link, np.int32, None, owner).reshape(-1)
+        self.samples = _as_array("samples", self.samples, np.float32, (3,), owner)
+        self.sample_normals = _as_array("sample_normals", self.sample_normals, np.float32, (3,), owner)
+        self.sample_link = _as_array("sample_link", self.sample_link, np.int32, None, owner).reshape(-1)
+        _check_rows(owner, len(self.vertices), vertex_link=self.vertex_link)
+        _check_rows(owner, len(self.samples), sample_normals=self.sample_normals, sample_link=self.sample_link)
+        links = len(self.link_names)
+        for name, index in (("joint_parent", self.joint_parent), ("joint_child", self.joint_child),
+                            ("vertex_link", self.vertex_link), ("sample_link", self.sample_link)):
+            if len(index) and (index.min() < 0 or index.max() >= links):
+                raise ValueError(f"{owner}.{name} indexes links outside [0, {links})")
+        if len(self.joint_mimic) and (self.joint_mimic.min() < -1 or self.joint_mimic.max() >= count):
+            raise ValueError(f"{owner}.joint_mimic indexes joints outside [-1, {count})")
+        if len(self.faces) and (self.faces.min() < 0 or self.faces.max() >= len(self.vertices)):
+            raise ValueError(f"{owner}.faces index vertices outside [0, {len(self.vertices)})")
+
+    @property
+    def articulated(self) -> bool:
+        """True when the model has at least one joint that moves on its own."""
+        return bool(len(self.actuated))
+
+    @property
+    def actuated(self) -> np.ndarray:
+        """(A,) int64 indices of the joints with their own value (not fixed, not mimicking another)."""
+        moving = np.array([t != "fixed" for t in self.joint_types], bool)
+        return np.flatnonzero(moving & (self.joint_mimic < 0)).astype(np.int64)
+
+    @staticmethod
+    def none(name: str = "model") -> "KinematicModel":
+        """The kinematic model of a rigid mesh: no links, no joints."""
+        z = np.zeros
+        return KinematicModel(name, [], [], [], z(0, np.int64), z(0, np.int64), z((0, 4, 4)), z((0, 3)), z((0, 2)),
+                              z(0, np.int64), z(0), z(0), z(0), z((0, 3)), z((0, 3), np.int32), z(0, np.int32),
+                              z((0, 3)), z((0, 3)), z(0, np.int32))
+
+
+@dataclass(eq=False)
+class Articulations(Artefact):
+    """Each registered instance's fitted joint configuration (the ``articulate`` stage).
+
+    Rows follow the Registrations they were fitted to; columns the kinematic model's actuated
+    joints and its links (none for a rigid mesh model).
+
+    joint_names:     (A,) str, the actuated joints.
+    link_names:      (L,) str.
+    joints:          (I, A) float64 fitted q (rad, or m for prismatic); the nominal q where not fitted.
+    link_transforms: (I, L, 4, 4) float64 each link's frame in the scene's world frame.
+    link_rms:        (I, L) float64 metres, RMS distance of the scan points a link explains; NaN without any.
+    link_points:     (I, L) int64 number of scan points each link explains.
+    confidence:      (I,) float64 in [0, 1]: share of the instance's near scan points that the fitted
+                     model explains closely.
+    fitted:          (I,) bool, False where the instance keeps its rigid pose.
+    status:          (I,) str, ``fitted`` or why the rigid pose was kept.
+    model_index:     (I,) int64 the run's model of each instance (as Registrations.model_index), or None.
+    """
+
+    joint_names: list[str]
+    link_names: list[str]
+    joints: np.ndarray
+    link_transforms: np.ndarray
+    link_rms: np.ndarray
+    link_points: np.ndarray
+    confidence: np.ndarray
+    fitted: np.ndarray
+    status: list[str]
+    model_index: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        owner = "Articulations"
+        self.joint_names = _names(owner, "joint_names", self.joint_names)
+        self.link_names = _names(owner, "link_names", self.link_names)
+        self.confidence = np.ascontiguousarray(self.confidence, dtype=np.float64).reshape(-1)
+        count, joints, links = len(self.confidence), len(self.joint_names), len(self.link_names)
+        self.joints = np.ascontiguousarray(self.joints, dtype=np.float64).reshape(count, joints)
+        self.link_transforms = np.ascontiguousarray(self.link_transforms, dtype=np.float64).reshape(count, links, 4, 4)
+        self.link_rms = np.ascontiguousarray(self.link_rms, dtype=np.float64).reshape(count, links)
+        self.link_points = np.ascontiguousarray(self.link_points, dtype=np.int64).reshape(count, links)
+        self.fitted = np.ascontiguousarray(self.fitted, dtype=bool).reshape(-1)
+        self.status = _names(owner, "status", self.status, count)
+        _check_rows(owner, count, fitted=self.fitted)
+        if self.model_index is not None:
+            self.model_index = np.ascontiguousarray(self.model_index, dtype=np.int64).reshape(-1)
+            _check_rows(owner, count, model_index=self.model_index)
+
+    def __len__(self) -> int:
+        return len(self.confidence)
+
+
 ARTEFACT_TYPES: dict[str, type[Artefact]] = {
     cls.__name__: cls
     for cls in (
         PointCloud, TriangleMesh, Features, Correspondences, InstanceHypotheses,
-        Registrations, GroundTruth, Metrics, FileBundle, NetworkWeights,
+        Registrations, GroundTruth, Metrics, FileBundle, NetworkWeights, KinematicModel, Articulations,
     )
 }

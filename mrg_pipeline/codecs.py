@@ -31,6 +31,7 @@ from mcap.writer import CompressionType, Writer
 
 from .artefacts import (
     ARTEFACT_TYPES,
+    Articulations,
     Artefact,
     FileBundle,
     GroundTruth,
@@ -211,6 +212,20 @@ class PosesCodec(GenericCodec):
         return messages + _frame_transforms(port, value.transforms, prefix), attachments
 
 
+class ArticulationsCodec(GenericCodec):
+    """Articulations: the generic message plus a FrameTransform per instance and link on
+    ``/<port>/tf`` (``instance_01/<link>`` in the scene frame; for viewing, not read back)."""
+
+    def encode(self, port, value):
+        messages, attachments = super().encode(port, value)
+        for index, links in enumerate(value.link_transforms):
+            names = [f"{index + 1:02d}/{name}" for name in value.link_names]
+            for name, message in zip(names, _frame_transforms(port, links, "instance")):
+                message.payload["child_frame_id"] = f"instance_{name}"
+                messages.append(message)
+        return messages, attachments
+
+
 class PointCloudCodec(Codec):
     artefact_type = PointCloud
 
@@ -300,6 +315,7 @@ CODECS[PointCloud] = PointCloudCodec()
 CODECS[FileBundle] = FileBundleCodec()
 CODECS[Registrations] = PosesCodec(Registrations)
 CODECS[GroundTruth] = PosesCodec(GroundTruth)
+CODECS[Articulations] = ArticulationsCodec(Articulations)
 
 
 def codec_for(artefact_type: type[Artefact]) -> Codec:

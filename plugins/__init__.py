@@ -14,6 +14,7 @@ STAGE_MODULES = (
     "plugins.estimators",
     "plugins.mrg",
     "plugins.filter",
+    "plugins.articulate",
     "plugins.export",
     "plugins.evaluate",
     "plugins.dataset",

@@ -14,6 +14,7 @@ from plugins.synth.demo import DemoConfig
 from .checks import check_sampling, drop_non_finite
 from .readers import (UNIT_SCALE, InputError, model_name_from_path, read_model, read_pose_models, read_poses,
                       read_scene)
+from .urdf import UrdfConfig
 
 # Coordinates beyond this (metres) are georeferenced: keep them in a float64 origin so the
 # float32 points that stages compute on keep sub-millimetre precision.
@@ -30,6 +31,7 @@ class InputConfig:
     units: str = "m"                    # units of the scene file: m, cm or mm
     model_units: Optional[Any] = None   # units of the model file(s) when they differ from `units`
     model_name: Optional[Any] = None    # name(s) used for instances (ur10_01, ...); default: model file stem
+    urdf: UrdfConfig = field(default_factory=UrdfConfig)  # package paths, nominal joints of a URDF model
     demo: DemoConfig = field(default_factory=DemoConfig)
 
 
@@ -57,7 +59,7 @@ def load_inputs(config: InputConfig) -> dict:
     model_scale = _unit_scale(config.model_units or config.units, "input.model_units")
 
     raw_scene = drop_non_finite(read_scene(config.scene), config.scene)
-    raw_model = read_model(config.model)
+    raw_model = read_model(config.model, config.urdf)
     scene_points = raw_scene.points * scene_scale
     model_vertices = raw_model.vertices * model_scale
     _check_extents(scene_points, model_vertices, config)

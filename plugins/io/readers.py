@@ -274,7 +274,7 @@ def _declared_point_count(file: Path) -> int | None:
     return None
 
 
-def read_model(path: str) -> RawMesh:
+def read_model(path: str, urdf=None) -> RawMesh:
     """A CAD model as a mesh, or as a point cloud (faces (0, 3)) for point formats.
 
     Degenerate faces (repeated vertices, zero area) and duplicated faces (the same three corner
@@ -284,6 +284,11 @@ def read_model(path: str) -> RawMesh:
     and the surface sampling needs no manifold. Out-of-range face indices and a mesh whose faces
     are all degenerate raise :class:`InputError`.
     """
+    if str(path).lower().endswith(".urdf"):
+        # A kinematic tree (plugins/io/urdf.py): the rigid model is the tree at its nominal configuration.
+        from .urdf import read_urdf_mesh
+
+        return RawMesh(*read_urdf_mesh(path, getattr(urdf, "package_paths", ()), getattr(urdf, "joints", None)))
     file = _check_file(path, "model", tuple(sorted(set(MESH_FORMATS) | set(SCENE_FORMATS))))
     suffix = file.suffix.lower()
     if suffix not in MESH_FORMATS or (suffix == ".ply" and not _ply_has_faces(file)):

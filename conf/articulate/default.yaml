@@ -1,0 +1,23 @@
+# @package _global_
+# Articulated robots (plugins/articulate): with a URDF model (input.model=robot.urdf) each instance's
+# base pose and joint angles are fitted to the scan after the filter; instances of a mesh model pass
+# through on their rigid pose. `articulate=none` leaves both nodes out.
+defaults:
+  - articulate_schema@articulate
+  - load_kinematics_schema@kinematics
+  - _self_
+
+kinematics:
+  stage: load_kinematics
+  path: ${oc.select:input.model,null}
+  name: ${oc.select:input.model_name,null}
+  package_paths: ${oc.select:input.urdf.package_paths,[]}
+  joints: ${oc.select:input.urdf.joints,null}
+
+articulate:
+  stage: articulate
+  inputs:
+    registrations: filter.registrations
+    kinematics: kinematics.kinematics
+    scene: preprocess.scene_fine
+  model: ${kinematics.model}

@@ -1,0 +1,324 @@
+"""Fitting one instance's base pose and joint vector to the scan.
+
+The instance is fitted in the frame of its rigid registration T0 (its base prior): scan points
+near it are moved into that frame once, and the unknowns are a correction C of the base
+(x = T0 C F(q) s for a surface sample s of a link whose frame is F(q)) and the actuated joints q.
+
+1. Coarse, along the kinematic chain: each joint in turn sweeps a grid of values around its
+   current one, the others held, and keeps the value under which most of the surface samples it
+   moves land on the scan (within ``coarse_distance``, normals agreeing), the samples of links
+   further down the chain counted less (their own joints are not fitted yet).
+2. Fine: Gauss-Newton on both trimmed point-to-plane terms, scan-to-model (every scan point's
+   nearest posed sample) and model-to-scan (every sample's nearest scan point), Cauchy-weighted,
+   each a mean over its pairs, with a Gaussian prior on C; the trimming distance shrinks from
+   ``start_distance`` to ``inlier_distance``; q is clipped to the URDF's limits after each step.
+
+The Jacobian is analytic: a sample p moved by revolute joint a (axis u, through o) has
+dp/dq_a = u x (p - o); a prismatic one dp/dq_a = u; the base correction's rows are those of a
+rigid left perturbation.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
+
+from mrg_pipeline.artefacts import KinematicModel
+
+from .fk import KinematicChain, moved_by
+
+
+@dataclass
+class FitSettings:
+    """The fit's parameters (the stage config's, see ArticulateConfig for their meaning)."""
+
+    search_range: float
+    search_range_m: float
+    search_steps: int
+    search_passes: int
+    search_samples: int
+    refine_samples: int
+    refine_points: int
+    coarse_distance: float
+    start_distance: float
+    inlier_distance: float
+    iterations: int
+    normal_cos: float
+    prior_rotation_rad: float
+    prior_translation_m: float
+    min_points: int
+    crop_margin_m: float
+    workers: int = 1
+
+
+@dataclass
+class InstanceFit:
+    transform: np.ndarray        # (4, 4) float64 base pose, the fit's frame (scene-local)
+    q: np.ndarray                # (A,) float64
+    link_frames: np.ndarray      # (L, 4, 4) float64 scene-local
+    link_rms: np.ndarray         # (L,) float64 metres, NaN without points
+    link_points: np.ndarray      # (L,) int64
+    confidence: float
+    fitted: bool
+    status: str
+
+
+# The prior's scale: a correction of one prior sigma costs as much as a mean squared residual of this.
+PRIOR_SCALE_M = 0.005
+
+
+class ArticulatedModel:
+    """A kinematic model prepared for fitting: its chain, samples and joint bookkeeping."""
+
+    def __init__(self, model: KinematicModel, search_samples: int, refine_samples: int) -> None:
+        self.model = model
+        self.chain = KinematicChain(model)
+        self.actuated = model.actuated
+        self.samples = model.samples.astype(np.float64)
+        self.normals = model.sample_normals.astype(np.float64)
+        self.sample_link = model.sample_link.astype(np.int64)
+        self.moved = moved_by(model)                                      # (L, A)
+        self.limits = model.joint_limits[self.actuated]                   # (A, 2)
+        self.nominal = model.nominal[self.actuated]
+        self.prismatic = np.array([model.joint_types[j] == "prismatic" for j in self.actuated], bool)
+        self.children = model.joint_child[self.actuated]
+        self.axes = model.joint_axes[self.actuated]
+        # fixed subsets for the coarse sweeps and the refinement (the samples are area-uniform already)
+        rng = np.random.default_rng(0)
+        order = rng.permutation(len(self.samples))
+        self.coarse = np.sort(order[:min(search_samples, len(order))])
+        self.fine = np.sort(order[:min(max(refine_samples, search_samples), len(order))])
+        self.reach = self._reach()
+
+    def _reach(self) -> float:
+        """An upper bound (m) on how far any sample can be from the root, in any configuration."""
+        model = self.model
+        length = np.zeros(len(model.link_names))
+        for j in range(len(model.joint_names)):
+            travel = 0.0
+            if model.joint_types[j] == "prismatic":
+                travel = float(np.nanmax(np.abs(np.where(np.isfinite(model.joint_limits[j]), model.joint_limits[j], 0))))
+            length[model.joint_child[j]] = length[model.joint_parent[j]] + np.linalg.norm(
+                model.joint_origins[j][:3, 3]) + travel
+        radius = np.zeros(len(model.link_names))
+        np.maximum.at(radius, self.sample_link, np.linalg.norm(self.samples, axis=1))
+        return float((length + radius)[radius > 0].max()) if (radius > 0).any() else 0.0
+
+    def frames(self, q: np.ndarray) -> np.ndarray:
+        """(..., L, 4, 4) float64 link frames at actuated values q (..., A)."""
+        with torch.no_grad():
+            return self.chain(torch.as_tensor(q, dtype=torch.float64)).numpy()
+
+    def posed(self, frames: np.ndarray, correction: np.ndarray, index: np.ndarray | None = None):
+        """Samples (and normals) at link ``frames`` (..., L, 4, 4) then ``correction`` (4, 4):
+        (..., P, 3) points and normals."""
+        link = self.sample_link if index is None else self.sample_link[index]
+        samples = self.samples if index is None else self.samples[index]
+        normals = self.normals if index is None else self.normals[index]
+        world = correction[None] @ frames if frames.ndim == 3 else correction @ frames
+        chosen = world[..., link, :, :]
+        rotation, translation = chosen[..., :3, :3], chosen[..., :3, 3]
+        points = np.einsum("...ij,...j->...i", rotation, samples) + translation
+        return points, np.einsum("...ij,...j->...i", rotation, normals)
+
+
+def fit_instance(model: ArticulatedModel, scene_points: np.ndarray, scene_normals: np.ndarray | None,
+                 scene_tree: cKDTree, base: np.ndarray, settings: FitSettings) -> InstanceFit:
+    """Fit one instance whose rigid registration is ``base`` (4, 4), scene-local coordinates.
+
+    scene_points: (N, 3) float64 scene-local; scene_normals: (N, 3) or None; scene_tree over them.
+    """
+    q0 = model.nominal.copy()
+    rigid = _rigid_result(model, base, q0)
+    near = np.asarray(scene_tree.query_ball_point(base[:3, 3], model.reach + settings.crop_margin_m,
+                                                  workers=settings.workers), dtype=np.int64)
+    if len(near) < settings.min_points:
+        return _kept(rigid, f"rigid: {len(near)} scan points within reach, fewer than min_points={settings.min_points}")
+    inverse = np.linalg.inv(base)
+    points = scene_points[near] @ inverse[:3, :3].T + inverse[:3, 3]
+    normals = None if scene_normals is None else scene_normals[near] @ inverse[:3, :3].T
+    scan = _Scan(scene_tree, scene_normals, base)
+
+    identity = np.eye(4)
+    start = _explained(model, points, normals, identity, q0, settings)
+    if start[0] < settings.min_points:
+        return _kept(rigid, f"rigid: {start[0]} scan points on the rigid model, fewer than "
+                            f"min_points={settings.min_points}")
+
+    correction, q = identity.copy(), q0.copy()
+    passes = max(settings.search_passes, 0)
+    fine_iterations = max(settings.iterations // max(passes, 1), 1)
+    for step in range(max(passes, 1)):
+        # the last sweep looks closer around the previous answer
+        shrink = 3.0 if (step and step == passes - 1) else 1.0
+        if passes:
+            q = _sweep(model, scan, correction, q, settings, shrink)
+        first = settings.start_distance / shrink ** 0.5
+        correction, q = _refine(model, points, normals, correction, q, settings, fine_iterations,
+                                max(first, settings.inlier_distance))
+
+    end = _explained(model, points, normals, correction, q, settings)
+    if end[0] < start[0]:
+        return _kept(rigid, f"rigid: the articulated fit explains {end[0]} scan points, the rigid pose {start[0]}")
+    link_points, link_rms, confidence = end[1], end[2], end[3]
+    transform = base @ correction
+    frames = transform[None] @ model.frames(q)
+    return InstanceFit(transform, q, frames, link_rms, link_points, confidence, True, "fitted")
+
+
+class _Scan:
+    """Nearest scan points of points given in the instance's frame, through the whole scene's tree."""
+
+    def __init__(self, tree: cKDTree, normals: np.ndarray | None, base: np.ndarray) -> None:
+        self.tree, self.normals, self.base = tree, normals, base
+
+    def hits(self, points: np.ndarray, normals: np.ndarray, distance: float, settings: FitSettings) -> np.ndarray:
+        """(...,) bool: a scan point lies within ``distance`` of each point, its normal agreeing."""
+        rotation, translation = self.base[:3, :3], self.base[:3, 3]
+        flat = points.reshape(-1, 3) @ rotation.T + translation
+        d, nearest = self.tree.query(flat, distance_upper_bound=distance, workers=settings.workers)
+        hit = np.isfinite(d)
+        if self.normals is not None:
+            turned = normals.reshape(-1, 3)[hit] @ rotation.T
+            hit[hit] = np.abs(np.einsum("ij,ij->i", turned, self.normals[nearest[hit]])) >= settings.normal_cos
+        return hit.reshape(points.shape[:-1])
+
+
+def _rigid_result(model: ArticulatedModel, base: np.ndarray, q: np.ndarray) -> InstanceFit:
+    links = len(model.model.link_names)
+    return InstanceFit(base.copy(), q.copy(), base[None] @ model.frames(q), np.full(links, np.nan),
+                       np.zeros(links, np.int64), 0.0, False, "")
+
+
+def _kept(rigid: InstanceFit, status: str) -> InstanceFit:
+    rigid.status = status
+    return rigid
+
+
+def _compatible(model_normals: np.ndarray, scene_normals: np.ndarray | None, index: np.ndarray, cos: float):
+    if scene_normals is None:
+        return np.ones(len(index), bool)
+    return np.abs(np.einsum("ij,ij->i", model_normals, scene_normals[index])) >= cos
+
+
+def _sweep(model: ArticulatedModel, scan: _Scan, correction, q, settings: FitSettings, shrink: float):
+    """One coarse pass along the chain (module docstring, step 1)."""
+    q = q.copy()
+    steps = max(int(settings.search_steps), 1)
+    offsets = np.linspace(-1.0, 1.0, steps) if steps > 1 else np.zeros(1)
+    coarse_links = model.sample_link[model.coarse]
+    for a in range(len(q)):
+        moved = model.moved[coarse_links, a]
+        index = model.coarse[moved]
+        if len(index) == 0:
+            continue
+        width = (settings.search_range_m if model.prismatic[a] else settings.search_range) / shrink
+        values = np.clip(q[a] + width * offsets, *model.limits[a])
+        batch = np.repeat(q[None], len(values), axis=0)
+        batch[:, a] = values
+        points, sample_normals = model.posed(model.frames(batch), correction, index)
+        hit = scan.hits(points, sample_normals, settings.coarse_distance, settings)
+        # links below further actuated joints count less: those joints are not fitted yet
+        deeper = model.moved[model.sample_link[index], a + 1:].sum(axis=1)
+        weight = 0.5 ** deeper
+        score = (hit * weight).sum(axis=1)
+        # among equal scores, the value nearest the current one
+        score = score - 1e-6 * np.abs(values - q[a])
+        q[a] = values[int(np.argmax(score))]
+    return q
+
+
+def _refine(model: ArticulatedModel, points, normals, correction, q, settings: FitSettings,
+            iterations: int, first_distance: float):
+    """Gauss-Newton on both point-to-plane terms (module docstring, step 2)."""
+    distances = np.geomspace(first_distance, settings.inlier_distance, max(iterations, 1))
+    # only scan points that can pair up take part: those near the model where the refinement starts
+    posed, _ = model.posed(model.frames(q), correction, model.fine)
+    d, _ = cKDTree(posed).query(points, distance_upper_bound=2 * first_distance, workers=settings.workers)
+    active = np.flatnonzero(np.isfinite(d))
+    if len(active) > settings.refine_points:  # an even subset: the fit's cost stays bounded
+        active = np.sort(np.random.default_rng(0).choice(active, settings.refine_points, replace=False))
+    points = points[active]
+    normals = None if normals is None else normals[active]
+    tree = cKDTree(points)
+    joints = len(q)
+    prior = np.r_[np.full(3, 1.0 / settings.prior_rotation_rad ** 2),
+                  np.full(3, 1.0 / settings.prior_translation_m ** 2), np.zeros(joints)] * PRIOR_SCALE_M ** 2
+    for distance in distances:
+        frames = model.frames(q)
+        posed, posed_normals = model.posed(frames, correction, model.fine)
+        rows = []
+        # model-to-scan: each sample and its nearest scan point, along the scan normal where known
+        d, nearest = tree.query(posed, distance_upper_bound=distance, workers=settings.workers)
+        keep = np.flatnonzero(np.isfinite(d))
+        keep = keep[_compatible(posed_normals[keep], normals, nearest[keep], settings.normal_cos)]
+        if len(keep):
+            direction = posed_normals[keep] if normals is None else normals[nearest[keep]]
+            rows.append((keep, points[nearest[keep]], direction))
+        # scan-to-model: each scan point and its nearest posed sample, along the sample's normal
+        d, nearest = cKDTree(posed).query(points, distance_upper_bound=distance, workers=settings.workers)
+        scan = np.flatnonzero(np.isfinite(d))
+        sample = nearest[scan]
+        ok = _compatible(posed_normals[sample], normals, scan, settings.normal_cos)
+        if ok.any():
+            rows.append((sample[ok], points[scan[ok]], posed_normals[sample[ok]]))
+        if not rows:
+            break
+        world = correction @ frames                                       # (L, 4, 4)
+        axes = np.einsum("aij,aj->ai", world[model.children, :3, :3], model.axes)
+        origins = world[model.children, :3, 3]
+        hessian = np.diag(prior)
+        total = np.r_[Rotation.from_matrix(correction[:3, :3]).as_rotvec(), correction[:3, 3], np.zeros(joints)]
+        gradient = prior * total
+        for sample_index, target, direction in rows:
+            p = posed[sample_index]
+            residual = np.einsum("ij,ij->i", direction, p - target)
+            weight = 1.0 / (1.0 + (residual / (distance / 3.0)) ** 2)
+            weight = weight / weight.sum()
+            jacobian = np.empty((len(p), 6 + joints))
+            jacobian[:, :3] = np.cross(p, direction)
+            jacobian[:, 3:6] = direction
+            # u . ((p - o) x n) = (p x n) . u - n . (u x o)
+            revolute = jacobian[:, :3] @ axes.T - direction @ np.cross(axes, origins).T
+            prismatic = direction @ axes.T
+            jacobian[:, 6:] = np.where(model.prismatic[None], prismatic, revolute) * model.moved[
+                model.sample_link[model.fine[sample_index]]]
+            weighted = jacobian * weight[:, None]
+            hessian += weighted.T @ jacobian
+            gradient += weighted.T @ residual
+        hessian += 1e-3 * np.diag(np.diag(hessian)) + 1e-12 * np.eye(len(hessian))
+        delta = -np.linalg.solve(hessian, gradient)
+        delta[6:] = np.clip(delta[6:], -0.2, 0.2)
+        step = np.eye(4)
+        step[:3, :3] = Rotation.from_rotvec(delta[:3]).as_matrix()
+        step[:3, 3] = delta[3:6]
+        correction = step @ correction
+        q = np.clip(q + delta[6:], model.limits[:, 0], model.limits[:, 1])
+    return correction, q
+
+
+def _explained(model: ArticulatedModel, points, normals, correction, q, settings: FitSettings):
+    """How well the model at (correction, q) explains the scan points near it.
+
+    Returns (scan points within inlier_distance, (L,) int64 per link, (L,) RMS point-to-plane
+    distance per link, confidence: that count over the scan points within three times the distance).
+    """
+    posed, posed_normals = model.posed(model.frames(q), correction)
+    links = len(model.model.link_names)
+    d, nearest = cKDTree(posed).query(points, distance_upper_bound=3 * settings.inlier_distance,
+                                      workers=settings.workers)
+    around = np.flatnonzero(np.isfinite(d))
+    sample = nearest[around]
+    plane = np.abs(np.einsum("ij,ij->i", posed_normals[sample], points[around] - posed[sample]))
+    inlier = (d[around] < settings.inlier_distance) & _compatible(posed_normals[sample], normals, around,
+                                                                  settings.normal_cos)
+    link = model.sample_link[sample[inlier]]
+    counts = np.bincount(link, minlength=links).astype(np.int64)
+    squares = np.bincount(link, weights=plane[inlier] ** 2, minlength=links)
+    rms = np.where(counts > 0, np.sqrt(squares / np.maximum(counts, 1)), np.nan)
+    confidence = float(inlier.sum() / len(around)) if len(around) else 0.0
+    return int(inlier.sum()), counts, rms, confidence
