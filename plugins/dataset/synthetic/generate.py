@@ -117,6 +117,8 @@ class DatasetConfig:
     # Posed arms (plugins.synth.demo.DemoConfig.joint_spread_rad): 0 rigid copies of the model.
     joint_spread_rad: float = 0.0
     wrist_spread_factor: float = 2.0
+    # Each scene's spread drawn from these (rad; e.g. [0, 0.15, 0.35, 0.8]); empty: joint_spread_rad.
+    joint_spreads: List[float] = field(default_factory=list)
     scanner_variation: ScannerVariation = field(default_factory=ScannerVariation)
     # --- not in the key ---
     n_scenes: int = 100                 # total over train/val/test, split by the fractions below
@@ -184,7 +186,7 @@ def _check(cfg: DatasetConfig) -> None:
         if not is_builtin(name) and not Path(name).expanduser().is_file():
             problems.append(f"robot '{name}' is neither a builtin or catalogue arm (python -m plugins.synth.catalogue "
                             "lists them) nor an existing URDF / mesh file")
-    if cfg.joint_spread_rad < 0 or cfg.wrist_spread_factor < 0:
+    if cfg.joint_spread_rad < 0 or cfg.wrist_spread_factor < 0 or any(x < 0 for x in cfg.joint_spreads):
         problems.append(f"joint_spread_rad and wrist_spread_factor must be >= 0, got {cfg.joint_spread_rad} and "
                         f"{cfg.wrist_spread_factor}")
     variation = cfg.scanner_variation
@@ -266,13 +268,17 @@ def _demo_config(cfg: DatasetConfig, plan: ScenePlan) -> DemoConfig:
     cell = replace(cfg.cell, n_instances=n_instances, n_distractors=n_distractors,
                    pedestal_probability=tier.pedestal_probability, **clutter)
     scanner = replace(cfg.scanner, **{"n_stations": n_stations, **_scanner_draw(cfg.scanner_variation, plan.seed)})
-    robot = cfg.robot
-    if cfg.robots:
-        robot = cfg.robots[int(np.random.default_rng([plan.seed, 0x20B0]).integers(len(cfg.robots)))]
+    robot, spread = cfg.robot, cfg.joint_spread_rad
+    if cfg.robots or cfg.joint_spreads:
+        draw = np.random.default_rng([plan.seed, 0x20B0])
+        if cfg.robots:
+            robot = cfg.robots[int(draw.integers(len(cfg.robots)))]
+        if cfg.joint_spreads:
+            spread = float(cfg.joint_spreads[int(draw.integers(len(cfg.joint_spreads)))])
     return DemoConfig(
-        robot=robot, n_instances=n_instances, seed=plan.seed, distractors=list(cfg.distractors),
+        robot=robot, n_instances=n_instances, seed=plan.seed, distractors=[d for d in cfg.distractors if d != robot],
         n_distractors=n_distractors, cell=cell, scanner=scanner,
-        joint_spread_rad=cfg.joint_spread_rad, wrist_spread_factor=cfg.wrist_spread_factor,
+        joint_spread_rad=spread, wrist_spread_factor=cfg.wrist_spread_factor,
     )
 
 
@@ -346,6 +352,7 @@ def make_scene(cfg: DatasetConfig, plan: ScenePlan):
     if cfg.robots:
         record["family"] = _family(scene.robot_name)
     if scene.joint_names:
+        record["joint_spread_rad"] = attempt_cfg.joint_spread_rad
         record["joint_names"] = list(scene.joint_names)
         record["joints"] = [[round(float(x), 6) for x in row] for row in scene.gt_joints]
     if any(getattr(cfg.scanner_variation, f.name) for f in dataclasses.fields(ScannerVariation)):
