@@ -67,6 +67,8 @@ class InstanceFit:
     status: str
 
 
+# Each link's samples in a coarse sweep, at least (or all it has).
+MIN_SWEEP_SAMPLES = 150
 # The prior's scale: a correction of one prior sigma costs as much as a mean squared residual of this.
 PRIOR_SCALE_M = 0.005
 
@@ -87,11 +89,20 @@ class ArticulatedModel:
         self.prismatic = np.array([model.joint_types[j] == "prismatic" for j in self.actuated], bool)
         self.children = model.joint_child[self.actuated]
         self.axes = model.joint_axes[self.actuated]
-        # fixed subsets for the coarse sweeps and the refinement (the samples are area-uniform already)
+        # fixed subsets for the coarse sweeps and the refinement (the samples are area-uniform already);
+        # a sweep of a small distal link needs enough of its own samples to tell its angles apart
         rng = np.random.default_rng(0)
         order = rng.permutation(len(self.samples))
-        self.coarse = np.sort(order[:min(search_samples, len(order))])
-        self.fine = np.sort(order[:min(max(refine_samples, search_samples), len(order))])
+        self.fine = np.sort(order[:min(refine_samples, len(order))])
+        rank = np.empty(len(order), np.int64)
+        rank[order] = np.arange(len(order))
+        per_link = np.bincount(self.sample_link, minlength=len(model.link_names))
+        share = np.maximum(np.ceil(search_samples * per_link / max(per_link.sum(), 1)), MIN_SWEEP_SAMPLES)
+        # a sample's rank among its own link's samples, in the random order
+        by_link = np.lexsort((rank, self.sample_link))
+        position = np.empty(len(order), np.int64)
+        position[by_link] = np.arange(len(order)) - np.repeat(np.cumsum(per_link) - per_link, per_link)
+        self.coarse = np.flatnonzero(position < share[self.sample_link])
         self.reach = self._reach()
 
     def _reach(self) -> float:
@@ -156,7 +167,7 @@ def fit_instance(model: ArticulatedModel, scene_points: np.ndarray, scene_normal
         # the last sweep looks closer around the previous answer
         shrink = 3.0 if (step and step == passes - 1) else 1.0
         if passes:
-            q = _sweep(model, scan, correction, q, settings, shrink)
+            q = _sweep(model, scan, points, normals, correction, q, settings, shrink)
         first = settings.start_distance / shrink ** 0.5
         correction, q = _refine(model, points, normals, correction, q, settings, fine_iterations,
                                 max(first, settings.inlier_distance))
@@ -205,7 +216,8 @@ def _compatible(model_normals: np.ndarray, scene_normals: np.ndarray | None, ind
     return np.abs(np.einsum("ij,ij->i", model_normals, scene_normals[index])) >= cos
 
 
-def _sweep(model: ArticulatedModel, scan: _Scan, correction, q, settings: FitSettings, shrink: float):
+def _sweep(model: ArticulatedModel, scan: _Scan, points, normals, correction, q, settings: FitSettings,
+           shrink: float):
     """One coarse pass along the chain (module docstring, step 1)."""
     q = q.copy()
     steps = max(int(settings.search_steps), 1)
@@ -220,16 +232,52 @@ def _sweep(model: ArticulatedModel, scan: _Scan, correction, q, settings: FitSet
         values = np.clip(q[a] + width * offsets, *model.limits[a])
         batch = np.repeat(q[None], len(values), axis=0)
         batch[:, a] = values
-        points, sample_normals = model.posed(model.frames(batch), correction, index)
-        hit = scan.hits(points, sample_normals, settings.coarse_distance, settings)
+        posed, posed_normals = model.posed(model.frames(batch), correction, index)
+        hit = scan.hits(posed, posed_normals, settings.coarse_distance, settings)
         # links below further actuated joints count less: those joints are not fitted yet
         deeper = model.moved[model.sample_link[index], a + 1:].sum(axis=1)
         weight = 0.5 ** deeper
-        score = (hit * weight).sum(axis=1)
+        score = (hit * weight).sum(axis=1) / weight.sum()
+        if len(index) <= settings.search_samples // 2:
+            # a small distal part: also the share of the scan points around it each value explains, which
+            # tells apart values whose samples all land on the scan, some of them on other links' points
+            score = score + _explained_share(posed, posed_normals, weight, points, normals, settings)
         # among equal scores, the value nearest the current one
         score = score - 1e-6 * np.abs(values - q[a])
         q[a] = values[int(np.argmax(score))]
     return q
+
+
+# Scan points a sweep's scan-to-model share is counted on, at most.
+SWEEP_POINTS = 1500
+
+
+def _explained_share(posed, posed_normals, weight, points, normals, settings: FitSettings) -> np.ndarray:
+    """(G,) weighted share of the scan points around the posed samples (G, n, 3) that lie within
+    coarse_distance of them, one value per candidate: one tree over every candidate's samples, each
+    candidate's copy moved far from the others, so the queries of all candidates are one call."""
+    candidates, count = posed.shape[:2]
+    low, high = posed.reshape(-1, 3).min(axis=0), posed.reshape(-1, 3).max(axis=0)
+    margin = settings.coarse_distance
+    around = np.flatnonzero(np.all((points >= low - margin) & (points <= high + margin), axis=1))
+    if len(around) == 0:
+        return np.zeros(candidates)
+    if len(around) > SWEEP_POINTS:
+        around = np.random.default_rng(0).choice(around, SWEEP_POINTS, replace=False)
+    spread = 10.0 * (float(np.max(high - low)) + 1.0)
+    shift = np.zeros((candidates, 1, 3))
+    shift[:, 0, 0] = spread * np.arange(candidates)
+    tree = cKDTree((posed + shift).reshape(-1, 3))
+    queries = points[around][None] + shift
+    d, nearest = tree.query(queries.reshape(-1, 3), distance_upper_bound=margin, workers=settings.workers)
+    hit = np.isfinite(d)
+    sample = np.where(hit, nearest, 0) % count
+    credit = np.where(hit, weight[sample], 0.0)
+    if normals is not None:
+        flat_normals = posed_normals.reshape(-1, 3)[np.where(hit, nearest, 0)]
+        agree = np.abs(np.einsum("ij,ij->i", flat_normals, np.tile(normals[around], (candidates, 1)))) >= settings.normal_cos
+        credit = credit * agree
+    return credit.reshape(candidates, -1).sum(axis=1) / len(around)
 
 
 def _refine(model: ArticulatedModel, points, normals, correction, q, settings: FitSettings,
