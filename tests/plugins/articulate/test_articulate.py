@@ -1,0 +1,163 @@
+"""The articulate stage: joint angles of a scanned UR10, rigid models passing through, the torch FK."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from mrg_pipeline.artefacts import Articulations, KinematicModel, PointCloud, Registrations
+from mrg_pipeline.codecs import read_artefacts, write_artefacts
+from plugins.articulate import ArticulateConfig, KinematicsConfig, articulate, load_kinematics
+from plugins.articulate.fk import KinematicChain
+from plugins.io.urdf import link_transforms, read_urdf_kinematics
+from plugins.synth.robots import BUILTIN_ROBOTS, resolve_urdf
+
+from .scans import UR10_HOME, scan_robot
+
+
+
+@pytest.fixture(scope="module")
+def ur10():
+    try:
+        path = resolve_urdf(BUILTIN_ROBOTS["ur10"])
+    except ValueError as error:
+        pytest.skip(str(error))
+    return read_urdf_kinematics(str(path), joints=UR10_HOME, name="ur10")
+
+
+def _registrations(transforms) -> Registrations:
+    count = len(transforms)
+    return Registrations(np.asarray(transforms), np.ones(count), np.ones(count), np.full(count, 0.005),
+                         np.full(count, 1000))
+
+
+def _rotation_deg(a, b) -> float:
+    d = np.linalg.inv(a) @ b
+    return float(np.rad2deg(np.arccos(np.clip((np.trace(d[:3, :3]) - 1) / 2, -1, 1))))
+
+
+def test_torch_chain_matches_yourdfpy(ur10):
+    import yourdfpy
+
+    from plugins.io.urdf import _handler
+
+    path = resolve_urdf(BUILTIN_ROBOTS["ur10"])
+    reference = yourdfpy.URDF.load(str(path), filename_handler=_handler(path, ()), build_scene_graph=True,
+                                   load_meshes=False)
+    q = np.random.default_rng(3).uniform(-2, 2, len(ur10.actuated))
+    reference.update_cfg(dict(zip([ur10.joint_names[j] for j in ur10.actuated], q)))
+    frames = KinematicChain(ur10)(torch.as_tensor(q)).numpy()
+    full = ur10.nominal.copy()
+    full[ur10.actuated] = q
+    numpy_frames = link_transforms(ur10, full)
+    for index, link in enumerate(ur10.link_names):
+        expected = reference.get_transform(link, reference.base_link)
+        np.testing.assert_allclose(frames[index], expected, atol=1e-9)
+        np.testing.assert_allclose(numpy_frames[index], expected, atol=1e-9)
+    # batched: one call, every configuration
+    batch = KinematicChain(ur10)(torch.as_tensor(np.stack([q, q * 0.5])))
+    assert batch.shape == (2, len(ur10.link_names), 4, 4)
+    np.testing.assert_allclose(batch[0].numpy(), frames, atol=1e-12)
+
+
+@pytest.mark.parametrize("seed", [0, 7])
+def test_fits_the_joint_angles_of_a_scanned_ur10(ur10, seed):
+    """A UR10 at a random configuration (+-0.35 rad per joint from home, wrists +-0.7), scanned from
+    two stations with 2 mm range noise, its registration 3 cm / 2 deg off: every joint whose link
+    holds >= 200 scan points within 3 deg, the base translation better than the prior's."""
+    scan = scan_robot(ur10, np.random.default_rng(seed))
+    cloud = PointCloud(scan.points, normals=scan.normals)
+    out = articulate(ArticulateConfig(), _registrations([scan.prior]), ur10, [cloud])
+    found = out["articulations"]
+    assert found.fitted.tolist() == [True] and found.status == ["fitted"]
+    error = np.rad2deg(np.abs(found.joints[0] - scan.q))
+    points = np.bincount(scan.labels[scan.labels >= 0], minlength=len(ur10.link_names))
+    observed = points[ur10.joint_child[ur10.actuated]] >= 200
+    assert observed.sum() >= 4
+    assert np.all(error[observed] <= 3.0), (error, observed)
+    fitted_pose = out["registrations"].transforms[0]
+    prior_error = np.linalg.norm(scan.prior[:3, 3] - scan.pose[:3, 3])
+    assert np.linalg.norm(fitted_pose[:3, 3] - scan.pose[:3, 3]) < 0.5 * prior_error
+    # the base's own yaw is the first joint's (a round base): only the sum of both is measured
+    assert _rotation_deg(fitted_pose, scan.pose) <= _rotation_deg(scan.prior, scan.pose) + 0.5
+    # per link: scan points and a residual near the scan's noise where there are points
+    assert found.link_points[0].sum() > 0.5 * (scan.labels >= 0).sum()
+    busy = found.link_points[0] >= 200
+    assert np.all(found.link_rms[0][busy] < 0.006)
+    assert 0.5 < found.confidence[0] <= 1.0
+    # link frames: the fitted configuration on the fitted base
+    full = ur10.nominal.copy()
+    full[ur10.actuated] = found.joints[0]
+    np.testing.assert_allclose(found.link_transforms[0], fitted_pose @ link_transforms(ur10, full), atol=1e-9)
+
+
+def test_mesh_model_passes_through_unchanged():
+    rng = np.random.default_rng(0)
+    cloud = PointCloud(rng.uniform(-1, 1, (2000, 3)))
+    pose = np.eye(4)
+    pose[:3, 3] = (0.3, -0.2, 0.0)
+    registrations = _registrations([pose, np.eye(4)])
+    out = articulate(ArticulateConfig(), registrations, KinematicModel.none("box"), [cloud])
+    np.testing.assert_array_equal(out["registrations"].transforms, registrations.transforms)
+    np.testing.assert_array_equal(out["registrations"].scores, registrations.scores)
+    found = out["articulations"]
+    assert len(found) == 2 and not found.fitted.any() and found.joints.shape == (2, 0)
+    assert all(s.startswith("rigid: the model has no joints") for s in found.status)
+
+
+def test_instance_without_scan_points_keeps_its_rigid_pose(ur10):
+    cloud = PointCloud(np.random.default_rng(0).uniform(-1, 1, (3000, 3)) + [20.0, 0, 0])
+    registrations = _registrations([np.eye(4)])
+    out = articulate(ArticulateConfig(), registrations, ur10, [cloud])
+    found = out["articulations"]
+    assert not found.fitted[0] and found.status[0].startswith("rigid: 0 scan points within reach")
+    np.testing.assert_array_equal(out["registrations"].transforms, registrations.transforms)
+    np.testing.assert_allclose(found.joints[0], ur10.nominal[ur10.actuated])
+    # its links still have frames: the nominal configuration on the rigid pose
+    np.testing.assert_allclose(found.link_transforms[0], link_transforms(ur10, ur10.nominal), atol=1e-12)
+
+
+def test_only_the_kinematic_models_instances_are_fitted(ur10):
+    cloud = PointCloud(np.zeros((10, 3)))
+    registrations = Registrations(np.stack([np.eye(4)] * 2), np.ones(2), np.ones(2), np.zeros(2),
+                                  np.ones(2, np.int64), model_index=[1, 1])
+    found = articulate(ArticulateConfig(model=0), registrations, ur10, [cloud])["articulations"]
+    assert found.status == ["rigid: another model's instance"] * 2
+    assert found.model_index.tolist() == [1, 1]
+
+
+def test_bad_settings_fail_naming_the_parameter(ur10):
+    with pytest.raises(ValueError, match="articulate.inlier_distance must be > 0"):
+        articulate(ArticulateConfig(inlier_distance=0.0), _registrations([np.eye(4)]), ur10,
+                   [PointCloud(np.zeros((5, 3)))])
+
+
+def test_load_kinematics_of_a_mesh_and_of_a_list(tmp_path, ur10):
+    assert not load_kinematics(KinematicsConfig(path=str(tmp_path / "arm.stl")))["kinematics"].articulated
+    assert load_kinematics(KinematicsConfig(path=None))["kinematics"].link_names == []
+    path = str(resolve_urdf(BUILTIN_ROBOTS["ur10"]))
+    model = load_kinematics(KinematicsConfig(path=[str(tmp_path / "x.stl"), path], model=1, name=["x", "ur10"],
+                                             joints=UR10_HOME))["kinematics"]
+    assert model.name == "ur10" and model.articulated
+    np.testing.assert_array_equal(model.nominal, ur10.nominal)
+
+
+def test_articulations_codec_roundtrip_with_link_frames(tmp_path):
+    frames = np.tile(np.eye(4), (2, 3, 1, 1))
+    frames[1, 2, :3, 3] = (1, 2, 3)
+    value = Articulations(["j1"], ["a", "b", "c"], [[0.1], [0.2]], frames, [[np.nan, 0.001, 0.002]] * 2,
+                          [[0, 10, 20]] * 2, [0.9, 0.8], [True, False], ["fitted", "rigid: why"])
+    path = tmp_path / "entry.mcap"
+    with open(path, "wb") as stream:
+        write_artefacts(stream, {"articulations": value}, {"name": "articulate"})
+    back = read_artefacts(path)["articulations"]
+    np.testing.assert_array_equal(back.link_transforms, frames)
+    np.testing.assert_array_equal(back.link_rms, value.link_rms)
+    assert back.status == value.status and back.fitted.tolist() == [True, False]
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as stream:
+        children = [__import__("json").loads(m.data)["child_frame_id"]
+                    for _, _, m in make_reader(stream).iter_messages(topics=["/articulations/tf"])]
+    assert children == [f"instance_{i:02d}/{link}" for i in (1, 2) for link in "abc"]
