@@ -14,6 +14,8 @@ cell:
 scanner:
   angular_step_deg: 0.2
   visibility_samples: 10000
+  view_screen_cover_min: 0.6     # the occluded tier's screens hide 60-90 % of a robot's height
+  view_screen_cover_max: 0.9
 scanner_variation:          # the training scanners; unseen_scanner.yaml's lie outside every range
   angular_step_deg: [0.1, 0.3]            # 7 mm - 2 cm spacing on a robot 4 m away
   range_noise_sigma_m: [0.001, 0.005]
@@ -30,5 +32,6 @@ tiers:
          clutter_scale: 1.6, pedestal_probability: 0.5}
   # robots behind welding screens among dense clutter, one station: a few percent of each visible
   occluded: {min_instances: 2, max_instances: 5, min_distractors: 1, max_distractors: 2, min_stations: 1,
-             max_stations: 1, clutter_scale: 2.0, pedestal_probability: 0.3, screens_per_robot: 2.0}
+             max_stations: 1, clutter_scale: 1.6, pedestal_probability: 0.3, screens_per_robot: 1.0,
+             view_screen_probability: 1.0}
 tier_cycle: [easy, medium, hard]

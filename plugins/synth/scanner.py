@@ -83,6 +83,14 @@ class ScannerConfig:
     # Export as TLS software does: the merged cloud subsampled to one point per voxel of this
     # edge (metres; the first point of each voxel, a real return, is kept), e.g. 0.01. 0: raw.
     export_voxel_m: float = 0.0
+    # Heavy occlusion of a survey: per target robot and station, with this probability an opaque
+    # screen stands between them (just outside the robot's footprint, as wide as the robot),
+    # its top on the line of sight to a uniform draw in [cover_min, cover_max] of the robot's
+    # height: only what rises above it, or shows around it from the other stations, is
+    # scanned. 0 draws nothing.
+    view_screen_probability: float = 0.0
+    view_screen_cover_min: float = 0.75
+    view_screen_cover_max: float = 1.0
 
 
 @dataclass
@@ -402,6 +410,43 @@ def _sample_cell(layout: CellLayout, cfg: ScannerConfig, rng: np.random.Generato
                       stations=np.zeros((0, 3)), visible_fraction=vis)
 
 
+def _with_view_screens(layout: CellLayout, stations: np.ndarray, cfg: ScannerConfig,
+                       rng: np.random.Generator) -> CellLayout:
+    """The layout plus a screen between target robots and stations (see ScannerConfig.view_screen_*)."""
+    from dataclasses import replace
+
+    from .cell import _boxes, _merge, _rigid
+
+    meshes, labels, names = list(layout.meshes), list(layout.mesh_labels), list(layout.mesh_names)
+    panels = []
+    for j, T in enumerate(layout.instance_poses):
+        robot = meshes[names.index(f"instance_{j}")][0]
+        bottom, top = float(robot[:, 2].min()), float(robot[:, 2].max())
+        radius = float(layout.instance_radii[j])
+        for origin in stations:
+            if rng.random() >= cfg.view_screen_probability:
+                continue
+            cover = rng.uniform(cfg.view_screen_cover_min, cfg.view_screen_cover_max)
+            towards = origin[:2] - T[:2, 3]
+            distance = float(np.linalg.norm(towards))
+            if distance < radius + 0.8:  # no room between the tripod and the robot
+                continue
+            # the top on the line of sight from the instrument to the robot at cover x its height
+            aim = bottom + cover * (top - bottom)
+            height = aim + (origin[2] - aim) * (radius + 0.25) / distance
+            width = 2 * radius + 0.5
+            panel = _merge([_boxes([[0, 0, height / 2]], [[width, 0.02, height]]),
+                            _boxes([[-width / 2, 0, 0.02], [width / 2, 0, 0.02]], [[0.05, 0.5, 0.04]] * 2)])
+            yaw = float(np.arctan2(towards[1], towards[0])) + np.pi / 2
+            centre = T[:2, 3] + towards / distance * (radius + 0.25)
+            panels.append((_rigid(panel[0], yaw, [*centre, 0.0]), panel[1]))
+    for panel in panels:
+        meshes.append(panel)
+        labels.append(LABEL_BACKGROUND)
+        names.append("screen")
+    return replace(layout, meshes=meshes, mesh_labels=np.asarray(labels, np.int32), mesh_names=names)
+
+
 def _first_per_voxel(points: np.ndarray, voxel: float) -> np.ndarray:
     """(K,) int64 sorted indices of the first point (N, 3) in each occupied voxel of edge ``voxel``."""
     cells = np.floor(points / voxel).astype(np.int64)
@@ -429,6 +474,9 @@ def scan_cell(layout: CellLayout, cfg: ScannerConfig, rng: np.random.Generator) 
         raise ValueError(f"scanner.mode must be 'tls' or 'surface', got {cfg.mode!r}")
     scene, tri_label = _scene_from_layout(layout)
     stations = place_stations(layout, cfg, rng, scene)
+    if cfg.view_screen_probability > 0:
+        layout = _with_view_screens(layout, stations, cfg, rng)
+        scene, tri_label = _scene_from_layout(layout)
     pts, labs, sig, sta = [], [], [], []
     for s, origin in enumerate(stations):
         p, lab, sg = _scan_station(scene, tri_label, origin, cfg, rng)

@@ -61,6 +61,8 @@ class TierConfig:
     pedestal_probability: float = 0.2
     # Welding screens next to the robots (cell.n_screens = round(this x instances)): heavy occlusion.
     screens_per_robot: float = 0.0
+    # Screens between robots and stations (scanner.view_screen_probability); 0 keeps the scanner's.
+    view_screen_probability: float = 0.0
 
 
 @dataclass
@@ -268,6 +270,8 @@ def _demo_config(cfg: DatasetConfig, plan: ScenePlan) -> DemoConfig:
     cell = replace(cfg.cell, n_instances=n_instances, n_distractors=n_distractors,
                    pedestal_probability=tier.pedestal_probability, **clutter)
     scanner = replace(cfg.scanner, **{"n_stations": n_stations, **_scanner_draw(cfg.scanner_variation, plan.seed)})
+    if tier.view_screen_probability > 0:
+        scanner = replace(scanner, view_screen_probability=tier.view_screen_probability)
     robot, spread = cfg.robot, cfg.joint_spread_rad
     if cfg.robots or cfg.joint_spreads:
         draw = np.random.default_rng([plan.seed, 0x20B0])

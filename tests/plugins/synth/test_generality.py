@@ -121,3 +121,13 @@ def test_voxel_export_keeps_one_return_per_voxel():
     index = {tuple(p): lab for p, lab in zip(raw.scene_points.tolist(), raw.scene_labels.tolist())}
     assert all(index[tuple(p)] == lab for p, lab in zip(voxel.scene_points.tolist()[:2000],
                                                          voxel.scene_labels.tolist()[:2000]))
+
+
+def test_view_screens_hide_the_robots_from_the_stations():
+    cfg = small(n_instances=2, robot="ur5", distractors=["xarm7"], n_distractors=0)
+    open_scene = make_demo_scene(cfg)
+    screened = make_demo_scene(replace(cfg, scanner=replace(cfg.scanner, view_screen_probability=1.0,
+                                                            view_screen_cover_min=0.9, view_screen_cover_max=0.9)))
+    assert np.array_equal(open_scene.gt_poses, screened.gt_poses)     # same cell, same stations
+    assert np.array_equal(open_scene.stations, screened.stations)
+    assert (screened.visible_fraction < 0.5 * open_scene.visible_fraction).all()
