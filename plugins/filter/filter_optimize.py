@@ -8,7 +8,8 @@ From any estimator's hypotheses to final registrations:
    the model diameter (the better-overlapping one survives);
 3. refine each survivor: iterative inlier selection with a shrinking distance threshold and
    weighted Kabsch on nearest-neighbour pairs (coarse clouds), then ICP on the fine clouds
-   cropped around the instance;
+   cropped around the instance, whose last passes pair each scene point with the model surface
+   (pairs from the complete model into a one-sided scan would pull the pose towards the scanner);
 4. re-measure the overlap on the fine clouds (a much sharper test than the coarse d_th), re-check
    duplicates, reject fits whose overlap is below ``min_overlap`` and fits whose scene inliers are
    mostly claimed by a better instance; sort by score (the final overlap). A fit whose overlap is
@@ -27,12 +28,13 @@ from scipy.spatial.transform import Rotation
 
 from mrg_pipeline.artefacts import InstanceHypotheses, PointCloud, Registrations
 from mrg_pipeline.geometry import (
-    kabsch, local_to_world, make_transform, model_diameter, pairwise_add, transform_points, world_to_local,
+    invert_transform, kabsch, local_to_world, make_transform, model_diameter, pairwise_add, transform_points, world_to_local,
 )
 from mrg_pipeline.registry import non_key, stage
 from plugins.preprocess import cloud_ops as ops
 
 ICP_METHODS = ("point_to_plane", "point_to_point", "none")
+ICP_PAIRS = ("final_scene_to_model", "scene_to_model", "model_to_scene")
 
 # ADD needs only a mean distance over the model: a fixed subsample is exact enough and keeps
 # pairwise_add's (A, B, N, 3) temporaries small.
@@ -64,6 +66,15 @@ class FilterOptimizeConfig:
     # the coarse refinement, the last pass fits at the fine grid's scale.
     icp_coarse_factor: float = 2.0
     icp_fine_factor: float = 3.0
+    # Which cloud the ICP pairs are drawn from. "final_scene_to_model": the wide passes pair
+    # model points with the scene (they pull a pose some cm off in), the passes at
+    # icp_fine_factor pair every scene point near the model with its nearest model point, measured
+    # along the model's normal; "scene_to_model": every pass so; "model_to_scene": every pass from
+    # the model. Pairs from a complete model into a one-sided scan are biased towards the
+    # scanner: its hidden faces snap onto the nearest visible points.
+    icp_pairs: str = "final_scene_to_model"
+    # An extra last pass at this many fine resolutions (0: none).
+    icp_final_factor: float = 0.0
     # The fine scene is cropped to the placed model's bounding box grown by this many d_th.
     crop_margin_factor: float = 2.0
     # Final overlap is measured on the fine clouds (d_th = overlap_factor x fine resolution). On
@@ -92,6 +103,8 @@ def _check(config: FilterOptimizeConfig, model: PointCloud, scene: PointCloud, m
            scene_fine: PointCloud) -> None:
     if config.icp not in ICP_METHODS:
         raise ValueError(f"filter_optimize.icp must be one of {ICP_METHODS}, got {config.icp!r}")
+    if config.icp_pairs not in ICP_PAIRS:
+        raise ValueError(f"filter_optimize.icp_pairs must be one of {ICP_PAIRS}, got {config.icp_pairs!r}")
     if not 0 <= config.min_overlap_explained <= 1:
         raise ValueError(f"filter_optimize.min_overlap_explained must be in [0, 1], got {config.min_overlap_explained}")
     if config.explain_band_factor <= 1 or config.max_unexplained < 0:
@@ -219,9 +232,58 @@ def _icp(transform_fine: np.ndarray, model_fine: np.ndarray, scene_fine: np.ndar
     return transform_fine
 
 
+def _scene_near(transform_fine: np.ndarray, model_tree: cKDTree, scene_fine: np.ndarray, margin: float) -> np.ndarray:
+    """The scene points (K, 3) inside the placed model's bounding box grown by ``margin``."""
+    corners = np.stack(np.meshgrid(*zip(model_tree.mins, model_tree.maxes), indexing="ij"), axis=-1).reshape(-1, 3)
+    placed = transform_points(transform_fine, corners)
+    low, high = placed.min(axis=0) - margin, placed.max(axis=0) + margin
+    return scene_fine[((scene_fine >= low) & (scene_fine <= high)).all(axis=1)]
+
+
+def _scene_support(transform_fine: np.ndarray, model_tree: cKDTree, scene_fine: np.ndarray, distance: float,
+                   workers: int) -> int:
+    """How many scene points (M, 3) lie within ``distance`` of the model placed by ``transform_fine``."""
+    near = _scene_near(transform_fine, model_tree, scene_fine, distance)
+    d, _ = model_tree.query(transform_points(invert_transform(transform_fine), near), k=1,
+                            distance_upper_bound=distance, workers=workers)
+    return int(np.isfinite(d).sum())
+
+
+def _icp_scene_to_model(transform_fine: np.ndarray, model_tree: cKDTree, model_fine: np.ndarray,
+                        model_normals: np.ndarray | None, scene_fine: np.ndarray, distances: list[float],
+                        config: FilterOptimizeConfig) -> np.ndarray:
+    """ICP that pairs every scene point near the placed model with its nearest model point.
+
+    The model is complete (hidden faces, the base plate, the far side of every link) and the
+    scan sees one side of it; pairs drawn from the model pull its hidden surface onto the nearest
+    visible points, which biases the pose towards the stations (up, for tripods above the
+    robots). Every scene point near the model lies on a surface the model has, so pairs drawn
+    from the scene, measured along the model's normal, are unbiased under symmetric noise.
+    model_tree: KD-tree of model_fine (N, 3) in its local frame; scene_fine: (M, 3) local frame.
+    """
+    near = _scene_near(transform_fine, model_tree, scene_fine, max(distances))
+    if len(near) < 10:
+        return transform_fine
+    method = "point_to_point" if model_normals is None or config.icp == "point_to_point" else "point_to_plane"
+    for distance in distances:
+        for _ in range(config.icp_max_iterations):
+            inverse = invert_transform(transform_fine)
+            moved = transform_points(inverse, near)  # scene points in the model's frame
+            d, nearest = model_tree.query(moved, k=1, distance_upper_bound=distance, workers=config.workers)
+            hit = np.isfinite(d)
+            if hit.sum() < 6:
+                break
+            step = _icp_step(moved[hit], model_fine[nearest[hit]],
+                             None if method == "point_to_point" else model_normals[nearest[hit]], method)
+            transform_fine = transform_fine @ invert_transform(step)
+            if np.linalg.norm(transform_points(step, moved[hit]) - moved[hit], axis=1).max() < 1e-6:
+                break
+    return transform_fine
+
+
 @stage(
     "filter_optimize",
-    version="2",
+    version="3",
     inputs={"hypotheses": InstanceHypotheses, "model": PointCloud, "scene": PointCloud,
             "model_fine": PointCloud, "scene_fine": PointCloud},
     outputs={"registrations": Registrations},
@@ -261,6 +323,8 @@ def filter_optimize(config: FilterOptimizeConfig, hypotheses: InstanceHypotheses
     fine_model = model_fine.points.astype(np.float64)
     fine_scene = scene_fine.points.astype(np.float64)
     fine_normals = None if scene_fine.normals is None else scene_fine.normals.astype(np.float64)
+    fine_model_normals = None if model_fine.normals is None else model_fine.normals.astype(np.float64)
+    model_tree = cKDTree(fine_model)
     fine_resolution = ops.point_resolution(fine_scene)
     fine_distance = config.icp_fine_factor * fine_resolution
     # Final overlap is judged on the fine clouds: at the coarse grid's d_th (~6 cm) a model placed
@@ -273,9 +337,25 @@ def filter_optimize(config: FilterOptimizeConfig, hypotheses: InstanceHypotheses
             fine_before = world_to_local(local_to_world(transform, model.origin, scene.origin), model_fine.origin,
                                          scene_fine.origin)
             schedule = [config.icp_coarse_factor * d_th, d_th, max(fine_distance, 1e-6)]
-            fine = _icp(fine_before, fine_model, fine_scene, fine_normals, schedule, config)
-            # ICP can slide onto a neighbouring object; keep it only if the fine overlap does not drop.
-            if fine_overlap.ratio(fine) >= fine_overlap.ratio(fine_before):
+            final = [max(fine_distance, 1e-6)] + ([config.icp_final_factor * fine_resolution]
+                                                  if config.icp_final_factor > 0 else [])
+            if config.icp_pairs == "model_to_scene":
+                fine = _icp(fine_before, fine_model, fine_scene, fine_normals, schedule, config)
+            elif config.icp_pairs == "scene_to_model":
+                fine = _icp_scene_to_model(fine_before, model_tree, fine_model, fine_model_normals, fine_scene,
+                                           schedule[:2] + final, config)
+            else:
+                fine = _icp(fine_before, fine_model, fine_scene, fine_normals, schedule[:2], config)
+                fine = _icp_scene_to_model(fine, model_tree, fine_model, fine_model_normals, fine_scene, final, config)
+            # ICP can slide onto a neighbouring object; keep it only if the support does not drop.
+            # Pairs from the scene are judged by the scene points they explain: the model-side
+            # overlap rewards the biased pose that pairs from the model converge to.
+            if config.icp_pairs == "model_to_scene":
+                better = fine_overlap.ratio(fine) >= fine_overlap.ratio(fine_before)
+            else:
+                better = _scene_support(fine, model_tree, fine_scene, fine_overlap.distance, config.workers) >= \
+                    _scene_support(fine_before, model_tree, fine_scene, fine_overlap.distance, config.workers)
+            if better:
                 transform = world_to_local(local_to_world(fine, model_fine.origin, scene_fine.origin), model.origin,
                                            scene.origin)
         refined.append(transform)
