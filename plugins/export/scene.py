@@ -49,7 +49,7 @@ import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
 
-from mrg_pipeline.artefacts import FileBundle, PointCloud, Registrations, TriangleMesh
+from mrg_pipeline.artefacts import Articulations, FileBundle, PointCloud, Registrations, TriangleMesh
 from mrg_pipeline.geometry import make_transform, rotation_to_euler_xyz_deg, rotation_to_quaternion
 from mrg_pipeline.registry import stage
 
@@ -85,13 +85,15 @@ class ExportConfig:
 @stage(
     "export_scene",
     version="1",
-    inputs={"registrations": Registrations, "scene": PointCloud, "model": TriangleMesh},
+    inputs={"registrations": Registrations, "scene": PointCloud, "model": TriangleMesh,
+            "articulations": Articulations},
     outputs={"files": FileBundle},
     config=ExportConfig,
     fan_in=("registrations", "model"),
+    optional_inputs=("articulations",),
 )
 def export_scene(config: ExportConfig, registrations: list[Registrations], scene: PointCloud,
-                 model: list[TriangleMesh]) -> dict:
+                 model: list[TriangleMesh], articulations: Articulations | None = None) -> dict:
     """Write instances.json, instances.csv, scene.glb and residual.ply for the registered instances.
 
     registrations: per model, its world-frame model-to-scene poses with scores; scene: the raw
@@ -116,7 +118,7 @@ def export_scene(config: ExportConfig, registrations: list[Registrations], scene
                                                        config.surface_spacing, config.max_surface_samples, rng))
 
     files = {
-        "instances.json": instances_json(placed, paths),
+        "instances.json": instances_json(placed, paths, articulations),
         "instances.csv": instances_csv(placed),
         "scene.glb": scene_glb(placed, residual_cloud, config.max_glb_points, rng),
         "residual.ply": ply_bytes(residual_cloud, comment=(
@@ -133,9 +135,18 @@ def _finite_or_none(value: float) -> float | None:
     return value if math.isfinite(value) else None
 
 
-def instances_json(placed: PlacedInstances, model_paths: list[str]) -> bytes:
-    """The instances.json contract (see the module docstring) as UTF-8 bytes; one path per model."""
+def instances_json(placed: PlacedInstances, model_paths: list[str],
+                   articulations: Articulations | None = None) -> bytes:
+    """The instances.json contract (see the module docstring) as UTF-8 bytes; one path per model.
+
+    With ``articulations`` (one row per instance, the articulate stage's), an instance of a model
+    with joints also gets ``joints`` (name -> rad or m), ``articulated`` (fitted or kept rigid),
+    ``articulation`` (why), ``articulation_confidence`` and ``links`` (name -> scan points and
+    RMS residual in metres)."""
     registrations = placed.registrations
+    if articulations is not None and len(articulations) != len(placed.names):
+        raise ValueError(f"export_scene: articulations has {len(articulations)} rows for {len(placed.names)} "
+                         "instances; wire the articulate node that read these registrations")
     instances = []
     for index, name in enumerate(placed.names):
         # Key order is part of the contract: T and score first, extras after.
@@ -148,6 +159,17 @@ def instances_json(placed: PlacedInstances, model_paths: list[str]) -> bytes:
             "rmse": _finite_or_none(registrations.rmse[index]),
             "inlier_count": int(registrations.inlier_counts[index]),
         })
+        if articulations is not None and articulations.joint_names and (
+                articulations.fitted[index] or not articulations.status[index].startswith("rigid: another model")):
+            instances[-1].update({
+                "joints": {n: float(v) for n, v in zip(articulations.joint_names, articulations.joints[index])},
+                "articulated": bool(articulations.fitted[index]),
+                "articulation": articulations.status[index],
+                "articulation_confidence": _finite_or_none(articulations.confidence[index]),
+                "links": {link: {"points": int(articulations.link_points[index, k]),
+                                 "rms": _finite_or_none(articulations.link_rms[index, k])}
+                          for k, link in enumerate(articulations.link_names)},
+            })
     models = [{"name": m.name or "model", "path": path} for m, path in zip(placed.models, model_paths)]
     document = {"units": "m", "model": model_paths[0] if model_paths else "", "models": models,
                 "instances": instances}
