@@ -329,7 +329,7 @@ def _error_box(scene, name: str, view: RunView, model: str, pose: np.ndarray, or
     low, high = vertices.min(axis=0), vertices.max(axis=0)
     centre = pose[:3, :3] @ (0.5 * (low + high)) + pose[:3, 3] - origin
     return scene.add_box(name, color=ERROR_COLOR, dimensions=tuple(1.1 * (high - low) + 0.1), wireframe=True,
-                         position=centre, wxyz=_wxyz(pose[:3, :3])[0])
+                         position=centre, wxyz=_wxyz(pose[:3, :3])[0], cast_shadow=False, receive_shadow=False)
 
 
 def show_run(server, view: RunView) -> None:
@@ -358,7 +358,8 @@ def show_run(server, view: RunView) -> None:
         if instance.model in view.meshes:
             vertices, faces = view.meshes[instance.model]
             add("instances", scene.add_mesh_simple(f"/run/instances/{instance.name}", vertices, faces,
-                                                   color=instance.color, position=position, wxyz=wxyz))
+                                                   color=instance.color, position=position, wxyz=wxyz,
+                                                   cast_shadow=False, receive_shadow=False))
             world = vertices @ pose[:3, :3].T + position
             top = np.array([world[:, 0].mean(), world[:, 1].mean(), world[:, 2].max() + 0.15])
         add("labels", scene.add_label(f"/run/labels/{instance.name}", instance.name, position=top,
@@ -373,7 +374,7 @@ def show_run(server, view: RunView) -> None:
             vertices, faces = view.meshes[model]
             add("misses / false positives", scene.add_mesh_simple(
                 f"/run/errors/miss_{row + 1}", vertices, faces, color=ERROR_COLOR, opacity=0.45,
-                position=position, wxyz=wxyz))
+                position=position, wxyz=wxyz, cast_shadow=False, receive_shadow=False))
             top = np.array([*(vertices @ pose[:3, :3].T + position)[:, :2].mean(axis=0),
                             (vertices @ pose[:3, :3].T + position)[:, 2].max() + 0.15])
         add("misses / false positives", _error_box(scene, f"/run/errors/miss_{row + 1}_box", view, model, pose,
@@ -420,6 +421,12 @@ def show_run(server, view: RunView) -> None:
     server.initial_camera.position = tuple(float(v) for v in centre + np.array([-0.45, -0.75, 0.6]) * extent)
 
 
+def _configure(server) -> None:
+    """Z up, and no shadows: they cost the most of a frame without a GPU and show nothing here."""
+    server.scene.set_up_direction("+z")
+    server.scene.configure_default_lights(cast_shadow=False)
+
+
 def serve(run_dir: str | Path | None = None, sweep_dir: str | Path | None = None, host: str = "127.0.0.1",
           port: int = 8080):
     """Start the page's server (viser) for a run or a sweep and return it; ``server.stop()`` ends it."""
@@ -428,7 +435,7 @@ def serve(run_dir: str | Path | None = None, sweep_dir: str | Path | None = None
     if (run_dir is None) == (sweep_dir is None):
         raise ValueError("give a run dir or --sweep DIR, not both")
     server = viser.ViserServer(host=host, port=port, label="mrg-pipeline", verbose=False)
-    server.scene.set_up_direction("+z")
+    _configure(server)
     if run_dir is not None:
         show_run(server, load_run(run_dir))
         return server
@@ -443,7 +450,7 @@ def serve(run_dir: str | Path | None = None, sweep_dir: str | Path | None = None
         with lock:
             server.scene.reset()
             server.gui.reset()
-            server.scene.set_up_direction("+z")
+            _configure(server)
             chooser = server.gui.add_dropdown("job", tuple(runs), initial_value=job)
             chooser.on_update(lambda event: pick(chooser.value))
             with server.gui.add_folder("Sweep"):

@@ -209,9 +209,11 @@ def test_headless_chromium_renders_the_page(run_dir, tmp_path):
     options.binary_location = CHROMIUM
     for flag in ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                  "--disable-background-networking", "--disable-component-update", "--disable-sync",
-                 f"--user-data-dir={tempfile.mkdtemp(dir=tmp_path)}", "--window-size=1280,800",
-                 # viser draws with WebGL: SwiftShader renders it on the CPU.
-                 "--use-angle=swiftshader", "--enable-unsafe-swiftshader"):
+                 f"--user-data-dir={tempfile.mkdtemp(dir=tmp_path)}", "--window-size=1100,700",
+                 # viser draws with WebGL: SwiftShader renders it on the CPU. Without a vsync to
+                 # wait for, a screenshot does not queue behind the software-rendered frames.
+                 "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--disable-gpu-vsync",
+                 "--disable-frame-rate-limit"):
         options.add_argument(flag)
     driver = webdriver.Chrome(service=Service(CHROMEDRIVER), options=options)
     try:
