@@ -12,7 +12,6 @@ from __future__ import annotations
 import functools
 import warnings
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
@@ -55,6 +54,7 @@ class ArmModel:
     _sample_node: np.ndarray = field(repr=False)      # (S,) node index of each sample
     _checked: np.ndarray = field(repr=False)          # (N, N) bool node pairs the contact check looks at
     _home_zmin: float = 0.0
+    _use_collision: bool = False                     # the URDF's collision meshes are the geometry
 
     def transforms(self, q: np.ndarray) -> np.ndarray:
         """(N, 4, 4) base-frame transform of every geometry node at configuration q (A,)."""
@@ -76,8 +76,7 @@ class ArmModel:
         """Every link above the base plane and no link pair in contact that is apart at home."""
         T = self.transforms(q)
         points = np.einsum("sij,sj->si", T[self._sample_node, :3, :3], self._samples) + T[self._sample_node, :3, 3]
-        zmin = min(float(np.concatenate([v @ T[k, 2, :3] + T[k, 2, 3] for k, v in enumerate(self._vertices)]).min()),
-                   0.0)
+        zmin = min(float((v @ T[k, 2, :3] + T[k, 2, 3]).min()) for k, v in enumerate(self._vertices))
         if zmin < min(self._home_zmin, 0.0) - _FLOOR_TOLERANCE_M:
             return False
         return not self._contacts(points).any()
@@ -111,8 +110,6 @@ class ArmModel:
     def _urdf_scene(self):
         return self._urdf.collision_scene if self._use_collision else self._urdf.scene
 
-    _use_collision: bool = False
-
 
 def _link_hops(urdf) -> tuple[list[str], np.ndarray]:
     """Link names and (L, L) count of movable joints on the path between every two links."""
@@ -133,6 +130,7 @@ def arm_model(spec: RobotSpec) -> ArmModel:
     """The posable model of a robot spec (cached: loading a URDF takes 0.1-2 s)."""
     import trimesh
     import yourdfpy
+    from scipy.spatial import cKDTree
 
     from .catalogue import CATALOGUE
     from .scanner import sample_surface
@@ -202,10 +200,7 @@ def arm_model(spec: RobotSpec) -> ArmModel:
     far = hops[node_link[:, None], node_link[None, :]] >= 2
     T = model.transforms(home)
     points = np.einsum("sij,sj->si", T[model._sample_node, :3, :3], model._samples) + T[model._sample_node, :3, 3]
-    model._checked = far
     touching = np.zeros_like(far)
-    from scipy.spatial import cKDTree
-
     pairs = cKDTree(points).query_pairs(_CONTACT_M, output_type="ndarray")
     if len(pairs):
         a, b = model._sample_node[pairs[:, 0]], model._sample_node[pairs[:, 1]]
@@ -225,6 +220,3 @@ def _owning_link(scene, node: str, links: dict[str, int]) -> str | None:
         current = parents.get(current)
     return current
 
-
-def posed_path(spec: RobotSpec) -> Path:
-    return resolve_urdf(spec)
