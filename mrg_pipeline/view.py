@@ -46,7 +46,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .api import Run, Sweep, format_table
+from .api import Run, Sweep
 from .artefacts import Correspondences, GroundTruth, InstanceHypotheses, Metrics, PointCloud
 from .codecs import read_metadata
 
@@ -439,26 +439,65 @@ def serve(run_dir: str | Path | None = None, sweep_dir: str | Path | None = None
     if run_dir is not None:
         show_run(server, load_run(run_dir))
         return server
-    sweep = Sweep(sweep_dir)
-    runs = {run.run_dir.name: run for run in sweep.runs()}
-    if not runs:
+    try:
+        show_sweep(server, sweep_dir)
+    except Exception:
         server.stop()
-        raise FileNotFoundError(f"sweep '{sweep_dir}' has no finished job (no manifest.json in its job dirs)")
-    lock = threading.Lock()
+        raise
+    return server
 
-    def pick(job: str) -> None:
-        with lock:
+
+def sweep_table(sweep: Sweep) -> str:
+    """The sweep as a markdown table: job, status, each override that varies, the o2o metrics."""
+    table = sweep.table()
+    varying = [c for c in table.attrs.get("overrides", []) if table[c].map(repr).nunique() > 1 or len(table) == 1]
+    columns = ["subdir", "status", *varying, *(c for c in ("recall_o2o", "precision_o2o", "f1_o2o") if c in table)]
+
+    def cell(value) -> str:
+        if isinstance(value, float):
+            return "-" if value != value else f"{value:.4g}"  # NaN: a failed job's metrics
+        return str(value)
+
+    rows = ["| " + " | ".join("job" if c == "subdir" else c for c in columns) + " |",
+            "|" + "---|" * len(columns)]
+    rows += ["| " + " | ".join(cell(row[c]) for c in columns) + " |" for _, row in table.iterrows()]
+    return "\n".join(rows)
+
+
+class SweepPage:
+    """A sweep on the page: a dropdown of its finished jobs, the sweep table, the picked job's run."""
+
+    def __init__(self, server, sweep_dir: str | Path) -> None:
+        self.server, self.sweep = server, Sweep(sweep_dir)
+        self.runs = {run.run_dir.name: run for run in self.sweep.runs()}
+        if not self.runs:
+            raise FileNotFoundError(f"sweep '{sweep_dir}' has no finished job (no manifest.json in its job dirs)")
+        self.table = sweep_table(self.sweep)
+        self.current: str | None = None
+        self._lock = threading.Lock()
+        self.pick(next(iter(self.runs)))
+
+    def pick(self, job: str) -> None:
+        """Show job ``job`` (its dir name): the page is rebuilt around it."""
+        if job not in self.runs:
+            raise KeyError(f"sweep has no finished job '{job}'; jobs: {', '.join(self.runs)}")
+        with self._lock:
+            view = load_run(self.runs[job].run_dir, self.runs[job].cache_dir)
+            server = self.server
             server.scene.reset()
             server.gui.reset()
             _configure(server)
-            chooser = server.gui.add_dropdown("job", tuple(runs), initial_value=job)
-            chooser.on_update(lambda event: pick(chooser.value))
+            chooser = server.gui.add_dropdown("job", tuple(self.runs), initial_value=job)
+            chooser.on_update(lambda event: self.pick(chooser.value))
             with server.gui.add_folder("Sweep"):
-                server.gui.add_markdown("```\n" + format_table(sweep.table()) + "\n```")
-            show_run(server, load_run(runs[job].run_dir, runs[job].cache_dir))
+                server.gui.add_markdown(self.table)
+            show_run(server, view)
+            self.current = job
 
-    pick(next(iter(runs)))
-    return server
+
+def show_sweep(server, sweep_dir: str | Path) -> SweepPage:
+    """Put a sweep on the page (:class:`SweepPage`), its first finished job shown."""
+    return SweepPage(server, sweep_dir)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -36,7 +36,7 @@ from mrg_pipeline.artefacts import (
 )
 from mrg_pipeline.codecs import write_artefacts
 from mrg_pipeline.geometry import make_transform, yaw_rotation
-from mrg_pipeline.view import instance_table, load_run, main, serve
+from mrg_pipeline.view import instance_table, load_run, main, serve, show_sweep
 
 BOX = (0.4, 0.3, 0.6)
 ORIGIN = np.array([512_000.0, 5_400_000.0, 100.0])  # georeferenced, like a surveyed cell
@@ -182,6 +182,36 @@ def test_a_gone_cache_leaves_the_run_dir_layers(run_dir, tmp_path):
     assert view.scan is None and not view.hypotheses and not view.lines
     assert [i.name for i in view.instances] == ["ur10_01", "ur10_02"] and len(view.meshes) == 1
     assert any("scan" in note for note in view.notes)
+
+
+def _sweep_dir(run_dir: Path, root: Path) -> Path:
+    """A multirun dir of two finished jobs (the run at two thetas) and one that failed."""
+    for job, theta in (("0", 0.6), ("1", 0.9), ("2", 0.7)):
+        shutil.copytree(run_dir, root / job)
+        (root / job / ".hydra" / "overrides.yaml").write_text(yaml.safe_dump([f"filter.theta={theta}"]))
+    (root / "2" / "manifest.json").unlink()
+    (root / "2" / "metrics.json").unlink()
+    return root
+
+
+def test_a_sweep_shows_its_table_and_switches_jobs(run_dir, tmp_path):
+    sweep_dir = _sweep_dir(run_dir, tmp_path / "sweep")
+    server = serve(sweep_dir=sweep_dir, port=_free_port())
+    try:
+        page = show_sweep(server, sweep_dir)
+        assert list(page.runs) == ["0", "1"] and page.current == "0"
+        assert "| job | status | filter.theta | recall_o2o | precision_o2o | f1_o2o |" in page.table
+        assert "| 1 | ok | 0.9 | 0.5 | 0.5 | 0.5 |" in page.table and "| 2 | failed | 0.7 | - | - | - |" in page.table
+        page.pick("1")
+        assert page.current == "1"
+        with pytest.raises(KeyError, match="no finished job '2'"):
+            page.pick("2")
+    finally:
+        server.stop()
+    empty = tmp_path / "empty"
+    (empty / "0" / ".hydra").mkdir(parents=True)
+    (empty / "0" / ".hydra" / "overrides.yaml").write_text("[]")
+    assert main(["--sweep", str(empty), "--no-browser"]) == 2
 
 
 # --- a real browser ------------------------------------------------------------------------
