@@ -72,6 +72,10 @@ def load_kinematics(config: KinematicsConfig) -> dict:
     name = name or model_name_from_path(path)
     if not path.lower().endswith(".urdf"):
         return {"kinematics": KinematicModel.none(name)}
+    if isinstance(config.path, (list, tuple)) and config.joints:
+        # each model of a several-model run is read by load_model, at q = 0
+        raise ValueError("input.urdf.joints sets the nominal configuration of a single-model run; with several "
+                         "models give URDFs whose zero configuration is the nominal one, or leave it unset")
     return {"kinematics": read_urdf_kinematics(path, config.package_paths, config.joints, name, config.samples)}
 
 

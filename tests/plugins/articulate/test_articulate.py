@@ -137,10 +137,15 @@ def test_load_kinematics_of_a_mesh_and_of_a_list(tmp_path, ur10):
     assert not load_kinematics(KinematicsConfig(path=str(tmp_path / "arm.stl")))["kinematics"].articulated
     assert load_kinematics(KinematicsConfig(path=None))["kinematics"].link_names == []
     path = str(resolve_urdf(BUILTIN_ROBOTS["ur10"]))
-    model = load_kinematics(KinematicsConfig(path=[str(tmp_path / "x.stl"), path], model=1, name=["x", "ur10"],
-                                             joints=UR10_HOME))["kinematics"]
+    model = load_kinematics(KinematicsConfig(path=[str(tmp_path / "x.stl"), path], model=1,
+                                             name=["x", "ur10"]))["kinematics"]
     assert model.name == "ur10" and model.articulated
-    np.testing.assert_array_equal(model.nominal, ur10.nominal)
+    np.testing.assert_array_equal(model.nominal, np.zeros(len(ur10.joint_names)))
+    # several models are each read by load_model at q = 0: a nominal configuration would not match it
+    with pytest.raises(ValueError, match="input.urdf.joints sets the nominal configuration of a single-model"):
+        load_kinematics(KinematicsConfig(path=[str(tmp_path / "x.stl"), path], model=1, joints=UR10_HOME))
+    single = load_kinematics(KinematicsConfig(path=path, joints=UR10_HOME))["kinematics"]
+    np.testing.assert_array_equal(single.nominal, ur10.nominal)
 
 
 def test_articulations_codec_roundtrip_with_link_frames(tmp_path):
