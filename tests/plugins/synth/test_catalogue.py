@@ -90,3 +90,16 @@ def test_catalogue_table_prints(capsys):
         catalogue._ENTRIES = saved
     out = capsys.readouterr().out
     assert "kuka_kr16" in out and "rtb-data" in out and "large" in out
+
+
+def test_self_contact_rejects_folded_arms():
+    model = arm_model(CATALOGUE["panda"].spec)
+    rng = np.random.default_rng(0)
+    amplitude = np.where(model.fixed, 0.0, np.where(model.wrist, 2.0, 1.0)) * SPREADS["large"]
+    rejected = 0
+    for _ in range(200):
+        q = np.clip(model.home + amplitude * rng.uniform(-1, 1, len(model.home)), model.limits[:, 0], model.limits[:, 1])
+        if model.mesh(q)[0][:, 2].min() > -0.004 and not model.admissible(q):
+            rejected += 1            # above the floor, so rejected for a contact between links
+    assert 0 < rejected < 40
+    assert model.admissible(model.home)
