@@ -416,7 +416,7 @@ def show_run(server, view: RunView) -> None:
         placed = view.scan if view.scan is not None and len(view.scan) else np.zeros((1, 3))
     placed = placed - origin
     centre = 0.5 * (placed.min(axis=0) + placed.max(axis=0))
-    extent = float(np.ptp(placed, axis=0)[:2].max()) + 3.0
+    extent = 0.7 * float(np.ptp(placed, axis=0)[:2].max()) + 2.5
     server.initial_camera.look_at = tuple(float(v) for v in centre)
     server.initial_camera.position = tuple(float(v) for v in centre + np.array([-0.45, -0.75, 0.6]) * extent)
 
