@@ -102,3 +102,16 @@ def test_bad_robot_names_fail_early():
     with pytest.raises(ValueError, match="scanner_variation.angular_step_deg"):
         generate_dataset(tiny_dataset_config(scanner_variation=ScannerVariation(angular_step_deg=[0.3, 0.1])),
                          cache_dir="/nonexistent")
+
+
+def test_cli_generates_a_named_split(tmp_path, capsys):
+    from plugins.dataset.__main__ import main
+
+    fast = ["n_scenes=1", "workers=1", "progress=false", "scanner.visibility_samples=1000", "robots=[ur5]",
+            "scanner_variation.angular_step_deg=[1.0,1.2]", "tiers.easy.max_instances=1", "cell.floor_robot_area_factor=0"]
+    assert main(["--preset", "posed_small", "--cache-dir", str(tmp_path), *fast]) == 0
+    root = capsys.readouterr().out.strip().splitlines()[-1]
+    record = read_index(root)["scenes"][0]
+    assert record["robot"] == "ur5" and record["joint_spread_rad"] == pytest.approx(0.15)
+    assert 1.0 <= record["scanner"]["angular_step_deg"] <= 1.2 and len(record["joints"][0]) == 6
+    assert main(["--preset", "no_such_split", "--cache-dir", str(tmp_path)]) == 2
