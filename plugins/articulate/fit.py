@@ -4,14 +4,17 @@ The instance is fitted in the frame of its rigid registration T0 (its base prior
 near it are moved into that frame once, and the unknowns are a correction C of the base
 (x = T0 C F(q) s for a surface sample s of a link whose frame is F(q)) and the actuated joints q.
 
-1. Coarse, along the kinematic chain: each joint in turn sweeps a grid of values around its
-   current one, the others held, and keeps the value under which most of the surface samples it
-   moves land on the scan (within ``coarse_distance``, normals agreeing), the samples of links
-   further down the chain counted less (their own joints are not fitted yet).
+1. Coarse, along the kinematic chain: each joint in turn sweeps a grid of values across its search
+   range around the nominal value (the last pass: a third of it around the current value), the
+   others held, and keeps the value under which most of the surface samples it moves land on the
+   scan (within ``coarse_distance``, normals agreeing), the samples of links further down the chain
+   counted less (their own joints are not fitted yet); a small distal part also scores the share of
+   the scan points around it that it explains.
 2. Fine: Gauss-Newton on both trimmed point-to-plane terms, scan-to-model (every scan point's
    nearest posed sample) and model-to-scan (every sample's nearest scan point), Cauchy-weighted,
    each a mean over its pairs, with a Gaussian prior on C; the trimming distance shrinks from
-   ``start_distance`` to ``inlier_distance``; q is clipped to the URDF's limits after each step.
+   ``start_distance`` to ``inlier_distance``; q is clipped to the search range (within the URDF's
+   limits) after each step.
 
 The Jacobian is analytic: a sample p moved by revolute joint a (axis u, through o) has
 dp/dq_a = u x (p - o); a prismatic one dp/dq_a = u; the base correction's rows are those of a
@@ -161,16 +164,17 @@ def fit_instance(model: ArticulatedModel, scene_points: np.ndarray, scene_normal
                             f"min_points={settings.min_points}")
 
     correction, q = identity.copy(), q0.copy()
+    bounds = _bounds(model, settings)
     passes = max(settings.search_passes, 0)
     fine_iterations = max(settings.iterations // max(passes, 1), 1)
     for step in range(max(passes, 1)):
         # the last sweep looks closer around the previous answer
         shrink = 3.0 if (step and step == passes - 1) else 1.0
         if passes:
-            q = _sweep(model, scan, points, normals, correction, q, settings, shrink)
+            q = _sweep(model, scan, points, normals, correction, q, settings, shrink, bounds)
         first = settings.start_distance / shrink ** 0.5
         correction, q = _refine(model, points, normals, correction, q, settings, fine_iterations,
-                                max(first, settings.inlier_distance))
+                                max(first, settings.inlier_distance), bounds)
 
     end = _explained(model, points, normals, correction, q, settings)
     if end[0] < start[0]:
@@ -216,9 +220,20 @@ def _compatible(model_normals: np.ndarray, scene_normals: np.ndarray | None, ind
     return np.abs(np.einsum("ij,ij->i", model_normals, scene_normals[index])) >= cos
 
 
+def _bounds(model: ArticulatedModel, settings: FitSettings) -> np.ndarray:
+    """(A, 2) the values the fit may give each joint: within the URDF's limits and within the search
+    range of the nominal configuration. A symmetric distal part (a wrist turned half a turn looks
+    alike) must not walk off to a twin pose pass by pass."""
+    width = np.where(model.prismatic, settings.search_range_m, settings.search_range)
+    low = np.maximum(model.limits[:, 0], model.nominal - width)
+    high = np.minimum(model.limits[:, 1], model.nominal + width)
+    return np.stack([low, np.maximum(high, low)], axis=1)
+
+
 def _sweep(model: ArticulatedModel, scan: _Scan, points, normals, correction, q, settings: FitSettings,
-           shrink: float):
-    """One coarse pass along the chain (module docstring, step 1)."""
+           shrink: float, bounds: np.ndarray):
+    """One coarse pass along the chain (module docstring, step 1): a full pass tries the whole search
+    range around the nominal value, a shrunk one a part of it around the current value."""
     q = q.copy()
     steps = max(int(settings.search_steps), 1)
     offsets = np.linspace(-1.0, 1.0, steps) if steps > 1 else np.zeros(1)
@@ -229,7 +244,8 @@ def _sweep(model: ArticulatedModel, scan: _Scan, points, normals, correction, q,
         if len(index) == 0:
             continue
         width = (settings.search_range_m if model.prismatic[a] else settings.search_range) / shrink
-        values = np.clip(q[a] + width * offsets, *model.limits[a])
+        centre = model.nominal[a] if shrink == 1 else q[a]
+        values = np.clip(centre + width * offsets, *bounds[a])
         batch = np.repeat(q[None], len(values), axis=0)
         batch[:, a] = values
         posed, posed_normals = model.posed(model.frames(batch), correction, index)
@@ -281,7 +297,7 @@ def _explained_share(posed, posed_normals, weight, points, normals, settings: Fi
 
 
 def _refine(model: ArticulatedModel, points, normals, correction, q, settings: FitSettings,
-            iterations: int, first_distance: float):
+            iterations: int, first_distance: float, bounds: np.ndarray):
     """Gauss-Newton on both point-to-plane terms (module docstring, step 2)."""
     distances = np.geomspace(first_distance, settings.inlier_distance, max(iterations, 1))
     # only scan points that can pair up take part: those near the model where the refinement starts
@@ -345,7 +361,7 @@ def _refine(model: ArticulatedModel, points, normals, correction, q, settings: F
         step[:3, :3] = Rotation.from_rotvec(delta[:3]).as_matrix()
         step[:3, 3] = delta[3:6]
         correction = step @ correction
-        q = np.clip(q + delta[6:], model.limits[:, 0], model.limits[:, 1])
+        q = np.clip(q + delta[6:], bounds[:, 0], bounds[:, 1])
     return correction, q
 
 

@@ -82,8 +82,9 @@ def load_kinematics(config: KinematicsConfig) -> dict:
 @dataclass
 class ArticulateConfig:
     model: int = 0                  # the run's model (Registrations.model_index) the kinematics belong to
-    # Coarse sweeps along the chain: each joint tries search_steps values within +-search_range rad
-    # (+-search_range_m for prismatic joints) of its current one, search_passes times.
+    # The fit looks for each joint within +-search_range rad (+-search_range_m for a prismatic joint)
+    # of the nominal configuration (and the URDF's limits): coarse sweeps along the chain try
+    # search_steps values across that range, search_passes times, the last around the current value.
     search_range: float = 0.8
     search_range_m: float = 0.1
     search_steps: int = 25
