@@ -321,6 +321,22 @@ def markdown_table(rows: dict[str, dict]) -> str:
     return "\n".join(lines)
 
 
+def pose_error_table(rows: dict[str, dict]) -> str:
+    """One row per tier (and 'all'): median and p90 of RE and TE over the one-to-one hits, and
+    their mean translation error in the robots' base frames (mm), a systematic offset."""
+    def num(row, key, scale=1.0, digits=2):
+        value = row.get(key)
+        return "-" if value is None or not math.isfinite(value) else f"{scale * value:.{digits}f}"
+
+    lines = ["| tier | RE median deg | RE p90 deg | TE median mm | TE p90 mm | mean error x / y / z mm (base frame) |",
+             "|---|---|---|---|---|---|"]
+    for tier, row in rows.items():
+        bias = " / ".join(num(row, f"mean_error_base_{axis}_m", 1000.0, 1) for axis in "xyz")
+        lines.append(f"| {tier} | {num(row, 'median_re_deg')} | {num(row, 'p90_re_deg')} | "
+                     f"{num(row, 'median_te_m', 1000.0, 1)} | {num(row, 'p90_te_m', 1000.0, 1)} | {bias} |")
+    return "\n".join(lines)
+
+
 def _overrides() -> list[str]:
     try:
         from hydra.core.hydra_config import HydraConfig
@@ -387,6 +403,7 @@ def run_benchmark(cfg: DictConfig, output_dir: str | Path) -> dict:
     overall = summarise(entries)
     rows = {**tiers, "all": overall}
     table = markdown_table(rows)
+    pose_table = pose_error_table(rows)
 
     scenes_out = []
     for entry in entries:
@@ -417,12 +434,13 @@ def run_benchmark(cfg: DictConfig, output_dir: str | Path) -> dict:
                 "MR/MP/MF in %: o2o = one-to-one, PointCLM = a prediction is right if it hits any instance "
                 "(paper thresholds RE <= 15 deg, TE <= 0.2 m unless overridden); strict = one-to-one at "
                 "RE <= 2 deg, TE <= 2 cm. RE/TE: mean over one-to-one hits. s/scene: stage compute time "
-                "without reading the scene.\n")
+                "without reading the scene.\n\nPose errors of the one-to-one hits:\n\n" + pose_table + "\n")
     if failed:
         markdown += f"\nfailed (scored as no predictions): {', '.join(failed)}\n"
     write_bytes_atomic(output_dir / "benchmark.md", markdown.encode())
     print(f"benchmark: {title} in {document['total_seconds']:.0f} s")
     print(table)
+    print(pose_table)
     if failed:
         print(f"failed (scored as no predictions): {', '.join(failed)}")
     print(f"outputs in {output_dir}")

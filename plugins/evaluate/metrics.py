@@ -33,7 +33,8 @@ Scalars per scene: ``n_gt``, ``n_pred``, and for each ``<mode>`` in ``o2o``, ``p
 ``o2o_strict``, ``pointclm_strict``: ``recall_<mode>``, ``precision_<mode>``, ``f1_<mode>``,
 ``successes_<mode>``; ``recalled_pointclm`` / ``recalled_pointclm_strict`` (ground-truth
 instances hit by any prediction); ``mean_re_deg`` / ``mean_te_m`` over the one-to-one hits
-at the paper thresholds (NaN without hits).
+at the paper thresholds and ``mean_error_base_{x,y,z}_m``, their mean translation error in each
+robot's base frame (``R_gt^T (t_pred - t_gt)``; NaN without hits).
 """
 
 from __future__ import annotations
@@ -153,6 +154,13 @@ def evaluate(config: EvaluateConfig, registrations: list[Registrations], ground_
     hit = matched >= 0
     scalars["mean_re_deg"] = float(rotation_errors[hit].mean()) if hit.any() else float("nan")
     scalars["mean_te_m"] = float(translation_errors[hit].mean()) if hit.any() else float("nan")
+    # The mean translation error in each hit robot's base frame: a refinement that is biased
+    # (towards the scanner, say) shows here while its TE still looks small.
+    if hit.any():
+        base = truth[matched[hit]]
+        offset = np.einsum("nji,nj->ni", base[:, :3, :3], predicted[hit, :3, 3] - base[:, :3, 3])
+    for axis, name in enumerate("xyz"):
+        scalars[f"mean_error_base_{name}_m"] = float(offset[:, axis].mean()) if hit.any() else float("nan")
     # Assigned indices refer to the ground truth as given (all models), not to the filtered rows.
     matched = np.where(matched >= 0, rows_gt[np.maximum(matched, 0)] if n_gt else -1, -1).astype(np.int64)
     return {"metrics": Metrics(scalars, rotation_errors, translation_errors, matched)}
@@ -205,7 +213,9 @@ def aggregate(per_scene: list[Metrics]) -> dict[str, float]:
     instances has no recall (module docstring): it is left out of MR and counts in MP. Also
     ``n_scenes`` (scenes with ground truth), ``n_scenes_recall`` (those with at least one
     instance, the scenes MR averages), ``n_gt`` / ``n_pred`` (totals), and ``mean_re_deg`` /
-    ``mean_te_m`` (mean over scenes that have one-to-one hits). Scenes whose ground truth is
+    ``mean_te_m`` (mean over scenes that have one-to-one hits), ``median_re_deg`` / ``p90_re_deg`` /
+    ``median_te_m`` / ``p90_te_m`` over every one-to-one hit, and ``mean_error_base_{x,y,z}_m``,
+    the mean translation error in the hit robots' base frames. Scenes whose ground truth is
     unknown (empty scalars) are skipped; a mean over no scene is NaN, and so is MF then.
     """
     scenes = [m.scalars for m in per_scene if m.scalars]
@@ -221,6 +231,19 @@ def aggregate(per_scene: list[Metrics]) -> dict[str, float]:
     result["n_pred"] = float(sum(s["n_pred"] for s in scenes))
     for name in ("mean_re_deg", "mean_te_m"):
         result[name] = _finite_mean([s[name] for s in scenes])
+    # Pose errors of every one-to-one hit of every scene, pooled.
+    hits = [m for m in per_scene if m.scalars]
+    rotation = np.concatenate([m.rotation_error_deg[m.matched_ground_truth >= 0] for m in hits] or [np.zeros(0)])
+    translation = np.concatenate([m.translation_error_m[m.matched_ground_truth >= 0] for m in hits] or [np.zeros(0)])
+    for name, values in (("re_deg", rotation), ("te_m", translation)):
+        result[f"median_{name}"] = float(np.median(values)) if len(values) else float("nan")
+        result[f"p90_{name}"] = float(np.percentile(values, 90)) if len(values) else float("nan")
+    counts = np.array([(m.matched_ground_truth >= 0).sum() for m in hits], np.float64)
+    for name in "xyz":
+        key = f"mean_error_base_{name}_m"
+        values = np.array([m.scalars.get(key, np.nan) for m in hits], np.float64)
+        usable = np.isfinite(values) & (counts > 0)
+        result[key] = float((values[usable] * counts[usable]).sum() / counts[usable].sum()) if usable.any() else float("nan")
     return result
 
 

@@ -249,6 +249,33 @@ def _scene_support(transform_fine: np.ndarray, model_tree: cKDTree, scene_fine: 
     return int(np.isfinite(d).sum())
 
 
+def _plane_rms(transform_fine: np.ndarray, model_tree: cKDTree, model_fine: np.ndarray, model_normals: np.ndarray | None,
+               scene_fine: np.ndarray, distance: float, workers: int) -> float:
+    """RMS distance (metres) of the scene points within ``distance`` of the placed model to its
+    surface: along the nearest model point's normal (its plain distance without normals). Unlike
+    the model-side pair distances it does not grow with the point spacing, only with the noise
+    and the misfit. NaN when no scene point is that close."""
+    near = _scene_near(transform_fine, model_tree, scene_fine, distance)
+    moved = transform_points(invert_transform(transform_fine), near)
+    d, nearest = model_tree.query(moved, k=1, distance_upper_bound=distance, workers=workers)
+    hit = np.isfinite(d)
+    if not hit.any():
+        return float("nan")
+    if model_normals is None:
+        return float(np.sqrt(np.mean(d[hit] ** 2)))
+    along = np.einsum("ij,ij->i", moved[hit] - model_fine[nearest[hit]], model_normals[nearest[hit]])
+    return float(np.sqrt(np.mean(along**2)))
+
+
+def fit_quality(plane_rms: float, noise: float) -> float:
+    """1 for a fit whose residual is at the scan's noise, falling as exp(-x^2 / 2) with x the
+    residual's excess in noise units (rms / noise - 1): 0.61 at twice the noise, 0.01 at four times."""
+    if not np.isfinite(plane_rms) or noise <= 0:
+        return 0.0 if not np.isfinite(plane_rms) else 1.0
+    excess = max(plane_rms / noise - 1.0, 0.0)
+    return float(np.exp(-0.5 * excess**2))
+
+
 def _icp_scene_to_model(transform_fine: np.ndarray, model_tree: cKDTree, model_fine: np.ndarray,
                         model_normals: np.ndarray | None, scene_fine: np.ndarray, distances: list[float],
                         config: FilterOptimizeConfig) -> np.ndarray:
@@ -296,9 +323,11 @@ def filter_optimize(config: FilterOptimizeConfig, hypotheses: InstanceHypotheses
 
     hypotheses: (H, 4, 4) world-frame model-to-scene transforms from any estimator.
     model/scene: coarse clouds (overlap, ranking, inlier refinement); model_fine/scene_fine: ICP.
-    Returns registrations (world frame) sorted by score = final overlap in [0, 1] descending;
-    overlap, inlier_counts and rmse (metres) are measured on the fine clouds: model_fine points
-    within overlap_factor x fine resolution of scene_fine, and the RMS distance of those pairs.
+    Returns registrations (world frame) sorted by score in [0, 1] descending: the final overlap
+    times fit_quality (the scene points' RMS distance to the model surface against the scan's
+    noise, ops.surface_noise); overlap, inlier_counts and rmse (metres) are measured on the fine
+    clouds: model_fine points within overlap_factor x fine resolution of scene_fine, and the RMS
+    distance of those pairs.
     """
     _check(config, model, scene, model_fine, scene_fine)
     if len(hypotheses) == 0:
@@ -367,7 +396,8 @@ def filter_optimize(config: FilterOptimizeConfig, hypotheses: InstanceHypotheses
     order = np.argsort(-final_ratios, kind="stable")
     survivors = _suppress(refined_array, order, add_points, radius, config.theta)
     claimed = np.zeros(len(fine_scene), bool)
-    out_t, out_overlap, out_rmse, out_counts = [], [], [], []
+    out_t, out_overlap, out_rmse, out_counts, out_quality = [], [], [], [], []
+    noise = ops.surface_noise(fine_scene, fine_overlap.tree, workers=config.workers)
     for i in survivors:
         if final_ratios[i] < min(config.min_overlap, config.min_overlap_explained):
             continue
@@ -384,8 +414,13 @@ def filter_optimize(config: FilterOptimizeConfig, hypotheses: InstanceHypotheses
         out_overlap.append(final_ratios[i])
         out_rmse.append(float(np.sqrt(np.mean(d**2))))
         out_counts.append(len(rows))
+        out_quality.append(fit_quality(_plane_rms(fine_local[i], model_tree, fine_model, fine_model_normals, fine_scene,
+                                                  fine_overlap.distance, config.workers), noise))
     if not out_t:
         return {"registrations": Registrations.empty()}
-    scores = np.clip(np.array(out_overlap), 0.0, 1.0)
-    return {"registrations": Registrations(np.array(out_t), scores, np.array(out_overlap), np.array(out_rmse),
-                                           np.array(out_counts, np.int64))}
+    # A fit's confidence: how much of the model the scan shows, discounted by how far its
+    # residual lies above the scan's noise (on a coarse scan any placement "overlaps").
+    scores = np.clip(np.array(out_overlap) * np.array(out_quality), 0.0, 1.0)
+    order = np.argsort(-scores, kind="stable")
+    return {"registrations": Registrations(np.array(out_t)[order], scores[order], np.array(out_overlap)[order],
+                                           np.array(out_rmse)[order], np.array(out_counts, np.int64)[order])}

@@ -91,6 +91,23 @@ def unique_rows(points: np.ndarray) -> np.ndarray:
     return np.sort(first)
 
 
+def surface_noise(points: np.ndarray, tree: cKDTree | None = None, max_points: int = 4000, neighbours: int = 16,
+                  workers: int = 1) -> float:
+    """The scan's noise (metres): the median, over a fixed subsample of ``points`` (N, 3), of the
+    standard deviation of each point's ``neighbours`` nearest points along their least-variance
+    axis (the local surface normal). Flat surfaces dominate the median, so curvature adds little.
+    ``tree``: a cKDTree of ``points`` if the caller has one."""
+    points = np.asarray(points, dtype=np.float64)
+    if len(points) < neighbours:
+        return 0.0
+    tree = cKDTree(points) if tree is None else tree
+    probe = points[np.linspace(0, len(points) - 1, min(max_points, len(points))).astype(np.int64)]
+    _, rows = tree.query(probe, k=neighbours, workers=workers)
+    centred = points[rows] - points[rows].mean(axis=1, keepdims=True)
+    smallest = np.linalg.eigvalsh(np.einsum("nki,nkj->nij", centred, centred) / neighbours)[:, 0]
+    return float(np.median(np.sqrt(np.maximum(smallest, 0.0))))
+
+
 def point_resolution(points: np.ndarray, max_points: int = 20000) -> float:
     """Median nearest-neighbour spacing (metres) of a cloud, on a fixed subsample for speed.
 
