@@ -200,7 +200,7 @@ def hydra_app(run, what: str):
         except KeyboardInterrupt as error:
             log.debug("%s interrupted", what, exc_info=True)
             print(interrupted_message(error, bool(cfg.get("cache", {}).get("enabled", True))), file=sys.stderr)
-            sys.exit(130)
+            exit_now(130)
         except (PipelineError, RegistryError, StageError, UserError, OSError, ValueError) as error:
             log.debug("%s failed", what, exc_info=True)
             print(f"error: {error}", file=sys.stderr)
@@ -218,9 +218,23 @@ def hydra_app(run, what: str):
             _app()
         except KeyboardInterrupt as error:  # while Hydra composes the config or sets up the job
             print(interrupted_message(error, True), file=sys.stderr)
-            sys.exit(130)
+            exit_now(130)
 
     return entry
+
+
+def exit_now(status: int) -> None:
+    """Flush the logs and the streams and leave without interpreter finalisation. After Ctrl-C a
+    native library (open3d, torch) can be stopped mid-call, and tearing the interpreter down
+    around it can crash the process (SIGSEGV instead of the exit status). Every cache entry
+    and output is already complete on disk (atomic writes), so nothing is lost."""
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    os._exit(status)
 
 
 def interrupted_message(error: KeyboardInterrupt, cache_enabled: bool) -> str:
