@@ -52,6 +52,10 @@ class DemoConfig:
     # at the home pose, as the model (the scene of a config without this field).
     joint_spread_rad: float = 0.0
     wrist_spread_factor: float = 2.0
+    # A cell whose target robots do not fit is built again on a floor grown with the robots
+    # (cell.floor_robot_area_factor = 4) instead of failing; scenes that fit are unchanged. The
+    # dataset generator turns it off: it grows floors its own way (floor_growth).
+    grow_floor_to_fit: bool = True
 
 
 @dataclass
@@ -173,15 +177,20 @@ def make_demo_scene(cfg: DemoConfig) -> DemoScene:
     cell_cfg = replace(
         _as_dataclass(CellConfig, cfg.cell), n_instances=cfg.n_instances, n_distractors=cfg.n_distractors
     )
-    if posed:  # every instance its own model: the posed mesh is the surface the scanner sees
-        layout = build_cell(replace(cell_cfg, n_instances=0), target, distractors, rng,
-                            extra_targets=posed_meshes + extras,
-                            extra_counts=[1] * len(posed_meshes) + [cfg.n_extra_instances] * len(extras))
-        model_names = [name] * (1 + len(posed_meshes)) + extra_names
-    else:
-        layout = build_cell(cell_cfg, target, distractors, rng, extra_targets=extras,
-                            extra_counts=[cfg.n_extra_instances] * len(extras))
-        model_names = target_names
+    try:
+        if posed:  # every instance its own model: the posed mesh is the surface the scanner sees
+            layout = build_cell(replace(cell_cfg, n_instances=0), target, distractors, rng,
+                                extra_targets=posed_meshes + extras,
+                                extra_counts=[1] * len(posed_meshes) + [cfg.n_extra_instances] * len(extras))
+            model_names = [name] * (1 + len(posed_meshes)) + extra_names
+        else:
+            layout = build_cell(cell_cfg, target, distractors, rng, extra_targets=extras,
+                                extra_counts=[cfg.n_extra_instances] * len(extras))
+            model_names = target_names
+    except ValueError as error:
+        if not (cfg.grow_floor_to_fit and cell_cfg.floor_robot_area_factor == 0 and "could not place" in str(error)):
+            raise
+        return make_demo_scene(replace(cfg, cell=replace(cell_cfg, floor_robot_area_factor=4.0)))
     scan = scan_cell(layout, _as_dataclass(ScannerConfig, cfg.scanner), rng)
     return DemoScene(
         scene_points=scan.points,

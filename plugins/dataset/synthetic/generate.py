@@ -282,7 +282,7 @@ def _demo_config(cfg: DatasetConfig, plan: ScenePlan) -> DemoConfig:
     return DemoConfig(
         robot=robot, n_instances=n_instances, seed=plan.seed, distractors=[d for d in cfg.distractors if d != robot],
         n_distractors=n_distractors, cell=cell, scanner=scanner,
-        joint_spread_rad=spread, wrist_spread_factor=cfg.wrist_spread_factor,
+        joint_spread_rad=spread, wrist_spread_factor=cfg.wrist_spread_factor, grow_floor_to_fit=False,
     )
 
 

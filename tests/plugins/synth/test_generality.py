@@ -131,3 +131,14 @@ def test_view_screens_hide_the_robots_from_the_stations():
     assert np.array_equal(open_scene.gt_poses, screened.gt_poses)     # same cell, same stations
     assert np.array_equal(open_scene.stations, screened.stations)
     assert (screened.visible_fraction < 0.5 * open_scene.visible_fraction).all()
+
+
+def test_demo_cells_grow_to_fit_large_robots():
+    # the case: a KR 16-2 URDF (all joints 0) in cells of several instances on the 12 x 10 m default
+    urdf = str(resolve_urdf(CATALOGUE["kuka_kr16"].spec))
+    cfg = DemoConfig(robot=urdf, n_instances=5, seed=0, distractors=["ur5"], n_distractors=1,
+                     scanner=ScannerConfig(angular_step_deg=2.0, visibility_samples=500, n_stations=2))
+    with pytest.raises(ValueError, match="could not place target instance"):
+        make_demo_scene(replace(cfg, grow_floor_to_fit=False))
+    scene = make_demo_scene(cfg)
+    assert len(scene.gt_poses) == 5 and scene.floor_m[0] > 12.0 and scene.floor_m[1] > 10.0
