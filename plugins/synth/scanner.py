@@ -82,6 +82,7 @@ class ScannerConfig:
     surface_density_per_m2: float = 10000.0
     # Export as TLS software does: the merged cloud subsampled to one point per voxel of this
     # edge (metres; the first point of each voxel, a real return, is kept), e.g. 0.01. 0: raw.
+    # visible_fraction is measured on the raw returns either way.
     export_voxel_m: float = 0.0
     # Heavy occlusion of a survey: per target robot and station, with this probability an opaque
     # screen stands between them (just outside the robot's footprint, as wide as the robot),
@@ -491,12 +492,14 @@ def scan_cell(layout: CellLayout, cfg: ScannerConfig, rng: np.random.Generator) 
     points = np.concatenate(pts)
     labels = np.concatenate(labs)
     station_index, range_sigma = np.concatenate(sta), np.concatenate(sig)
-    if cfg.export_voxel_m > 0:
-        keep = _first_per_voxel(points, cfg.export_voxel_m)
-        points, labels, station_index, range_sigma = points[keep], labels[keep], station_index[keep], range_sigma[keep]
+    # measured on the raw returns: what the scanner observed, the same for a raw and an exported
+    # cloud (a 2 cm export leaves gaps wider than visibility_radius_m on surface it did see)
     vis = visible_fraction(
         points, labels, layout, cfg.visibility_samples, cfg.visibility_radius_m, rng
     )
+    if cfg.export_voxel_m > 0:
+        keep = _first_per_voxel(points, cfg.export_voxel_m)
+        points, labels, station_index, range_sigma = points[keep], labels[keep], station_index[keep], range_sigma[keep]
     return ScanResult(
         points=points,
         labels=labels,

@@ -142,3 +142,11 @@ def test_demo_cells_grow_to_fit_large_robots():
         make_demo_scene(replace(cfg, grow_floor_to_fit=False))
     scene = make_demo_scene(cfg)
     assert len(scene.gt_poses) == 5 and scene.floor_m[0] > 12.0 and scene.floor_m[1] > 10.0
+
+
+def test_visible_fraction_is_that_of_the_raw_returns():
+    cfg = small(n_instances=1, scanner=replace(small().scanner, angular_step_deg=0.3))
+    raw = make_demo_scene(cfg)
+    exported = make_demo_scene(replace(cfg, scanner=replace(cfg.scanner, export_voxel_m=0.03)))
+    assert len(exported.scene_points) < 0.5 * len(raw.scene_points)
+    assert np.array_equal(exported.visible_fraction, raw.visible_fraction)
