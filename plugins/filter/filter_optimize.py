@@ -57,6 +57,10 @@ class FilterOptimizeConfig:
     # several voxels off is pulled in before the tight threshold rejects clutter.
     refine_iterations: int = 6
     refine_start_factor: float = 3.0
+    # A hypothesis whose coarse overlap after that refinement is below this goes no further: ICP
+    # costs the most, and a fit that overlaps this little at the coarse d_th cannot reach
+    # min(min_overlap, min_overlap_explained) at the fine one. 0 refines every survivor.
+    refine_min_overlap: float = 0.2
     # ICP on the fine clouds: point_to_plane converges in a few iterations on planar robot links;
     # point_to_point is the fallback for scenes without normals; "none" skips ICP.
     icp: str = "point_to_plane"
@@ -122,10 +126,11 @@ def _check(config: FilterOptimizeConfig, model: PointCloud, scene: PointCloud, m
 class _Overlap:
     """Overlap of a placed model with a scene, on fixed clouds (local frames)."""
 
-    def __init__(self, model_points: np.ndarray, scene_points: np.ndarray, distance: float, workers: int) -> None:
+    def __init__(self, model_points: np.ndarray, scene_points: np.ndarray, distance: float, workers: int,
+                 tree: cKDTree | None = None) -> None:
         self.model = model_points
         self.scene = scene_points
-        self.tree = cKDTree(scene_points)
+        self.tree = cKDTree(scene_points) if tree is None else tree
         self.distance = distance
         self.workers = workers
 
@@ -139,6 +144,33 @@ class _Overlap:
 
     def ratio(self, transform: np.ndarray) -> float:
         return len(self.pairs(transform)[0]) / len(self.model)
+
+    def ratios(self, transforms: np.ndarray, batch_points: int = 1 << 20) -> np.ndarray:
+        """(H,) overlap of each of (H, 4, 4) transforms: one tree query per batch of hypotheses."""
+        per_batch = max(1, batch_points // max(len(self.model), 1))
+        out = []
+        for start in range(0, len(transforms), per_batch):
+            chunk = np.asarray(transforms[start:start + per_batch], np.float64)
+            placed = np.einsum("hij,nj->hni", chunk[:, :3, :3], self.model) + chunk[:, None, :3, 3]
+            d, _ = self.tree.query(placed.reshape(-1, 3), k=1, distance_upper_bound=self.distance, workers=self.workers)
+            out.append(np.isfinite(d).reshape(len(chunk), -1).sum(axis=1) / len(self.model))
+        return np.concatenate(out) if out else np.zeros(0)
+
+
+class _Slab:
+    """Fast axis-aligned crops of a fixed cloud: its points sorted by x, a crop is a binary search
+    for the x range and a mask over that slab only. Rows come back ascending, as a full mask's would."""
+
+    def __init__(self, points: np.ndarray) -> None:
+        self.points = points
+        self.order = np.argsort(points[:, 0], kind="stable")
+        self.x = points[self.order, 0]
+
+    def rows(self, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+        start, stop = np.searchsorted(self.x, [low[0], high[0]], side="left")[0], np.searchsorted(self.x, high[0], "right")
+        candidates = self.order[start:stop]
+        inside = ((self.points[candidates] >= low) & (self.points[candidates] <= high)).all(axis=1)
+        return np.sort(candidates[inside])
 
 
 def unexplained_ratio(placed: np.ndarray, scene: np.ndarray, distance: float, band: float) -> float:
@@ -200,22 +232,21 @@ def _icp_step(moved: np.ndarray, target: np.ndarray, normals: np.ndarray | None,
     return make_transform(rotation, centre - rotation @ centre + solution[3:])
 
 
-def _icp(transform_fine: np.ndarray, model_fine: np.ndarray, scene_fine: np.ndarray, scene_normals: np.ndarray | None,
+def _icp(transform_fine: np.ndarray, model_fine: np.ndarray, slab: _Slab, tree: cKDTree, scene_normals: np.ndarray | None,
          distances: list[float], config: FilterOptimizeConfig) -> np.ndarray:
-    """ICP of the fine model onto the fine scene cropped around the placed model (local frames).
+    """ICP of the fine model onto the fine scene around the placed model (local frames).
 
-    Written in numpy rather than open3d's registration_icp: open3d's threaded reductions change
-    the last bits from run to run, and stage outputs must be reproducible.
+    slab, tree: crops and a KD-tree of the whole fine scene, built once per stage call; a scene
+    with fewer than 10 points in the placed model's box grown by crop_margin_factor x the widest
+    distance leaves the pose as it is. Written in numpy rather than open3d's registration_icp:
+    open3d's threaded reductions change the last bits from run to run, and stage outputs must be
+    reproducible.
     """
     placed = transform_points(transform_fine, model_fine)
     margin = config.crop_margin_factor * distances[0]
-    low, high = placed.min(axis=0) - margin, placed.max(axis=0) + margin
-    inside = np.flatnonzero(((scene_fine >= low) & (scene_fine <= high)).all(axis=1))
-    if len(inside) < 10:
+    if len(slab.rows(placed.min(axis=0) - margin, placed.max(axis=0) + margin)) < 10:
         return transform_fine
-    target = scene_fine[inside]
-    normals = None if scene_normals is None or config.icp == "point_to_point" else scene_normals[inside]
-    tree = cKDTree(target)
+    normals = None if config.icp == "point_to_point" else scene_normals
     for distance in distances:
         for _ in range(config.icp_max_iterations):
             moved = transform_points(transform_fine, model_fine)
@@ -223,7 +254,7 @@ def _icp(transform_fine: np.ndarray, model_fine: np.ndarray, scene_fine: np.ndar
             hit = np.isfinite(d)
             if hit.sum() < 6:
                 break
-            step = _icp_step(moved[hit], target[nearest[hit]], None if normals is None else normals[nearest[hit]],
+            step = _icp_step(moved[hit], slab.points[nearest[hit]], None if normals is None else normals[nearest[hit]],
                              config.icp)
             transform_fine = step @ transform_fine
             # Converged when the update moves no matched model point by more than a micrometre.
@@ -232,30 +263,28 @@ def _icp(transform_fine: np.ndarray, model_fine: np.ndarray, scene_fine: np.ndar
     return transform_fine
 
 
-def _scene_near(transform_fine: np.ndarray, model_tree: cKDTree, scene_fine: np.ndarray, margin: float) -> np.ndarray:
+def _scene_near(transform_fine: np.ndarray, model_tree: cKDTree, slab: _Slab, margin: float) -> np.ndarray:
     """The scene points (K, 3) inside the placed model's bounding box grown by ``margin``."""
     corners = np.stack(np.meshgrid(*zip(model_tree.mins, model_tree.maxes), indexing="ij"), axis=-1).reshape(-1, 3)
     placed = transform_points(transform_fine, corners)
-    low, high = placed.min(axis=0) - margin, placed.max(axis=0) + margin
-    return scene_fine[((scene_fine >= low) & (scene_fine <= high)).all(axis=1)]
+    return slab.points[slab.rows(placed.min(axis=0) - margin, placed.max(axis=0) + margin)]
 
 
-def _scene_support(transform_fine: np.ndarray, model_tree: cKDTree, scene_fine: np.ndarray, distance: float,
-                   workers: int) -> int:
+def _scene_support(transform_fine: np.ndarray, model_tree: cKDTree, slab: _Slab, distance: float, workers: int) -> int:
     """How many scene points (M, 3) lie within ``distance`` of the model placed by ``transform_fine``."""
-    near = _scene_near(transform_fine, model_tree, scene_fine, distance)
+    near = _scene_near(transform_fine, model_tree, slab, distance)
     d, _ = model_tree.query(transform_points(invert_transform(transform_fine), near), k=1,
                             distance_upper_bound=distance, workers=workers)
     return int(np.isfinite(d).sum())
 
 
 def _plane_rms(transform_fine: np.ndarray, model_tree: cKDTree, model_fine: np.ndarray, model_normals: np.ndarray | None,
-               scene_fine: np.ndarray, distance: float, workers: int) -> float:
+               slab: _Slab, distance: float, workers: int) -> float:
     """RMS distance (metres) of the scene points within ``distance`` of the placed model to its
     surface: along the nearest model point's normal (its plain distance without normals). Unlike
     the model-side pair distances it does not grow with the point spacing, only with the noise
     and the misfit. NaN when no scene point is that close."""
-    near = _scene_near(transform_fine, model_tree, scene_fine, distance)
+    near = _scene_near(transform_fine, model_tree, slab, distance)
     moved = transform_points(invert_transform(transform_fine), near)
     d, nearest = model_tree.query(moved, k=1, distance_upper_bound=distance, workers=workers)
     hit = np.isfinite(d)
@@ -277,7 +306,7 @@ def fit_quality(plane_rms: float, noise: float) -> float:
 
 
 def _icp_scene_to_model(transform_fine: np.ndarray, model_tree: cKDTree, model_fine: np.ndarray,
-                        model_normals: np.ndarray | None, scene_fine: np.ndarray, distances: list[float],
+                        model_normals: np.ndarray | None, slab: _Slab, distances: list[float],
                         config: FilterOptimizeConfig) -> np.ndarray:
     """ICP that pairs every scene point near the placed model with its nearest model point.
 
@@ -286,9 +315,9 @@ def _icp_scene_to_model(transform_fine: np.ndarray, model_tree: cKDTree, model_f
     visible points, which biases the pose towards the stations (up, for tripods above the
     robots). Every scene point near the model lies on a surface the model has, so pairs drawn
     from the scene, measured along the model's normal, are unbiased under symmetric noise.
-    model_tree: KD-tree of model_fine (N, 3) in its local frame; scene_fine: (M, 3) local frame.
+    model_tree: KD-tree of model_fine (N, 3) in its local frame; slab: crops of the fine scene.
     """
-    near = _scene_near(transform_fine, model_tree, scene_fine, max(distances))
+    near = _scene_near(transform_fine, model_tree, slab, max(distances))
     if len(near) < 10:
         return transform_fine
     method = "point_to_point" if model_normals is None or config.icp == "point_to_point" else "point_to_plane"
@@ -334,17 +363,18 @@ def filter_optimize(config: FilterOptimizeConfig, hypotheses: InstanceHypotheses
         return {"registrations": Registrations.empty()}
     model_points = model.points.astype(np.float64)
     scene_points = scene.points.astype(np.float64)
-    resolution = config.resolution if config.resolution > 0 else ops.point_resolution(scene_points)
+    scene_tree = cKDTree(scene_points)
+    resolution = config.resolution if config.resolution > 0 else ops.point_resolution(scene_points, tree=scene_tree)
     d_th = config.overlap_factor * resolution
     radius = model_diameter(model_points)
     if radius <= 0:
         raise ValueError("filter_optimize: the model's points all coincide; wire preprocess.model_coarse as model")
     add_points = model_points[np.linspace(0, len(model_points) - 1, min(ADD_POINTS, len(model_points))).astype(np.int64)]
-    overlap = _Overlap(model_points, scene_points, d_th, config.workers)
+    overlap = _Overlap(model_points, scene_points, d_th, config.workers, scene_tree)
 
     # 1-2: rank by overlap, suppress duplicates, in the coarse clouds' local frames.
     local = world_to_local(hypotheses.transforms, model.origin, scene.origin)
-    ratios = np.array([overlap.ratio(t) for t in local])
+    ratios = overlap.ratios(local)
     order = np.lexsort((-hypotheses.scores, -ratios))  # overlap first, estimator score breaks ties
     kept = _suppress(local, order, add_points, radius, config.theta)[: config.max_hypotheses]
 
@@ -354,14 +384,17 @@ def filter_optimize(config: FilterOptimizeConfig, hypotheses: InstanceHypotheses
     fine_normals = None if scene_fine.normals is None else scene_fine.normals.astype(np.float64)
     fine_model_normals = None if model_fine.normals is None else model_fine.normals.astype(np.float64)
     model_tree = cKDTree(fine_model)
-    fine_resolution = ops.point_resolution(fine_scene)
+    fine_tree, slab = cKDTree(fine_scene), _Slab(fine_scene)
+    fine_resolution = ops.point_resolution(fine_scene, tree=fine_tree)
     fine_distance = config.icp_fine_factor * fine_resolution
     # Final overlap is judged on the fine clouds: at the coarse grid's d_th (~6 cm) a model placed
     # on a similar robot or on clutter still "overlaps" 40 %, at the fine grid's it does not.
-    fine_overlap = _Overlap(fine_model, fine_scene, config.overlap_factor * fine_resolution, config.workers)
+    fine_overlap = _Overlap(fine_model, fine_scene, config.overlap_factor * fine_resolution, config.workers, fine_tree)
     refined = []
     for i in kept:
         transform = _refine_inliers(local[i], overlap, config)
+        if config.refine_min_overlap > 0 and overlap.ratio(transform) < config.refine_min_overlap:
+            continue
         if config.icp != "none":
             fine_before = world_to_local(local_to_world(transform, model.origin, scene.origin), model_fine.origin,
                                          scene_fine.origin)
@@ -369,21 +402,21 @@ def filter_optimize(config: FilterOptimizeConfig, hypotheses: InstanceHypotheses
             final = [max(fine_distance, 1e-6)] + ([config.icp_final_factor * fine_resolution]
                                                   if config.icp_final_factor > 0 else [])
             if config.icp_pairs == "model_to_scene":
-                fine = _icp(fine_before, fine_model, fine_scene, fine_normals, schedule, config)
+                fine = _icp(fine_before, fine_model, slab, fine_tree, fine_normals, schedule, config)
             elif config.icp_pairs == "scene_to_model":
-                fine = _icp_scene_to_model(fine_before, model_tree, fine_model, fine_model_normals, fine_scene,
+                fine = _icp_scene_to_model(fine_before, model_tree, fine_model, fine_model_normals, slab,
                                            schedule[:2] + final, config)
             else:
-                fine = _icp(fine_before, fine_model, fine_scene, fine_normals, schedule[:2], config)
-                fine = _icp_scene_to_model(fine, model_tree, fine_model, fine_model_normals, fine_scene, final, config)
+                fine = _icp(fine_before, fine_model, slab, fine_tree, fine_normals, schedule[:2], config)
+                fine = _icp_scene_to_model(fine, model_tree, fine_model, fine_model_normals, slab, final, config)
             # ICP can slide onto a neighbouring object; keep it only if the support does not drop.
             # Pairs from the scene are judged by the scene points they explain: the model-side
             # overlap rewards the biased pose that pairs from the model converge to.
             if config.icp_pairs == "model_to_scene":
                 better = fine_overlap.ratio(fine) >= fine_overlap.ratio(fine_before)
             else:
-                better = _scene_support(fine, model_tree, fine_scene, fine_overlap.distance, config.workers) >= \
-                    _scene_support(fine_before, model_tree, fine_scene, fine_overlap.distance, config.workers)
+                better = _scene_support(fine, model_tree, slab, fine_overlap.distance, config.workers) >= \
+                    _scene_support(fine_before, model_tree, slab, fine_overlap.distance, config.workers)
             if better:
                 transform = world_to_local(local_to_world(fine, model_fine.origin, scene_fine.origin), model.origin,
                                            scene.origin)
@@ -392,7 +425,7 @@ def filter_optimize(config: FilterOptimizeConfig, hypotheses: InstanceHypotheses
 
     # 4: re-rank, re-check duplicates, reject low overlap and fits on already claimed points.
     fine_local = world_to_local(local_to_world(refined_array, model.origin, scene.origin), model_fine.origin, scene_fine.origin)
-    final_ratios = np.array([fine_overlap.ratio(t) for t in fine_local])
+    final_ratios = fine_overlap.ratios(fine_local)
     order = np.argsort(-final_ratios, kind="stable")
     survivors = _suppress(refined_array, order, add_points, radius, config.theta)
     claimed = np.zeros(len(fine_scene), bool)
@@ -401,10 +434,11 @@ def filter_optimize(config: FilterOptimizeConfig, hypotheses: InstanceHypotheses
     for i in survivors:
         if final_ratios[i] < min(config.min_overlap, config.min_overlap_explained):
             continue
-        if final_ratios[i] < config.min_overlap and unexplained_ratio(
-                transform_points(fine_local[i], fine_model), fine_scene, fine_overlap.distance,
-                config.explain_band_factor * fine_overlap.distance) > config.max_unexplained:
-            continue
+        if final_ratios[i] < config.min_overlap:
+            placed, band = transform_points(fine_local[i], fine_model), config.explain_band_factor * fine_overlap.distance
+            around = slab.points[slab.rows(placed.min(axis=0) - band, placed.max(axis=0) + band)]
+            if unexplained_ratio(placed, around, fine_overlap.distance, band) > config.max_unexplained:
+                continue
         rows, scene_rows, d = fine_overlap.pairs(fine_local[i])
         scene_rows = np.unique(scene_rows)
         if len(scene_rows) == 0 or claimed[scene_rows].mean() > config.max_shared:
@@ -414,7 +448,7 @@ def filter_optimize(config: FilterOptimizeConfig, hypotheses: InstanceHypotheses
         out_overlap.append(final_ratios[i])
         out_rmse.append(float(np.sqrt(np.mean(d**2))))
         out_counts.append(len(rows))
-        out_quality.append(fit_quality(_plane_rms(fine_local[i], model_tree, fine_model, fine_model_normals, fine_scene,
+        out_quality.append(fit_quality(_plane_rms(fine_local[i], model_tree, fine_model, fine_model_normals, slab,
                                                   fine_overlap.distance, config.workers), noise))
     if not out_t:
         return {"registrations": Registrations.empty()}

@@ -108,17 +108,18 @@ def surface_noise(points: np.ndarray, tree: cKDTree | None = None, max_points: i
     return float(np.median(np.sqrt(np.maximum(smallest, 0.0))))
 
 
-def point_resolution(points: np.ndarray, max_points: int = 20000) -> float:
+def point_resolution(points: np.ndarray, max_points: int = 20000, tree: cKDTree | None = None) -> float:
     """Median nearest-neighbour spacing (metres) of a cloud, on a fixed subsample for speed.
 
     Exact duplicate points do not count as neighbours: a scan exported with every point twice
     would otherwise have a resolution of 0 and every radius derived from it would be empty.
+    ``tree``: a cKDTree of ``points`` if the caller has one.
     """
     points = np.asarray(points, dtype=np.float64)
     if len(points) < 2:
         return 0.0
     probe = points[np.linspace(0, len(points) - 1, min(max_points, len(points))).astype(np.int64)]
-    distances, _ = cKDTree(points).query(probe, k=2)
+    distances, _ = (cKDTree(points) if tree is None else tree).query(probe, k=2)
     if (distances[:, 1] == 0).any():
         distinct = points[unique_rows(points)]
         if len(distinct) < 2:
