@@ -48,7 +48,7 @@ import numpy as np
 
 from .api import Run, Sweep
 from .artefacts import Correspondences, GroundTruth, InstanceHypotheses, Metrics, PointCloud
-from .codecs import read_metadata
+from .codecs import CorruptEntryError, read_metadata
 
 # Scan points sent to the browser (random subsample): a million stays fluid in WebGL.
 MAX_SCAN_POINTS = 1_000_000
@@ -113,14 +113,20 @@ class RunView:
 
 # --- reading a run --------------------------------------------------------------------------
 
-def _port_types(run: Run) -> dict[str, dict[str, str]]:
-    """node -> {port: artefact type name}, from each cache entry's metadata (nothing decoded)."""
+def _port_types(run: Run, notes: list[str]) -> dict[str, dict[str, str]]:
+    """node -> {port: artefact type name}, from each cache entry's metadata (nothing decoded); an
+    entry that is gone or unreadable has no ports, and a note says so."""
     types = {}
     for node in run.stages:
+        path = run.entry(node)
+        types[node] = {}
+        if not path.is_file():
+            notes.append(f"{node}: cache entry {path} is gone; its layers are not shown")
+            continue
         try:
-            types[node] = read_metadata(run.entry(node)).get("ports", {})
-        except Exception:  # an entry that is gone or unreadable: that layer is left out
-            types[node] = {}
+            types[node] = read_metadata(path).get("ports", {})
+        except CorruptEntryError as error:
+            notes.append(f"{node}: {error}; its layers are not shown")
     return types
 
 
@@ -196,7 +202,7 @@ def load_run(run_dir: str | Path, cache_dir: str | Path | None = None, max_scan_
     if config_path.is_file():
         import yaml
         config = yaml.safe_load(config_path.read_text()) or {}
-    types = _port_types(run)
+    types = _port_types(run, view.notes)
     inputs = {node: _node_inputs(config, node, types) for node in types}
 
     # The scan: the cloud most nodes take as their "scene" (the input scan, not a voxelised copy).
@@ -205,7 +211,7 @@ def load_run(run_dir: str | Path, cache_dir: str | Path | None = None, max_scan_
     for ref, _ in scene_refs.most_common():
         try:
             cloud = _load_ref(run, ref)
-        except (KeyError, FileNotFoundError) as error:
+        except (KeyError, FileNotFoundError, CorruptEntryError) as error:
             view.notes.append(f"scan: {error}")
             continue
         if isinstance(cloud, PointCloud):
@@ -225,23 +231,26 @@ def load_run(run_dir: str | Path, cache_dir: str | Path | None = None, max_scan_
     for node, ports in types.items():
         for port, kind in ports.items():
             label = node if len(ports) == 1 else f"{node}.{port}"
-            if kind == InstanceHypotheses.__name__:
-                view.hypotheses[label] = run.load(node, port).transforms
-            elif kind == Correspondences.__name__:
-                lines = _correspondence_lines(run, label, run.load(node, port), inputs[node], view.scan, max_lines)
-                if lines is None:
-                    view.notes.append(f"{label}: its source/target clouds are not known; not drawn")
-                else:
-                    view.lines.append(lines)
-            elif kind == GroundTruth.__name__:
-                truth = run.load(node, port)
-                if truth.known:
-                    view.ground_truth_known = True
-                    ground_truth = truth
-            elif kind == Metrics.__name__:
-                metrics = run.load(node, port)
-                view.metrics = dict(metrics.scalars)
-                matched = metrics.matched_ground_truth
+            try:
+                if kind == InstanceHypotheses.__name__:
+                    view.hypotheses[label] = run.load(node, port).transforms
+                elif kind == Correspondences.__name__:
+                    lines = _correspondence_lines(run, label, run.load(node, port), inputs[node], view.scan, max_lines)
+                    if lines is None:
+                        view.notes.append(f"{label}: its source/target clouds are not known; not drawn")
+                    else:
+                        view.lines.append(lines)
+                elif kind == GroundTruth.__name__:
+                    truth = run.load(node, port)
+                    if truth.known:
+                        view.ground_truth_known = True
+                        ground_truth = truth
+                elif kind == Metrics.__name__:
+                    metrics = run.load(node, port)
+                    view.metrics = dict(metrics.scalars)
+                    matched = metrics.matched_ground_truth
+            except (KeyError, FileNotFoundError, CorruptEntryError) as error:
+                view.notes.append(f"{label}: {error}; not shown")
     if ground_truth is not None and matched is not None:
         if len(matched) == len(instances):
             for instance, row in zip(instances, matched):

@@ -184,6 +184,20 @@ def test_a_gone_cache_leaves_the_run_dir_layers(run_dir, tmp_path):
     assert any("scan" in note for note in view.notes)
 
 
+def test_a_corrupt_entry_is_a_note_not_a_crash(run_dir, tmp_path):
+    copy, cache = tmp_path / "run", tmp_path / "cache"
+    shutil.copytree(run_dir, copy)
+    manifest = json.loads((copy / "manifest.json").read_text())
+    shutil.copytree(manifest["cache_dir"], cache)
+    manifest["cache_dir"] = str(cache)
+    (copy / "manifest.json").write_text(json.dumps(manifest))
+    (entry,) = (cache / "mrg_matching").glob("*.mcap")
+    entry.write_bytes(entry.read_bytes()[:200])  # truncated mid-write
+    view = load_run(copy)
+    assert not view.hypotheses and not view.lines and len(view.instances) == 2 and view.scan is not None
+    assert any(note.startswith("estimator:") for note in view.notes), view.notes
+
+
 def _sweep_dir(run_dir: Path, root: Path) -> Path:
     """A multirun dir of two finished jobs (the run at two thetas) and one that failed."""
     for job, theta in (("0", 0.6), ("1", 0.9), ("2", 0.7)):
