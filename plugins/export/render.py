@@ -18,11 +18,10 @@ import io
 from dataclasses import dataclass
 
 import numpy as np
-# The object-oriented API, not pyplot: a Figure renders with Agg (headless) by itself, and
-# importing the stages changes no global matplotlib state (a user's notebook backend stays).
-from matplotlib.figure import Figure
-from matplotlib.lines import Line2D
-from matplotlib.patches import Circle
+
+# matplotlib is imported where a picture is drawn, so that listing stages or --help does not
+# load it. The object-oriented API, not pyplot: a Figure renders with Agg (headless) by itself,
+# and importing the stages changes no global matplotlib state (a user's notebook backend stays).
 
 from .common import ERROR_COLOR
 
@@ -64,6 +63,8 @@ class Drawing:
 
 
 def _figure(width_in: float, height_in: float, dpi: int) -> tuple[Figure, object]:
+    from matplotlib.figure import Figure
+
     figure = Figure(figsize=(width_in, height_in), dpi=dpi, layout="constrained")
     return figure, figure.subplots()
 
@@ -132,6 +133,8 @@ def _stagger(anchors: np.ndarray, near: np.ndarray, step: float = 16.0) -> np.nd
 
 
 def _legend_handles(drawing: Drawing) -> list:
+    from matplotlib.lines import Line2D
+
     handles = [Line2D([], [], ls="", marker="o", ms=5, color="0.55", label="scan (darker = higher)")]
     if drawing.instances:
         handles.append(Line2D([], [], ls="", marker="o", ms=5, color=drawing.instances[0].color,
@@ -178,6 +181,8 @@ def top_view_png(drawing: Drawing, dpi: int = 120) -> bytes:
         center = 0.5 * (points[:, :2].min(axis=0) + points[:, :2].max(axis=0))
         radius = 0.5 * float(np.linalg.norm(points[:, :2].max(axis=0) - points[:, :2].min(axis=0))) + 0.1
         if item.ring:
+            from matplotlib.patches import Circle
+
             axes.add_patch(Circle(center, radius, fill=False, lw=1.6, color=ERROR_COLOR,
                                   ls="--" if item.kind == MISS else "-"))
         text_color = ERROR_COLOR if item.ring else "black"

@@ -10,7 +10,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import open3d as o3d
 from scipy.spatial import cKDTree
 
 from mrg_pipeline.artefacts import Correspondences, Features, PointCloud
@@ -66,6 +65,8 @@ def fpfh_descriptors(points: np.ndarray, normals: np.ndarray, radius: float, max
     Normalising makes the Euclidean distance a function of the cosine similarity, so scores are
     comparable between sparse and dense regions.
     """
+    import open3d as o3d  # here, not at module level: listing stages or --help need no open3d
+
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, np.float64)))
     cloud.normals = o3d.utility.Vector3dVector(np.asarray(normals, np.float64))
     feature = o3d.pipelines.registration.compute_fpfh_feature(

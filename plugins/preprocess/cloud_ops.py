@@ -8,7 +8,6 @@ Nothing here mutates its inputs.
 from __future__ import annotations
 
 import numpy as np
-import open3d as o3d
 from scipy.spatial import cKDTree
 
 
@@ -139,6 +138,8 @@ def statistical_outliers(points: np.ndarray, neighbours: int, std_ratio: float, 
 
 def estimate_normals(points: np.ndarray, radius: float, max_nn: int) -> np.ndarray:
     """(N, 3) float64 unit normals by local PCA (open3d), sign not yet fixed."""
+    import open3d as o3d  # here, not at module level: listing stages or --help need no open3d
+
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, np.float64)))
     cloud.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=radius, max_nn=max_nn))
     normals = np.asarray(cloud.normals, dtype=np.float64)
