@@ -77,6 +77,12 @@ class FilterOptimizeConfig:
     # the model. Pairs from a complete model into a one-sided scan are biased towards the
     # scanner: its hidden faces snap onto the nearest visible points.
     icp_pairs: str = "final_scene_to_model"
+    # The wide ICP passes (before the final ones, with final_scene_to_model) use about this many
+    # model points, an evenly strided subsample.
+    icp_wide_points: int = 3000
+    # ... and stop when an update moves no point by more than this (metres): the final passes
+    # converge to a micrometre from wherever they start.
+    icp_wide_tolerance: float = 1e-4
     # An extra last pass at this many fine resolutions (0: none).
     icp_final_factor: float = 0.0
     # The fine scene is cropped to the placed model's bounding box grown by this many d_th.
@@ -233,7 +239,7 @@ def _icp_step(moved: np.ndarray, target: np.ndarray, normals: np.ndarray | None,
 
 
 def _icp(transform_fine: np.ndarray, model_fine: np.ndarray, slab: _Slab, tree: cKDTree, scene_normals: np.ndarray | None,
-         distances: list[float], config: FilterOptimizeConfig) -> np.ndarray:
+         distances: list[float], config: FilterOptimizeConfig, tolerance: float = 1e-6) -> np.ndarray:
     """ICP of the fine model onto the fine scene around the placed model (local frames).
 
     slab, tree: crops and a KD-tree of the whole fine scene, built once per stage call; a scene
@@ -257,8 +263,8 @@ def _icp(transform_fine: np.ndarray, model_fine: np.ndarray, slab: _Slab, tree: 
             step = _icp_step(moved[hit], slab.points[nearest[hit]], None if normals is None else normals[nearest[hit]],
                              config.icp)
             transform_fine = step @ transform_fine
-            # Converged when the update moves no matched model point by more than a micrometre.
-            if np.linalg.norm(transform_points(step, moved[hit]) - moved[hit], axis=1).max() < 1e-6:
+            # Converged when the update moves no matched model point by more than ``tolerance`` (m).
+            if np.linalg.norm(transform_points(step, moved[hit]) - moved[hit], axis=1).max() < tolerance:
                 break
     return transform_fine
 
@@ -385,6 +391,7 @@ def filter_optimize(config: FilterOptimizeConfig, hypotheses: InstanceHypotheses
     fine_model_normals = None if model_fine.normals is None else model_fine.normals.astype(np.float64)
     model_tree = cKDTree(fine_model)
     fine_tree, slab = cKDTree(fine_scene), _Slab(fine_scene)
+    wide_stride = max(1, len(fine_model) // max(config.icp_wide_points, 1))
     fine_resolution = ops.point_resolution(fine_scene, tree=fine_tree)
     fine_distance = config.icp_fine_factor * fine_resolution
     # Final overlap is judged on the fine clouds: at the coarse grid's d_th (~6 cm) a model placed
@@ -407,7 +414,10 @@ def filter_optimize(config: FilterOptimizeConfig, hypotheses: InstanceHypotheses
                 fine = _icp_scene_to_model(fine_before, model_tree, fine_model, fine_model_normals, slab,
                                            schedule[:2] + final, config)
             else:
-                fine = _icp(fine_before, fine_model, slab, fine_tree, fine_normals, schedule[:2], config)
+                # The wide passes only pull the pose in: a fixed subsample of the model does that
+                # as well at a fraction of the queries; the final passes use every point.
+                fine = _icp(fine_before, fine_model[::wide_stride], slab, fine_tree, fine_normals, schedule[:2], config,
+                            tolerance=config.icp_wide_tolerance)
                 fine = _icp_scene_to_model(fine, model_tree, fine_model, fine_model_normals, slab, final, config)
             # ICP can slide onto a neighbouring object; keep it only if the support does not drop.
             # Pairs from the scene are judged by the scene points they explain: the model-side
