@@ -14,8 +14,8 @@ cell:
 scanner:
   angular_step_deg: 0.2
   visibility_samples: 10000
-  view_screen_cover_min: 0.6     # the occluded tier's screens hide 60-90 % of a robot's height
-  view_screen_cover_max: 0.9
+  view_screen_cover_min: 0.75    # the occluded tier's screens hide 75-92 % of a robot's surface area
+  view_screen_cover_max: 0.92
 scanner_variation:          # the training scanners; unseen_scanner.yaml's lie outside every range
   angular_step_deg: [0.1, 0.3]            # 7 mm - 2 cm spacing on a robot 4 m away
   range_noise_sigma_m: [0.001, 0.005]

@@ -86,9 +86,9 @@ class ScannerConfig:
     export_voxel_m: float = 0.0
     # Heavy occlusion of a survey: per target robot and station, with this probability an opaque
     # screen stands between them (just outside the robot's footprint, as wide as the robot),
-    # its top on the line of sight to a uniform draw in [cover_min, cover_max] of the robot's
-    # height: only what rises above it, or shows around it from the other stations, is
-    # scanned. 0 draws nothing.
+    # its top on the line of sight to the height below which lies a uniform draw in
+    # [cover_min, cover_max] of the robot's surface area: only what rises above it, or shows
+    # around it from the other stations, is scanned. 0 draws nothing.
     view_screen_probability: float = 0.0
     view_screen_cover_min: float = 0.75
     view_screen_cover_max: float = 1.0
@@ -421,8 +421,8 @@ def _with_view_screens(layout: CellLayout, stations: np.ndarray, cfg: ScannerCon
     meshes, labels, names = list(layout.meshes), list(layout.mesh_labels), list(layout.mesh_names)
     panels = []
     for j, T in enumerate(layout.instance_poses):
-        robot = meshes[names.index(f"instance_{j}")][0]
-        bottom, top = float(robot[:, 2].min()), float(robot[:, 2].max())
+        robot = meshes[names.index(f"instance_{j}")]
+        heights = np.sort(sample_surface(robot[0], robot[1], 2000, rng)[:, 2])
         radius = float(layout.instance_radii[j])
         for origin in stations:
             if rng.random() >= cfg.view_screen_probability:
@@ -432,8 +432,9 @@ def _with_view_screens(layout: CellLayout, stations: np.ndarray, cfg: ScannerCon
             distance = float(np.linalg.norm(towards))
             if distance < radius + 0.8:  # no room between the tripod and the robot
                 continue
-            # the top on the line of sight from the instrument to the robot at cover x its height
-            aim = bottom + cover * (top - bottom)
+            # the top on the line of sight from the instrument to the height below which lies
+            # `cover` of the robot's surface area
+            aim = float(np.quantile(heights, cover))
             height = aim + (origin[2] - aim) * (radius + 0.25) / distance
             width = 2 * radius + 0.5
             panel = _merge([_boxes([[0, 0, height / 2]], [[width, 0.02, height]]),
