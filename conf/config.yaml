@@ -9,11 +9,12 @@ defaults:
   - correspondences: null
   - estimator: mrg
   - filter: default
-  - articulate: default
   - export: default
   - evaluate: default
   - sim: default
   - report: default
+  # after the nodes it rewires to read the articulated instances (conf/articulate/default.yaml)
+  - articulate: default
   - override hydra/launcher: joblib
   - _self_
 

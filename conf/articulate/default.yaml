@@ -1,7 +1,8 @@
 # @package _global_
 # Articulated robots (plugins/articulate): with a URDF model (input.model=robot.urdf) each instance's
 # base pose and joint angles are fitted to the scan after the filter; instances of a mesh model pass
-# through on their rigid pose. `articulate=none` leaves both nodes out.
+# through on their rigid pose. `articulate=none` leaves both nodes out, and the exports, the evaluation
+# and the report read the filter's poses again.
 defaults:
   - articulate_schema@articulate
   - load_kinematics_schema@kinematics
@@ -21,3 +22,19 @@ articulate:
     kinematics: kinematics.kinematics
     scene: preprocess.scene_fine
   model: ${kinematics.model}
+
+# What reads the instances reads the articulated ones (the same poses for a mesh model); instances.json
+# gains each instance's joints and per-link residuals.
+export:
+  inputs:
+    registrations: articulate.registrations
+    articulations: articulate.articulations
+evaluate:
+  inputs:
+    registrations: articulate.registrations
+sim:
+  inputs:
+    registrations: articulate.registrations
+report:
+  inputs:
+    registrations: articulate.registrations

@@ -32,17 +32,21 @@ def _selected(config: "KinematicsConfig") -> Optional[str]:
 
 
 def _content_key(config: "KinematicsConfig") -> Any:
-    """The cache key of ``path``: the digests of the URDF and of every mesh file it names."""
+    """The cache key of ``path``: the digests of the URDF and of every mesh file it names, and the
+    file's stem (the model's default name); not where the file lies, so a copied cache still hits."""
     path = _selected(config)
-    if path is None or not path.lower().endswith(".urdf"):
-        return path
+    if path is None:
+        return None
+    stem = Path(path).stem
+    if not path.lower().endswith(".urdf"):
+        return {"stem": stem}  # no kinematics: only the name can differ
     from plugins.io.urdf import mesh_files
 
     digest = hashlib.sha256()
     for file in [Path(path), *mesh_files(path, config.package_paths)]:
         digest.update(file.name.encode())
         digest.update(file.read_bytes() if file.is_file() else b"missing")
-    return {"path": path, "sha256": digest.hexdigest()}
+    return {"stem": stem, "sha256": digest.hexdigest()}
 
 
 @dataclass

@@ -85,9 +85,10 @@ def test_theta_sweep_reruns_only_filter_and_evaluate(warm, tmp_path):
     cfg = _compose(tmp_path / "cache", ["filter.theta=0.7"])
     from mrg_pipeline.benchmark import metrics_subgraph
 
-    upstream = len(metrics_subgraph(cfg)[0]) - 3  # every node but the source, filter and evaluate
+    # every node but the sources (input, kinematics), filter, articulate and evaluate
+    upstream = len(metrics_subgraph(cfg)[0]) - 5
     swept = run_benchmark(cfg, tmp_path / "run")
-    assert all(s["stages_ran"] == 2 and s["stages_cached"] == upstream for s in swept["scenes"])
+    assert all(s["stages_ran"] == 3 and s["stages_cached"] == upstream for s in swept["scenes"])
 
 
 def test_failed_scenes_count_as_no_predictions(warm, tmp_path):

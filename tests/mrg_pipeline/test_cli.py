@@ -73,10 +73,10 @@ def test_changing_theta_reruns_only_filter_and_downstream(warm, tmp_path):
     execute(_compose(cache, ["filter.theta=0.7"]), tmp_path / "run")
     statuses = _statuses(tmp_path / "run")
     assert {name for name, status in statuses.items() if status == "ran"} == {
-        "filter", "export", "evaluate", "sim", "report"}
+        "filter", "articulate", "export", "evaluate", "sim", "report"}
     # everything upstream of the filter (the default estimator's helper nodes included) is reused
     assert {name for name, status in statuses.items() if status == "cached"} == set(statuses) - {
-        "filter", "export", "evaluate", "sim", "report"}
+        "filter", "articulate", "export", "evaluate", "sim", "report"}
     assert {"input", "preprocess", "estimator"} <= set(statuses)
 
 

@@ -102,10 +102,10 @@ def test_two_methods_on_two_scenes_share_the_correspondences(tmp_path):
     # The first row computed every stage; later rows reuse input, preprocess and correspondences.
     runs = tmp_path / "out" / "runs"
     ecc = json.loads((runs / "ecc_filtered" / "benchmark.json").read_text())
-    assert all(s["stages_ran"] == 3 for s in ecc["scenes"])  # estimator, filter, evaluate
+    assert all(s["stages_ran"] == 4 for s in ecc["scenes"])  # estimator, filter, articulate, evaluate
     alone = json.loads((runs / "ecc_alone" / "benchmark.json").read_text())
-    # estimator (its alone_overrides make it another config), direct_registrations, evaluate
-    assert all(s["stages_ran"] == 3 for s in alone["scenes"])
+    # estimator (its alone_overrides make it another config), direct_registrations, articulate, evaluate
+    assert all(s["stages_ran"] == 4 for s in alone["scenes"])
     assert len(document["trials"]) == 2 and len(document["theta"]) == 2
     for name in ("compare.md", "compare.json", "fig11_instances_filtered.png", "fig11_instances_alone.png",
                  "fig12_trials.png", "table10_theta.png"):
