@@ -115,7 +115,8 @@ class ArticulatedModel:
         for j in range(len(model.joint_names)):
             travel = 0.0
             if model.joint_types[j] == "prismatic":
-                travel = float(np.nanmax(np.abs(np.where(np.isfinite(model.joint_limits[j]), model.joint_limits[j], 0))))
+                limits = model.joint_limits[j]
+                travel = float(np.max(np.abs(np.where(np.isfinite(limits), limits, 0.0))))
             length[model.joint_child[j]] = length[model.joint_parent[j]] + np.linalg.norm(
                 model.joint_origins[j][:3, 3]) + travel
         radius = np.zeros(len(model.link_names))
@@ -291,7 +292,8 @@ def _explained_share(posed, posed_normals, weight, points, normals, settings: Fi
     credit = np.where(hit, weight[sample], 0.0)
     if normals is not None:
         flat_normals = posed_normals.reshape(-1, 3)[np.where(hit, nearest, 0)]
-        agree = np.abs(np.einsum("ij,ij->i", flat_normals, np.tile(normals[around], (candidates, 1)))) >= settings.normal_cos
+        scan_normals = np.tile(normals[around], (candidates, 1))
+        agree = np.abs(np.einsum("ij,ij->i", flat_normals, scan_normals)) >= settings.normal_cos
         credit = credit * agree
     return credit.reshape(candidates, -1).sum(axis=1) / len(around)
 

@@ -56,7 +56,8 @@ def test_joint_errors_and_seconds_per_instance(ur10, benchmark):
     print(f"\n{SCANS} scans, {len(errors)} joints with >= 200 points: median {np.median(errors):.2f} deg, "
           f"p90 {np.percentile(errors, 90):.2f} deg, max {errors.max():.2f} deg; fitted {sum(r[4] for r in rows)}/"
           f"{SCANS}; CPU s per instance mean {seconds.mean():.2f}, max {seconds.max():.2f}; base translation "
-          f"error median {np.median([r[3][0] for r in rows]) * 100:.1f} -> {np.median([r[3][1] for r in rows]) * 100:.2f} cm")
+          f"error median {np.median([r[3][0] for r in rows]) * 100:.1f} -> "
+          f"{np.median([r[3][1] for r in rows]) * 100:.2f} cm")
     print("median error per joint (deg):", per_joint)
     # the benchmark's own timing: the stage on one scan, the scan made beforehand
     scan = scan_robot(ur10, np.random.default_rng(0))
