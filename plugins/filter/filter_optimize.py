@@ -57,9 +57,10 @@ class FilterOptimizeConfig:
     # several voxels off is pulled in before the tight threshold rejects clutter.
     refine_iterations: int = 6
     refine_start_factor: float = 3.0
-    # A hypothesis whose coarse overlap after that refinement is below this goes no further: ICP
-    # costs the most, and a fit that overlaps this little at the coarse d_th cannot reach
-    # min(min_overlap, min_overlap_explained) at the fine one. 0 refines every survivor.
+    # A hypothesis whose coarse overlap after that refinement is below this goes no further (and
+    # one below half of it before the refinement is not refined): ICP costs the most, and a fit
+    # that overlaps this little at the coarse d_th cannot reach min(min_overlap,
+    # min_overlap_explained) at the fine one. 0 refines every survivor.
     refine_min_overlap: float = 0.2
     # ICP on the fine clouds: point_to_plane converges in a few iterations on planar robot links;
     # point_to_point is the fallback for scenes without normals; "none" skips ICP.
@@ -197,13 +198,24 @@ def unexplained_ratio(placed: np.ndarray, scene: np.ndarray, distance: float, ba
 
 
 def _suppress(transforms: np.ndarray, order: np.ndarray, add_points: np.ndarray, radius: float, theta: float) -> list[int]:
-    """Greedy duplicate suppression in ``order``: keep a hypothesis unless sim >= theta to a kept one."""
+    """Greedy duplicate suppression in ``order``: keep a hypothesis unless sim >= theta to a kept one.
+
+    ADD is at least the distance between the two placements of the points' centroid (the mean of
+    the distances is at least the distance of the means), so only kept hypotheses whose centroid
+    lies within (1 - theta) x radius need the exact ADD: the result is the same, without the
+    quadratic cost when hypotheses are many and spread over the scene.
+    """
+    centroid = add_points.mean(axis=0)
+    placed = np.einsum("hij,j->hi", transforms[:, :3, :3], centroid) + transforms[:, :3, 3]
+    reach = (1.0 - theta) * radius
     kept: list[int] = []
     for i in order:
         if kept:
-            add = pairwise_add(transforms[[i]], transforms[kept], add_points)[0]
-            if (1.0 - add / radius >= theta).any():
-                continue
+            near = np.asarray(kept)[np.linalg.norm(placed[kept] - placed[i], axis=1) <= reach + 1e-12]
+            if len(near):
+                add = pairwise_add(transforms[[i]], transforms[near], add_points)[0]
+                if (1.0 - add / radius >= theta).any():
+                    continue
         kept.append(int(i))
     return kept
 
@@ -382,6 +394,8 @@ def filter_optimize(config: FilterOptimizeConfig, hypotheses: InstanceHypotheses
     local = world_to_local(hypotheses.transforms, model.origin, scene.origin)
     ratios = overlap.ratios(local)
     order = np.lexsort((-hypotheses.scores, -ratios))  # overlap first, estimator score breaks ties
+    # A hypothesis this far from the scene before any refinement (half the gate after it) is hopeless.
+    order = order[ratios[order] >= 0.5 * config.refine_min_overlap]
     kept = _suppress(local, order, add_points, radius, config.theta)[: config.max_hypotheses]
 
     # 3: refine each survivor (coarse inlier refinement, then ICP in the fine clouds' frames).
