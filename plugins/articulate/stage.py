@@ -9,13 +9,11 @@ from pathlib import Path
 from typing import Any, Dict, List, Optional
 
 import numpy as np
-import torch
 from scipy.spatial import cKDTree
 
 from mrg_pipeline.artefacts import Articulations, KinematicModel, PointCloud, Registrations
 from mrg_pipeline.registry import non_key, resolved_key, stage
 
-from .fit import ArticulatedModel, FitSettings, fit_instance
 
 log = logging.getLogger(__name__)
 
@@ -137,6 +135,12 @@ def articulate(config: ArticulateConfig, registrations: Registrations, kinematic
               else "rigid: another model's instance"] * count
     transforms = registrations.transforms.copy()
     if kinematics.articulated and ours.any():
+        # torch (through .fit) only when there is something to fit: listing stages, --help and
+        # mesh-model runs do not load it.
+        import torch
+
+        from .fit import ArticulatedModel, FitSettings, fit_instance
+
         torch.set_num_threads(max(config.workers, 1))
         prepared = ArticulatedModel(kinematics, config.search_samples, config.refine_samples)
         settings = FitSettings(**{name: getattr(config, name) for name in FitSettings.__dataclass_fields__})
