@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import sys
 import threading
 import time
@@ -443,6 +444,9 @@ def serve(run_dir: str | Path | None = None, sweep_dir: str | Path | None = None
 
     if (run_dir is None) == (sweep_dir is None):
         raise ValueError("give a run dir or --sweep DIR, not both")
+    # The websocket server logs every open and close at INFO from its own thread, also after the
+    # caller has stopped it and closed its streams; warnings and errors still show.
+    logging.getLogger("websockets").setLevel(logging.WARNING)
     server = viser.ViserServer(host=host, port=port, label="mrg-pipeline", verbose=False)
     _configure(server)
     if run_dir is not None:
