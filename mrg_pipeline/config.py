@@ -1,11 +1,13 @@
 """Hydra wiring: where the configs live and the structured-config schemas of the stages.
 
-Every registered stage gets a schema ``<stage>_schema`` in every config group: a
+Every registered stage gets a schema ``schema/<stage>`` in Hydra's config store: a
 dataclass with the engine keys (``stage``, ``inputs``) plus the stage's own
-config fields. A group option lists it first in its defaults, so Hydra itself
-type-checks every override (``filter.theta=abc`` fails at composition with
-Hydra's message, not deep inside a stage) and every config field can be
-overridden without ``+``.
+config fields. A group option lists it first in its defaults
+(``- /schema/filter_optimize@_here_``), so Hydra itself type-checks every
+override (``filter.theta=abc`` fails at composition with Hydra's message, not
+deep inside a stage) and every config field can be overridden without ``+``.
+One group for all schemas, not a copy in every config group: Hydra deep-copies
+the whole store for every group it lists (``--help`` lists them all).
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from hydra.core.config_store import ConfigStore
 from .registry import Registry, load_plugins
 
 CONF_DIR_ENV = "MRG_PIPELINE_CONF"
+SCHEMA_GROUP = "schema"
 
 
 def conf_dir() -> Path:
@@ -52,9 +55,6 @@ def register_schemas(registry: Registry | None = None) -> None:
         return
     registry = registry or load_plugins()
     store = ConfigStore.instance()
-    groups = [p.name for p in conf_dir().iterdir() if p.is_dir() and p.name not in ("experiment", "hydra")]
     for spec in registry.all():
-        schema = node_schema(spec)
-        for group in groups:
-            store.store(group=group, name=f"{spec.name}_schema", node=schema)
+        store.store(group=SCHEMA_GROUP, name=spec.name, node=node_schema(spec))
     _REGISTERED = True

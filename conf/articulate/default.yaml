@@ -4,8 +4,8 @@
 # through on their rigid pose. `articulate=none` leaves both nodes out, and the exports, the evaluation
 # and the report read the filter's poses again.
 defaults:
-  - articulate_schema@articulate
-  - load_kinematics_schema@kinematics
+  - /schema/articulate@articulate
+  - /schema/load_kinematics@kinematics
   - _self_
 
 kinematics:

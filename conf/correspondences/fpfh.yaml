@@ -1,6 +1,6 @@
 # Putative model-to-scene correspondences from FPFH descriptors (what learning-free estimators consume).
 defaults:
-  - fpfh_matching_schema
+  - /schema/fpfh_matching@_here_
   - _self_
 stage: fpfh_matching
 inputs:

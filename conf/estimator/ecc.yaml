@@ -9,7 +9,7 @@
 #   clique_ratio 0.5: 0.3 gives the same filtered MR (57.2 at 300 seeds) and, at min_cluster_size 16,
 #     a lower alone MF (63.0 vs 63.8) -> 0.5.
 defaults:
-  - ecc_schema
+  - /schema/ecc@_here_
   - _self_
 stage: ecc
 inputs:

@@ -3,7 +3,7 @@
 # no putative-correspondence node (conf/config.yaml); scene.mcap draws the network's matches.
 # checkpoint: a file written by `python -m plugins.mrg.train` (its model.pt).
 defaults:
-  - mrg_matching_schema
+  - /schema/mrg_matching@_here_
   - _self_
 stage: mrg_matching
 inputs:

@@ -8,7 +8,7 @@
 #   min_inliers 6 for the filter; scored on its own output (compare's "alone" rows) 25 is best of
 #     6/10/15/20/25 (alone MF 73.7): compare_methods.yaml sets that for those rows.
 defaults:
-  - pointclm_schema
+  - /schema/pointclm@_here_
   - _self_
 stage: pointclm
 inputs:

@@ -9,7 +9,7 @@
 #   min_votes 10 for the filter; scored on its own output (compare's "alone" rows) 150 is best of
 #     10/40/80/100/150/250 (alone MF 70.1): compare_methods.yaml sets that for those rows.
 defaults:
-  - ppf_schema
+  - /schema/ppf@_here_
   - _self_
 stage: ppf
 inputs:

@@ -6,7 +6,7 @@
 #     10: 19.6): conf/experiment/compare_methods.yaml sets that for those rows.
 #   num_hypotheses 10000 vs 20000: alone MR 60 -> 71 but filtered unchanged -> 10000 (half the time).
 defaults:
-  - ransacov_schema
+  - /schema/ransacov@_here_
   - _self_
 stage: ransacov
 inputs:

@@ -1,5 +1,5 @@
 defaults:
-  - sequential_ransac_schema
+  - /schema/sequential_ransac@_here_
   - _self_
 stage: sequential_ransac
 inputs:

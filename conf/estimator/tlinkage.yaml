@@ -7,7 +7,7 @@
 #     conf/experiment/compare_methods.yaml sets that for those rows.
 #   num_hypotheses 6000 vs 12000: alone MR 61 -> 65, filtered unchanged at twice the time -> 6000.
 defaults:
-  - tlinkage_schema
+  - /schema/tlinkage@_here_
   - _self_
 stage: tlinkage
 inputs:

@@ -1,6 +1,6 @@
 # Metrics against ground truth, when the scene has it (the demo does); empty otherwise.
 defaults:
-  - evaluate_schema
+  - /schema/evaluate@_here_
   - _self_
 stage: evaluate
 inputs:

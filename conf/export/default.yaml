@@ -1,5 +1,5 @@
 defaults:
-  - export_scene_schema
+  - /schema/export_scene@_here_
   - _self_
 stage: export_scene
 inputs:

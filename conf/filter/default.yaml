@@ -1,6 +1,6 @@
 # The paper's instance filtering and optimisation (Section 3.4): works on any estimator's hypotheses.
 defaults:
-  - filter_optimize_schema
+  - /schema/filter_optimize@_here_
   - _self_
 stage: filter_optimize
 inputs:

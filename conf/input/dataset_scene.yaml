@@ -2,7 +2,7 @@
 #   python -m mrg_pipeline input=dataset_scene input.root=runs/cache/dataset/<key> input.scene_id=test_00000
 # The benchmark (+experiment=benchmark) sets root, split and scene_id for every scene itself.
 defaults:
-  - load_dataset_scene_schema
+  - /schema/load_dataset_scene@_here_
   - _self_
 stage: load_dataset_scene
 root: ""

@@ -2,7 +2,7 @@
 #   python -m mrg_pipeline input=scan2cad_pair input.pair_file=/data/scan2cad_hard/data01746.npz \
 #     evaluate.translation_threshold_m=0.1 filter.theta=0.7      # the paper's Scan2CAD settings
 defaults:
-  - load_scan2cad_pair_schema
+  - /schema/load_scan2cad_pair@_here_
   - _self_
 stage: load_scan2cad_pair
 pair_file: ""

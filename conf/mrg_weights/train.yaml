@@ -8,7 +8,7 @@
 #
 #   python -m mrg_pipeline +experiment=mrg_train mrg_weights.epochs=40 mrg_weights.model.k=32
 defaults:
-  - train_mrg_schema
+  - /schema/train_mrg@_here_
   - _self_
 stage: train_mrg
 out_dir: runs/mrg/stage_train   # relative to the directory you run from

@@ -1,5 +1,5 @@
 defaults:
-  - preprocess_schema
+  - /schema/preprocess@_here_
   - _self_
 stage: preprocess
 inputs:

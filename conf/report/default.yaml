@@ -1,6 +1,6 @@
 # Pictures (top.png, perspective.png) and report.md; misses and false positives marked when ground truth is known.
 defaults:
-  - report_schema
+  - /schema/report@_here_
   - _self_
 stage: report
 inputs:

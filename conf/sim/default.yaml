@@ -1,6 +1,6 @@
 # Simulator world (MuJoCo MJCF + model STL) and a Foxglove scene.mcap of the result.
 defaults:
-  - export_sim_schema
+  - /schema/export_sim@_here_
   - _self_
 stage: export_sim
 inputs:
