@@ -58,9 +58,9 @@ class FilterOptimizeConfig:
     refine_iterations: int = 6
     refine_start_factor: float = 3.0
     # A hypothesis whose coarse overlap after that refinement is below this goes no further (and
-    # one below half of it before the refinement is not refined): ICP costs the most, and a fit
-    # that overlaps this little at the coarse d_th cannot reach min(min_overlap,
-    # min_overlap_explained) at the fine one. 0 refines every survivor.
+    # one below half of it before the refinement is not refined): ICP costs the most, and the
+    # coarse d_th is 2-3 times the fine one, so such a fit is far below min_overlap_explained at
+    # the fine one. 0 refines every survivor.
     refine_min_overlap: float = 0.2
     # ICP on the fine clouds: point_to_plane converges in a few iterations on planar robot links;
     # point_to_point is the fallback for scenes without normals; "none" skips ICP.
@@ -97,13 +97,14 @@ class FilterOptimizeConfig:
     # unexplained_ratio <= max_unexplained: the scene points within explain_band_factor x d_th of
     # the placed fine model but farther than d_th from it, per scene point within d_th. A real
     # robot has little beside its surface (pedestal rims, a cable, scanner noise), a small arm laid
-    # on a larger robot or a copy fitted across two objects has the rest of that object there. On
-    # six val/test splits (docs/BENCHMARKS.md, scripts/filter_fit_stats.py) the occluded real
-    # robots of that band scored at most 0.31 and every false fit at least 0.83; below 0.25 overlap
-    # the two mix. min_overlap_explained >= min_overlap turns the check off.
-    min_overlap_explained: float = 0.25
+    # on a larger robot or a copy fitted across two objects has the rest of that object there.
+    # Chosen on val splits only (UR10, xArm7, single station; scripts/filter_fit_stats.py) at the
+    # unbiased poses of the scene-to-model ICP: the real robots of [0.15, 0.35) scored at most 0.19
+    # and every false fit at least 0.40, so 0.3 keeps a margin to both.
+    # min_overlap_explained >= min_overlap turns the check off.
+    min_overlap_explained: float = 0.15
     explain_band_factor: float = 6.0
-    max_unexplained: float = 0.5
+    max_unexplained: float = 0.3
     # Reject an instance when more than this fraction of its scene inliers already belong to a
     # better instance (a second fit of the same robot, flipped or shifted along a link).
     max_shared: float = 0.5
