@@ -92,9 +92,12 @@ def _slow_cli(tmp_path: Path, pause: float, marker: Path | None = None, args=())
     '''))
     script = tmp_path / "slow_cli.py"
     script.write_text(SLOW_CLI)
+    # SIGINT at its default in the child, as in a user's terminal: a test run started in the background
+    # of a non-interactive shell has it ignored, and the child would inherit that.
     return subprocess.Popen([sys.executable, str(script), f"hydra.run.dir={tmp_path / 'out'}", *args], cwd=tmp_path,
                             env=_env(MRG_PIPELINE_CONF=str(conf)), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, encoding="utf-8")
+                            text=True, encoding="utf-8",
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
 
 
 def test_ctrl_c_is_one_line_exit_130_and_the_cache_resumes(tmp_path):
