@@ -18,7 +18,7 @@ import numpy as np
 
 from dataclasses import dataclass
 
-from mrg_pipeline.artefacts import Registrations, TriangleMesh
+from mrg_pipeline.artefacts import KinematicModel, Registrations, TriangleMesh
 
 # matplotlib's "tab10" qualitative palette without its grey (the scan is drawn in grey) and
 # without its red (red marks misses and false positives in the pictures): distinct hues
@@ -181,3 +181,112 @@ def sample_surface(vertices: np.ndarray, faces: np.ndarray, count: int, rng: np.
     if len(vertices) <= count:
         return vertices.copy()
     return vertices[np.sort(rng.choice(len(vertices), size=count, replace=False))]
+
+
+# --- robots exported link by link --------------------------------------------------------------
+
+@dataclass
+class LinkedInstances:
+    """The instances of a URDF model, exported link by link at their fitted configuration.
+
+    model:           index into ``PlacedInstances.models`` of the model the kinematics belong to.
+    rows:            (K,) int64 the placed instances of that model.
+    kinematics:      the model's kinematic tree (links, joints, link meshes in their own frames).
+    link_transforms: (K, L, 4, 4) float64 each link's world frame (the articulate stage's).
+    joint_values:    (K, J) float64 every joint's value (rad, m; mimic followers from their leader,
+                     0 for fixed joints), in ``kinematics.joint_names`` order.
+    link_meshes:     L (vertices (V, 3) float64, faces (F, 3) int64) in the link's own frame; a link
+                     without a mesh has (0, 3) arrays.
+    """
+
+    model: int
+    rows: np.ndarray
+    kinematics: KinematicModel
+    link_transforms: np.ndarray
+    joint_values: np.ndarray
+    link_meshes: list[tuple[np.ndarray, np.ndarray]]
+
+    def row_of(self) -> dict[int, int]:
+        """Placed instance index -> row of this table."""
+        return {int(row): k for k, row in enumerate(self.rows)}
+
+    def local_transforms(self, k: int) -> np.ndarray:
+        """(L, 4, 4) each link's frame in its parent link's frame (the root link's in the instance's)."""
+        frames = self.link_transforms[k]
+        local = np.tile(np.eye(4), (len(frames), 1, 1))
+        kinematics = self.kinematics
+        local[kinematics.joint_child] = np.linalg.inv(frames[kinematics.joint_parent]) @ frames[kinematics.joint_child]
+        return local
+
+    def link_parent(self) -> np.ndarray:
+        """(L,) int64 each link's parent link, -1 for the root."""
+        parent = np.full(len(self.kinematics.link_names), -1, np.int64)
+        parent[self.kinematics.joint_child] = self.kinematics.joint_parent
+        return parent
+
+
+def linked_instances(stage_name: str, placed: PlacedInstances, articulations, kinematics) -> LinkedInstances | None:
+    """The instances to export link by link: those of the model ``kinematics`` belongs to, when the
+    run has a URDF model and the articulate stage's ``articulations``; None otherwise (every
+    instance is then exported rigid, as a mesh model's are). Raises ValueError on mismatched inputs."""
+    if articulations is None or kinematics is None or not kinematics.articulated or not articulations.link_names:
+        return None
+    if len(articulations) != len(placed):
+        raise ValueError(f"{stage_name}: articulations has {len(articulations)} rows for {len(placed)} instances; "
+                         "wire the articulate node that read these registrations")
+    if list(articulations.link_names) != list(kinematics.link_names):
+        raise ValueError(f"{stage_name}: the articulations' links {articulations.link_names[:3]}... are not the "
+                         f"kinematic model's {kinematics.link_names[:3]}...; wire the kinematics node the articulate "
+                         "node read")
+    names = [m.name or "model" for m in placed.models]
+    model = names.index(kinematics.name) if kinematics.name in names else (0 if len(names) == 1 else -1)
+    if model < 0:
+        raise ValueError(f"{stage_name}: the kinematic model '{kinematics.name}' is none of the run's models "
+                         f"{names}; give the URDF the name of its model (input.model_name)")
+    rows = np.flatnonzero(placed.model_index == model).astype(np.int64)
+    actuated = kinematics.actuated
+    missing = [kinematics.joint_names[j] for j in actuated if kinematics.joint_names[j] not in articulations.joint_names]
+    if missing:
+        raise ValueError(f"{stage_name}: the articulations have no value of joints {missing}; wire the kinematics "
+                         "node the articulate node read")
+    order = [list(articulations.joint_names).index(kinematics.joint_names[j]) for j in actuated]
+    values = np.zeros((len(rows), len(kinematics.joint_names)))
+    values[:, actuated] = articulations.joints[rows][:, order]
+    for j, leader in enumerate(kinematics.joint_mimic):  # a handful of joints; tree order
+        if leader >= 0 and kinematics.joint_types[j] != "fixed":
+            values[:, j] = kinematics.mimic_multiplier[j] * values[:, leader] + kinematics.mimic_offset[j]
+    return LinkedInstances(model, rows, kinematics, articulations.link_transforms[rows], values,
+                           link_meshes(kinematics))
+
+
+def link_meshes(kinematics) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Each link's mesh in its own frame: L (vertices (V, 3) float64, faces (F, 3) int64)."""
+    vertices = kinematics.vertices.astype(np.float64)
+    faces = kinematics.faces.astype(np.int64)
+    face_link = kinematics.vertex_link[faces[:, 0]] if len(faces) else np.zeros(0, np.int64)
+    meshes = []
+    for link in range(len(kinematics.link_names)):  # a loop over links (a dozen), each vectorised
+        own = np.flatnonzero(kinematics.vertex_link == link)
+        index = np.full(len(vertices), -1, np.int64)
+        index[own] = np.arange(len(own))
+        meshes.append((vertices[own], index[faces[face_link == link]].reshape(-1, 3)))
+    return meshes
+
+
+def decimated_link_meshes(meshes: list[tuple[np.ndarray, np.ndarray]], max_faces: int,
+                          names: list[str]) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The link meshes with at most ``max_faces`` faces in all, each link its share of them."""
+    total = sum(len(f) for _, f in meshes)
+    out = []
+    for (vertices, faces), name in zip(meshes, names):
+        if len(faces) == 0 or total <= max_faces:
+            out.append((vertices, faces))
+            continue
+        budget = max(int(max_faces * len(faces) / total), 4)
+        out.append(export_mesh(TriangleMesh(vertices, faces, name=name), budget))
+    return out
+
+
+def file_safe(name: str) -> str:
+    """A name as a file name component: letters, digits, ``-``, ``_`` and ``.`` kept, the rest ``_``."""
+    return "".join(c if c.isalnum() or c in "-_." else "_" for c in name) or "_"

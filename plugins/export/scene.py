@@ -25,7 +25,11 @@ Files of the bundle (all coordinates in the scan's world frame, metres):
     glTF binary: one node per instance named ``<model name>_01``, ``_02``, ... whose node
     matrix is ``T`` (each model's mesh, or its points when it has no faces, is stored once
     and shared by its instances), and a node ``residual_scan`` with (a subsample of) the residual scan
-    as a point cloud. glTF's Y-up convention is *not* applied: node matrices equal ``T``
+    as a point cloud. An instance of a URDF model with the articulate stage's fit has no mesh of its
+    own but the kinematic tree below it: a node ``<instance>/<link>`` per link, the child of its
+    parent link's node (the root link's of the instance node), whose matrix is the link's frame in
+    its parent's at the fitted configuration, so its world matrix is the fit's link frame; each
+    link's mesh is stored once (``<model>/<link>``) and shared by the instances. glTF's Y-up convention is *not* applied: node matrices equal ``T``
     exactly, so a Z-up scan shows lying on its side in Y-up viewers.
 ``residual.ply``
     Binary little-endian PLY of every scan point (full resolution) farther than
@@ -49,11 +53,11 @@ import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
 
-from mrg_pipeline.artefacts import Articulations, FileBundle, PointCloud, Registrations, TriangleMesh
+from mrg_pipeline.artefacts import Articulations, FileBundle, KinematicModel, PointCloud, Registrations, TriangleMesh
 from mrg_pipeline.geometry import make_transform, rotation_to_euler_xyz_deg, rotation_to_quaternion
 from mrg_pipeline.registry import stage
 
-from .common import PlacedInstances, check_transforms, gather_instances
+from .common import LinkedInstances, PlacedInstances, check_transforms, gather_instances, linked_instances
 
 RESIDUAL_NODE = "residual_scan"
 
@@ -86,19 +90,21 @@ class ExportConfig:
     "export_scene",
     version="1",
     inputs={"registrations": Registrations, "scene": PointCloud, "model": TriangleMesh,
-            "articulations": Articulations},
+            "articulations": Articulations, "kinematics": KinematicModel},
     outputs={"files": FileBundle},
     config=ExportConfig,
     fan_in=("registrations", "model"),
-    optional_inputs=("articulations",),
+    optional_inputs=("articulations", "kinematics"),
 )
 def export_scene(config: ExportConfig, registrations: list[Registrations], scene: PointCloud,
-                 model: list[TriangleMesh], articulations: Articulations | None = None) -> dict:
+                 model: list[TriangleMesh], articulations: Articulations | None = None,
+                 kinematics: KinematicModel | None = None) -> dict:
     """Write instances.json, instances.csv, scene.glb and residual.ply for the registered instances.
 
     registrations: per model, its world-frame model-to-scene poses with scores; scene: the raw
     input scan (N points); model: the CAD models the poses refer to, aligned with
-    registrations. Returns ``{"files": FileBundle}``.
+    registrations. Optional: the articulate stage's ``articulations`` (instances.json's joints) and,
+    with them, the URDF model's ``kinematics`` (scene.glb's links). Returns ``{"files": FileBundle}``.
     """
     if config.residual_distance <= 0 or config.surface_spacing <= 0:
         raise ValueError(f"export_scene: residual_distance ({config.residual_distance}) and surface_spacing "
@@ -120,7 +126,8 @@ def export_scene(config: ExportConfig, registrations: list[Registrations], scene
     files = {
         "instances.json": instances_json(placed, paths, articulations),
         "instances.csv": instances_csv(placed),
-        "scene.glb": scene_glb(placed, residual_cloud, config.max_glb_points, rng),
+        "scene.glb": scene_glb(placed, residual_cloud, config.max_glb_points, rng,
+                               linked_instances("export_scene", placed, articulations, kinematics)),
         "residual.ply": ply_bytes(residual_cloud, comment=(
             f"mrg-pipeline residual scan: points farther than {config.residual_distance} m "
             f"from all {len(placed)} registered instances")),
@@ -305,11 +312,17 @@ def ply_bytes(cloud: PointCloud, comment: str = "") -> bytes:
 
 # --- scene.glb ------------------------------------------------------------------------------
 
-def scene_glb(placed: PlacedInstances, residual: PointCloud, max_points: int, rng: np.random.Generator) -> bytes:
-    """glTF binary with one node per instance (matrix = T, geometry shared per model) and ``residual_scan``."""
+def scene_glb(placed: PlacedInstances, residual: PointCloud, max_points: int, rng: np.random.Generator,
+              linked: LinkedInstances | None = None) -> bytes:
+    """glTF binary with one node per instance (matrix = T, geometry shared per model) and ``residual_scan``;
+    ``linked``'s instances get a node per link instead of the model's mesh (module docstring)."""
     scene = trimesh.Scene()
+    if linked is not None:
+        _add_linked(scene, placed, linked)
     for index, model in enumerate(placed.models):
         rows = np.flatnonzero(placed.model_index == index)
+        if linked is not None and index == linked.model:
+            continue
         if len(rows) == 0:
             continue
         geometry_name = model.name or "model"
@@ -348,6 +361,38 @@ def scene_glb(placed: PlacedInstances, residual: PointCloud, max_points: int, rn
         # trimesh refuses to export a scene without geometry; write the minimal valid GLB.
         return _empty_glb(RESIDUAL_NODE, origin_transform)
     return scene.export(file_type="glb")
+
+
+def _add_linked(scene: trimesh.Scene, placed: PlacedInstances, linked: LinkedInstances) -> None:
+    """The linked instances' nodes: the instance at T, below it its link tree (module docstring)."""
+    if len(linked.rows) == 0:
+        return
+    kinematics = linked.kinematics
+    model_name = placed.models[linked.model].name or "model"
+    links = kinematics.link_names
+    parent = linked.link_parent()
+    # tree order: a link's parent node exists before it
+    order = [*np.flatnonzero(parent < 0).tolist(), *kinematics.joint_child.tolist()]
+    geometry = {}
+    base = scene.graph.base_frame
+    for k, row in enumerate(linked.rows):
+        name = placed.names[row]
+        transform = placed.registrations.transforms[row]
+        scene.graph.update(frame_to=name, frame_from=base, matrix=transform)
+        local = linked.local_transforms(k)
+        # the root link's frame in the instance's: the identity, up to rounding of the fit's frames
+        local[parent < 0] = np.linalg.inv(transform) @ linked.link_transforms[k][parent < 0]
+        for link in order:
+            node, above = f"{name}/{links[link]}", name if parent[link] < 0 else f"{name}/{links[parent[link]]}"
+            vertices, faces = linked.link_meshes[link]
+            if not len(faces):
+                scene.graph.update(frame_to=node, frame_from=above, matrix=local[link])
+            elif link not in geometry:  # the first instance adds the link's mesh, the others share it
+                geometry[link] = f"{model_name}/{links[link]}"
+                scene.add_geometry(trimesh.Trimesh(vertices, faces, process=False), geom_name=geometry[link],
+                                   node_name=node, parent_node_name=above, transform=local[link])
+            else:
+                scene.graph.update(frame_to=node, frame_from=above, matrix=local[link], geometry=geometry[link])
 
 
 def _empty_glb(node_name: str, matrix: np.ndarray) -> bytes:
