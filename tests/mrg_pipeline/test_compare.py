@@ -137,7 +137,10 @@ def test_the_main_command_dispatches_compare_configs(tmp_path, monkeypatch):
 @pytest.mark.parametrize("experiment, rows", [
     ("ablation_ihg", {"MRG, IHG": {"use_ihg": True}, "MRG, top-N_l": {"use_ihg": False}}),
     ("ablation_k", {f"k={k}": {"k": k} for k in (4, 8, 16, 32, 48, 64)}),
-    ("ablation_modules", {"NMM only": {"use_ram": False}, "no IFT": {"use_ift": False}}),
+    ("ablation_modules", {"ID3 backbone + NMM": {"use_ram": False, "use_ihg": False},
+                          "ID4 backbone + RAM + NMM": {"use_ihg": False},
+                          "ID5 backbone + RAM + NMM + IHG (MRG)": {"use_ihg": True},
+                          "Table 4: MRG without IFT": {"use_ift": False}}),
     ("ablation_embedding", {"None & AGE": {"embedding_ram": "none"}}),
 ])
 def test_ablation_experiments_vary_the_mrg_estimator_per_row(tmp_path, experiment, rows):
@@ -179,7 +182,7 @@ def test_architecture_rows_train_their_own_network_with_the_rows_switches(tmp_pa
     compare = compare_config(cfg.compare)
     from mrg_pipeline.dag import build_pipeline
 
-    weights_keys = set()
+    weights_keys = {}
     for label in compare.rows:
         row_cfg = method_config(cfg, compare, label, "filtered")
         pipeline = build_pipeline(row_cfg)
@@ -192,8 +195,13 @@ def test_architecture_rows_train_their_own_network_with_the_rows_switches(tmp_pa
         for name in ("use_ift", "use_ram", "use_nmm", "embedding_ram", "embedding_nmm"):
             # null: the matcher takes the trained network's own switch
             assert getattr(estimator.config, name) in (None, getattr(trainer.config.model, name)), (label, name)
-        weights_keys.add(json.dumps(trainer.key_config(), sort_keys=True))
-    assert len(weights_keys) == len(compare.rows)  # one trained network per row
+        weights_keys[label] = json.dumps(trainer.key_config(), sort_keys=True)
+    if experiment == "ablation_modules":
+        # IHG is an inference switch: the paper's ID4 (without IHG) and ID5 share one trained network
+        assert weights_keys["ID4 backbone + RAM + NMM"] == weights_keys["ID5 backbone + RAM + NMM + IHG (MRG)"]
+        assert len(set(weights_keys.values())) == len(compare.rows) - 1
+    else:
+        assert len(set(weights_keys.values())) == len(compare.rows)  # one trained network per row
 
 
 def test_mrg_train_experiment_feeds_the_trained_weights_to_the_matcher(tmp_path):

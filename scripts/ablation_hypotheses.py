@@ -1,0 +1,263 @@
+"""Why theta (Table 10) and IHG (Table 7) leave MF unchanged: their effect on the hypotheses.
+
+Runs the benchmark's pipeline (upstream stages from the cache) on a split and measures, per scene:
+
+theta  the ground-truth robots' pairwise similarity sim = 1 - ADD / r (the filter's r and ADD
+       points): theta can only merge two real robots when their sim reaches it; for each theta, how
+       many hypotheses survive the filter's first duplicate suppression (before refinement), how
+       many registrations come out, with max_shared on (0.5) and off (1.0), and MR/MP/MF.
+IHG    mrg_matching with use_ihg on and off at several N_l (num_correspondences): whether region
+       growing ran (the "grown" branch of Algorithm 1), how many ground-truth robots the coarse
+       correspondences touch (a target superpoint within 0.1 m of the placed model), hypothesis
+       recall (a GT robot with any hypothesis within the paper's 15 deg / 0.2 m), MF after the filter.
+
+    .venv/bin/python scripts/ablation_hypotheses.py theta benchmark.split=val
+    .venv/bin/python scripts/ablation_hypotheses.py ihg benchmark.split=val benchmark.max_scenes=5
+
+Extra arguments are Hydra overrides of ``+experiment=benchmark``. Prints markdown tables.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+
+import numpy as np
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
+from scipy.spatial import cKDTree
+
+from mrg_pipeline.artefacts import GroundTruth, Registrations
+from mrg_pipeline.benchmark import _scene_config, benchmark_config, metrics_subgraph, synthetic_scenes
+from mrg_pipeline.cache import Cache
+from mrg_pipeline.cli import resolve_cache_dir
+from mrg_pipeline.config import conf_dir, register_schemas
+from mrg_pipeline.dag import build_pipeline
+from mrg_pipeline.geometry import model_diameter, pairwise_add, rotation_error_deg, transform_points, world_to_local
+from mrg_pipeline.runner import run_pipeline
+from plugins.evaluate.metrics import EvaluateConfig, aggregate, evaluate
+from plugins.filter import filter_optimize as fo
+
+THETAS = (0.05, 0.2, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.99)
+# max_shared off (1.0) too at these, to see whether it does theta's job
+SHARED_OFF_THETAS = (0.4, 0.8, 0.99)
+SEEDS = (256, 128, 64, 32, 16, 8)
+
+
+def scenes_and_outputs(overrides: list[str], nodes: list[str]):
+    """Yield (scene, outputs of ``nodes``, the scene's resolved config) for every benchmark scene."""
+    register_schemas()
+    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+        cfg = compose("config", overrides=["+experiment=benchmark", "progress=false", *overrides])
+    bench = benchmark_config(cfg.benchmark)
+    cache = Cache(resolve_cache_dir(cfg.cache.dir))
+    scenes, _ = synthetic_scenes(bench, cache.directory, progress=False)
+    if bench.max_scenes > 0:
+        scenes = scenes[: bench.max_scenes]
+    for scene in scenes:
+        scene_cfg = _scene_config(cfg, bench.input_node, scene)
+        entries, _ = metrics_subgraph(scene_cfg)
+        outputs = run_pipeline(build_pipeline(entries), cache, requested=[*nodes, bench.input_node],
+                               progress=False).outputs
+        yield scene, outputs, scene_cfg, bench.input_node
+
+
+def _truth(outputs: dict, input_node: str) -> GroundTruth:
+    return next(v for v in outputs[input_node].values() if isinstance(v, GroundTruth))
+
+
+def hits_per_truth(transforms: np.ndarray, truth: GroundTruth, thresholds: EvaluateConfig) -> np.ndarray:
+    """(G,) bool: a ground-truth pose with any of (H, 4, 4) ``transforms`` within the paper's thresholds."""
+    if len(transforms) == 0 or len(truth) == 0:
+        return np.zeros(len(truth), bool)
+    re = rotation_error_deg(truth.transforms[None, :, :3, :3], transforms[:, None, :3, :3])
+    te = np.linalg.norm(transforms[:, None, :3, 3] - truth.transforms[None, :, :3, 3], axis=-1)
+    return ((re <= thresholds.rotation_threshold_deg) & (te <= thresholds.translation_threshold_m)).any(axis=0)
+
+
+def _filter_args(outputs: dict) -> dict:
+    pre = outputs["preprocess"]
+    return {"model": pre["model_coarse"], "scene": pre["scene_coarse"], "model_fine": pre["model_fine"],
+            "scene_fine": pre["scene_fine"]}
+
+
+def _filter_config(scene_cfg) -> fo.FilterOptimizeConfig:
+    values = {k: v for k, v in OmegaConf.to_container(scene_cfg.filter, resolve=True).items()
+              if k not in ("stage", "inputs")}
+    return fo.FilterOptimizeConfig(**values)
+
+
+def _metrics(registrations: Registrations, truth: GroundTruth):
+    return evaluate(EvaluateConfig(), registrations=[registrations], ground_truth=truth)["metrics"]
+
+
+def _pct(summary: dict, key: str) -> str:
+    return f"{100 * summary[key]:.2f}"
+
+
+class SuppressCounter:
+    """Wraps filter_optimize._suppress: records (hypotheses in, kept) of each call."""
+
+    def __init__(self) -> None:
+        self.calls: list[tuple[int, int]] = []
+        self.original = fo._suppress
+
+    def __call__(self, transforms, order, add_points, radius, theta):
+        kept = self.original(transforms, order, add_points, radius, theta)
+        self.calls.append((len(order), len(kept)))
+        return kept
+
+    def __enter__(self):
+        fo._suppress = self
+        return self
+
+    def __exit__(self, *exc):
+        fo._suppress = self.original
+
+
+def theta_study(overrides: list[str]) -> None:
+    rows: dict[tuple[float, float], dict] = {}
+    sims = []
+    for scene, outputs, scene_cfg, input_node in scenes_and_outputs(overrides, ["estimator", "preprocess"]):
+        truth = _truth(outputs, input_node)
+        hypotheses = outputs["estimator"]["hypotheses"]
+        args = _filter_args(outputs)
+        model_points = args["model"].points.astype(np.float64)
+        radius = model_diameter(model_points)
+        add_points = model_points[np.linspace(0, len(model_points) - 1, min(fo.ADD_POINTS, len(model_points))).astype(int)]
+        if len(truth) > 1:
+            add = pairwise_add(truth.transforms, truth.transforms, add_points)
+            upper = np.triu_indices(len(truth), 1)
+            sims.extend((1.0 - add[upper] / radius).tolist())
+        base = _filter_config(scene_cfg)
+        for theta in THETAS:
+            for max_shared in (base.max_shared, 1.0) if theta in SHARED_OFF_THETAS else (base.max_shared,):
+                config = dataclasses.replace(base, theta=theta, max_shared=max_shared)
+                tick = time.perf_counter()
+                with SuppressCounter() as counter:
+                    registrations = fo.filter_optimize(config, hypotheses=hypotheses, **args)["registrations"]
+                row = rows.setdefault((theta, max_shared), {"metrics": [], "first": 0, "second_in": 0, "second": 0,
+                                                            "pred": 0, "seconds": 0.0, "hypotheses": 0})
+                row["metrics"].append(_metrics(registrations, truth))
+                row["first"] += counter.calls[0][1]
+                row["second_in"] += counter.calls[1][0] if len(counter.calls) > 1 else 0
+                row["second"] += counter.calls[1][1] if len(counter.calls) > 1 else 0
+                row["pred"] += len(registrations)
+                row["hypotheses"] += counter.calls[0][0]
+                row["seconds"] += time.perf_counter() - tick
+        print(f"scene {scene.scene_id} ({scene.tier}, {len(truth)} robots, {len(hypotheses)} hypotheses) done",
+              file=sys.stderr, flush=True)
+    n_scenes = len(next(iter(rows.values()))["metrics"])
+    sims = np.array(sims) if sims else np.zeros(1)
+    print(f"\nGround-truth robot pairs: {len(sims)} over {n_scenes} scenes; sim = 1 - ADD / r: max {sims.max():.3f}, "
+          f"quantiles 50/90/99 % {np.quantile(sims, 0.5):.3f} / {np.quantile(sims, 0.9):.3f} / "
+          f"{np.quantile(sims, 0.99):.3f}; pairs with sim >= 0.4: {int((sims >= 0.4).sum())}, >= 0 : "
+          f"{int((sims >= 0).sum())}\n")
+    print("| theta | max_shared | hypotheses in (sum) | kept by the 1st suppression | refined -> kept by the 2nd | "
+          "registrations | MR | MP | MF | filter s/scene |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for (theta, max_shared), row in rows.items():
+        summary = aggregate(row["metrics"])
+        print(f"| {theta:.2f} | {max_shared:.1f} | {row['hypotheses']} | {row['first']} | {row['second_in']} -> "
+              f"{row['second']} | {row['pred']} | {_pct(summary, 'MR_o2o')} | {_pct(summary, 'MP_o2o')} | "
+              f"{_pct(summary, 'MF_o2o')} | {row['seconds'] / n_scenes:.1f} |")
+
+
+class HypothesisRecorder:
+    """Wraps plugins.mrg.model.generate_hypotheses: keeps each call's result, the target superpoints
+    (local frame) and the size of the grown region."""
+
+    def __init__(self) -> None:
+        import plugins.mrg.model as model_module
+
+        self.module = model_module
+        self.original = model_module.generate_hypotheses
+        self.calls: list[dict] = []
+
+    def __call__(self, feats_p, feats_q, points_q, knn_q, mask_q, num_correspondences, use_ihg=True, grow_fraction=1.0):
+        from plugins.mrg.ihg import grow_regions, matching_scores, top_k_correspondences
+
+        out = self.original(feats_p, feats_q, points_q, knn_q, mask_q, num_correspondences, use_ihg, grow_fraction)
+        region = 0
+        if mask_q is not None:
+            _, tgt, _ = top_k_correspondences(matching_scores(feats_p, feats_q), num_correspondences)
+            region = int(grow_regions(tgt, knn_q, mask_q, grow_fraction).sum())
+        self.calls.append({"tgt": out["tgt"].cpu().numpy(), "grown": bool(out["grown"]), "region": region,
+                           "points_q": points_q.cpu().numpy().astype(np.float64)})
+        return out
+
+    def __enter__(self):
+        self.module.generate_hypotheses = self
+        return self
+
+    def __exit__(self, *exc):
+        self.module.generate_hypotheses = self.original
+
+
+def _touched(call: dict, truth: GroundTruth, model_points: np.ndarray, target_origin: np.ndarray,
+             model_origin: np.ndarray) -> np.ndarray:
+    """(G,) number of the call's coarse correspondences whose target superpoint lies within 0.1 m of
+    each placed ground-truth robot (coarse model points, local frame of the target)."""
+    targets = call["points_q"][call["tgt"]]
+    counts = np.zeros(len(truth), np.int64)
+    for g, transform in enumerate(world_to_local(truth.transforms, model_origin, target_origin)):
+        d, _ = cKDTree(transform_points(transform, model_points)).query(targets, k=1, distance_upper_bound=0.1)
+        counts[g] = int(np.isfinite(d).sum())
+    return counts
+
+
+def ihg_study(overrides: list[str]) -> None:
+    from plugins.mrg.stage import MRGMatchingConfig, mrg_matching
+
+    thresholds = EvaluateConfig()
+    rows: dict[tuple[int, bool], dict] = {}
+    for scene, outputs, scene_cfg, input_node in scenes_and_outputs(overrides, ["preprocess"]):
+        truth = _truth(outputs, input_node)
+        args = _filter_args(outputs)
+        values = {k: v for k, v in OmegaConf.to_container(scene_cfg.estimator, resolve=True).items()
+                  if k not in ("stage", "inputs")}
+        base = MRGMatchingConfig(**{**values, "threads": 1})
+        filter_config = _filter_config(scene_cfg)
+        model_points = args["model"].points.astype(np.float64)
+        for seeds in SEEDS:
+            for use_ihg in (True, False):
+                config = dataclasses.replace(base, num_correspondences=seeds, use_ihg=use_ihg)
+                tick = time.perf_counter()
+                with HypothesisRecorder() as recorder:
+                    hypotheses = mrg_matching(config, source=args["model"], target=args["scene"])["hypotheses"]
+                network = time.perf_counter() - tick
+                registrations = fo.filter_optimize(filter_config, hypotheses=hypotheses, **args)["registrations"]
+                call = recorder.calls[0]
+                touched = _touched(call, truth, model_points, args["scene"].origin, args["model"].origin)
+                row = rows.setdefault((seeds, use_ihg), {"metrics": [], "grown": 0, "region": 0, "gt": 0, "touched": 0,
+                                                         "touched_min": [], "recalled": 0, "hypotheses": 0,
+                                                         "seconds": 0.0, "scenes": 0})
+                row["metrics"].append(_metrics(registrations, truth))
+                row["grown"] += call["grown"]
+                row["region"] += call["region"]
+                row["gt"] += len(truth)
+                row["touched"] += int((touched > 0).sum())
+                row["touched_min"].extend(touched.tolist())
+                row["recalled"] += int(hits_per_truth(hypotheses.transforms, truth, thresholds).sum())
+                row["hypotheses"] += len(hypotheses)
+                row["seconds"] += network
+                row["scenes"] += 1
+        print(f"scene {scene.scene_id} ({scene.tier}, {len(truth)} robots) done", file=sys.stderr, flush=True)
+    print("| N_l | IHG | grown (scenes) | region size (mean) | GT robots touched by the coarse corr. | "
+          "coarse corr. per robot (median / min) | hypotheses (mean) | hypothesis recall | MR | MP | MF | network s/scene |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for (seeds, use_ihg), row in rows.items():
+        summary = aggregate(row["metrics"])
+        per_robot = np.array(row["touched_min"])
+        n = row["scenes"]
+        print(f"| {seeds} | {'on' if use_ihg else 'off'} | {row['grown']}/{n} | {row['region'] / n:.0f} | "
+              f"{row['touched']}/{row['gt']} | {np.median(per_robot):.0f} / {per_robot.min()} | "
+              f"{row['hypotheses'] / n:.0f} | {row['recalled']}/{row['gt']} | {_pct(summary, 'MR_o2o')} | "
+              f"{_pct(summary, 'MP_o2o')} | {_pct(summary, 'MF_o2o')} | {row['seconds'] / n:.1f} |")
+
+
+if __name__ == "__main__":
+    if len(sys.argv) < 2 or sys.argv[1] not in ("theta", "ihg"):
+        sys.exit("usage: scripts/ablation_hypotheses.py theta|ihg [hydra overrides of +experiment=benchmark]")
+    {"theta": theta_study, "ihg": ihg_study}[sys.argv[1]](sys.argv[2:])
