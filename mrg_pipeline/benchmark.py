@@ -261,9 +261,48 @@ def _run_scene(cfg: DictConfig, bench: BenchmarkConfig, cache: Cache, scene: Ben
         log.warning("scene %s failed (%s); scored as no predictions", scene.scene_id, error)
         metrics = _score_as_empty(pipeline, cache, bench.input_node, targets[-1])
         entry.update(status="failed", error=str(error), seconds=None)
+    scene_file = scene.fields.get("scene_file")
+    if scene_file and metrics.scalars:
+        metrics.scalars.update(_visible_points_counts(scene_file, metrics))
     entry["wall_seconds"] = time.perf_counter() - tick
     entry["metrics"] = metrics
     return entry
+
+
+VISIBLE_POINTS_VOXEL_M = 0.01  # the voxel at which a robot's visible points are counted
+
+
+def visible_points(points: np.ndarray, labels: np.ndarray, n_instances: int,
+                   voxel_m: float = VISIBLE_POINTS_VOXEL_M) -> np.ndarray:
+    """(G,) int64: the occupied ``voxel_m`` voxels of each instance's scan points (labels j >= 0 =
+    ground-truth row j), what a scan exported at that spacing would hold of it.
+
+    points: (N, 3) float, world frame; labels: (N,) int.
+    """
+    labels = np.asarray(labels).reshape(-1)
+    own = (labels >= 0) & (labels < n_instances)
+    if not own.any():
+        return np.zeros(n_instances, np.int64)
+    cells = np.floor(np.asarray(points, np.float64)[own] / voxel_m).astype(np.int64)
+    keys = np.unique(np.column_stack([labels[own].astype(np.int64), cells]), axis=0)
+    return np.bincount(keys[:, 0], minlength=n_instances).astype(np.int64)
+
+
+def _visible_points_counts(scene_file: str, metrics: Metrics) -> dict:
+    """bucket_counts of the scene's instances by visible points at 1 cm (plugins.evaluate.metrics),
+    recalled = hit by the one-to-one assignment at the paper thresholds."""
+    from plugins.dataset.synthetic.format import read_scene_file
+    from plugins.evaluate.metrics import VISIBLE_POINTS_EDGES, bucket_counts
+
+    artefacts = read_scene_file(scene_file, ("scene", "ground_truth"))
+    cloud, truth = artefacts["scene"], artefacts["ground_truth"]
+    if cloud.labels is None:
+        return {}
+    counts = visible_points(cloud.world_points(), cloud.labels, len(truth))
+    recalled = np.zeros(len(truth), dtype=bool)
+    matched = metrics.matched_ground_truth
+    recalled[matched[matched >= 0]] = True
+    return bucket_counts(counts, recalled, VISIBLE_POINTS_EDGES, "visible_points")
 
 
 # --- aggregation and reports ------------------------------------------------------------------
@@ -337,6 +376,33 @@ def pose_error_table(rows: dict[str, dict]) -> str:
     return "\n".join(lines)
 
 
+def visibility_table(rows: dict[str, dict]) -> str:
+    """One row per tier (and 'all'): recall (one-to-one, paper thresholds) in % by bucket of the
+    robots' visible surface share and, where the scenes carry them, of their visible points at
+    1 cm; each cell ``recall (instances)``, '-' for an empty bucket. Empty string without buckets."""
+    from plugins.evaluate.metrics import VISIBILITY_EDGES, VISIBLE_POINTS_EDGES, bucket_labels
+
+    groups = [(name, labels) for name, labels in (
+        ("visible", [f"{label} % visible" for label in bucket_labels(VISIBILITY_EDGES)]),
+        ("visible_points", [f"{label} points" for label in bucket_labels(VISIBLE_POINTS_EDGES, 1.0)]),
+    ) if any(f"n_gt_{name}_0" in row for row in rows.values())]
+    if not groups:
+        return ""
+
+    def cell(row, name, i):
+        total, recall = row.get(f"n_gt_{name}_{i}"), row.get(f"recall_{name}_{i}")
+        if not total or recall is None or not math.isfinite(recall):
+            return "-"
+        return f"{100 * recall:.1f} ({int(total)})"
+
+    labels = [label for _, group in groups for label in group]
+    lines = ["| tier | " + " | ".join(labels) + " |", "|---|" + "---|" * len(labels)]
+    for tier, row in rows.items():
+        cells = [cell(row, name, i) for name, group in groups for i in range(len(group))]
+        lines.append(f"| {tier} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def _overrides() -> list[str]:
     try:
         from hydra.core.hydra_config import HydraConfig
@@ -404,6 +470,7 @@ def run_benchmark(cfg: DictConfig, output_dir: str | Path) -> dict:
     rows = {**tiers, "all": overall}
     table = markdown_table(rows)
     pose_table = pose_error_table(rows)
+    visibility = visibility_table(rows)
 
     scenes_out = []
     for entry in entries:
@@ -435,12 +502,18 @@ def run_benchmark(cfg: DictConfig, output_dir: str | Path) -> dict:
                 "(paper thresholds RE <= 15 deg, TE <= 0.2 m unless overridden); strict = one-to-one at "
                 "RE <= 2 deg, TE <= 2 cm. RE/TE: mean over one-to-one hits. s/scene: stage compute time "
                 "without reading the scene.\n\nPose errors of the one-to-one hits:\n\n" + pose_table + "\n")
+    if visibility:
+        markdown += ("\nRecall (one-to-one, paper thresholds) by how much of each robot the scan sees: the "
+                     "share of its surface (ground truth visible_fraction) and its points at 1 cm voxels; "
+                     "recall % (instances):\n\n" + visibility + "\n")
     if failed:
         markdown += f"\nfailed (scored as no predictions): {', '.join(failed)}\n"
     write_bytes_atomic(output_dir / "benchmark.md", markdown.encode())
     print(f"benchmark: {title} in {document['total_seconds']:.0f} s")
     print(table)
     print(pose_table)
+    if visibility:
+        print(visibility)
     if failed:
         print(f"failed (scored as no predictions): {', '.join(failed)}")
     print(f"outputs in {output_dir}")

@@ -35,6 +35,12 @@ Scalars per scene: ``n_gt``, ``n_pred``, and for each ``<mode>`` in ``o2o``, ``p
 instances hit by any prediction); ``mean_re_deg`` / ``mean_te_m`` over the one-to-one hits
 at the paper thresholds and ``mean_error_base_{x,y,z}_m``, their mean translation error in each
 robot's base frame (``R_gt^T (t_pred - t_gt)``; NaN without hits).
+
+Recall by visibility: for each bucket ``i`` of ``VISIBILITY_EDGES`` (the share of a robot's
+surface the scan sees, ``ground_truth.visible_fraction``), ``n_gt_visible_<i>`` (the scene's
+ground-truth instances in the bucket) and ``recalled_visible_<i>`` (those the one-to-one
+assignment at the paper thresholds hits); ``aggregate`` pools them over scenes into
+``recall_visible_<i>``. ``bucket_labels`` names the buckets (``<5``, ``5-15``, ... ``>=60`` %).
 """
 
 from __future__ import annotations
@@ -49,6 +55,12 @@ from mrg_pipeline.geometry import rotation_error_deg, translation_error
 from mrg_pipeline.registry import stage
 
 MODES = ("o2o", "pointclm", "o2o_strict", "pointclm_strict")
+# Bucket edges of the visible share of a robot's surface: the heavy-occlusion split's robots have
+# a few percent visible, a user's hard tier about a quarter, a good scan most of it.
+VISIBILITY_EDGES = (0.05, 0.15, 0.30, 0.60)
+# Bucket edges of a robot's visible points at 1 cm voxels (the independent scans' export spacing):
+# below 300 points a robot is a few patches, at 1000 a UR10 is recognisable from any side.
+VISIBLE_POINTS_EDGES = (300, 600, 1000)
 
 
 @dataclass
@@ -161,6 +173,9 @@ def evaluate(config: EvaluateConfig, registrations: list[Registrations], ground_
         offset = np.einsum("nji,nj->ni", base[:, :3, :3], predicted[hit, :3, 3] - base[:, :3, 3])
     for axis, name in enumerate("xyz"):
         scalars[f"mean_error_base_{name}_m"] = float(offset[:, axis].mean()) if hit.any() else float("nan")
+    recalled = np.zeros(n_gt, dtype=bool)
+    recalled[matched[hit]] = True
+    scalars.update(bucket_counts(ground_truth.visible_fraction[rows_gt], recalled, VISIBILITY_EDGES, "visible"))
     # Assigned indices refer to the ground truth as given (all models), not to the filtered rows.
     matched = np.where(matched >= 0, rows_gt[np.maximum(matched, 0)] if n_gt else -1, -1).astype(np.int64)
     return {"metrics": Metrics(scalars, rotation_errors, translation_errors, matched)}
@@ -199,6 +214,54 @@ def _counts(mode: str, successes: int, recalled: int, n_pred: int, n_gt: int) ->
     }
 
 
+def bucket_index(values: np.ndarray, edges) -> np.ndarray:
+    """(G,) int64 bucket of each value: 0 below ``edges[0]``, ``len(edges)`` at or above the last
+    edge (a value on an edge goes to the bucket above it)."""
+    return np.searchsorted(np.asarray(edges, np.float64), np.asarray(values, np.float64), side="right")
+
+
+def bucket_labels(edges, scale: float = 100.0) -> list[str]:
+    """Names of the ``len(edges) + 1`` buckets: ``<a``, ``a-b``, ..., ``>=z`` (edges times ``scale``;
+    100 gives percent, 1 counts)."""
+    shown = [f"{scale * e:g}" for e in edges]
+    return [f"<{shown[0]}"] + [f"{a}-{b}" for a, b in zip(shown, shown[1:])] + [f">={shown[-1]}"]
+
+
+def bucket_counts(values: np.ndarray, recalled: np.ndarray, edges, name: str) -> dict[str, float]:
+    """``n_gt_<name>_<i>`` and ``recalled_<name>_<i>`` for every bucket ``i`` of ``edges``.
+
+    values: (G,) float, the quantity bucketed (visible fraction, visible points); recalled: (G,)
+    bool, whether each ground-truth instance was hit. Every bucket gets both keys (0 when empty),
+    so the scenes of a benchmark sum key by key.
+    """
+    values, recalled = np.asarray(values, np.float64).reshape(-1), np.asarray(recalled, bool).reshape(-1)
+    if len(values) != len(recalled):
+        raise ValueError(f"bucket_counts: {len(values)} values for {len(recalled)} instances")
+    index = bucket_index(values, edges)
+    counts = np.bincount(index, minlength=len(edges) + 1)
+    hits = np.bincount(index, weights=recalled.astype(np.float64), minlength=len(edges) + 1)
+    out: dict[str, float] = {}
+    for i in range(len(edges) + 1):
+        out[f"n_gt_{name}_{i}"] = int(counts[i])
+        out[f"recalled_{name}_{i}"] = int(hits[i])
+    return out
+
+
+def pooled_bucket_recall(scenes: list[dict], name: str) -> dict[str, float]:
+    """``n_gt_<name>_<i>`` (summed) and ``recall_<name>_<i>`` (recalled / n, NaN for an empty
+    bucket) over scenes' scalars that carry ``bucket_counts`` keys of ``name``; {} when none does."""
+    pattern = f"n_gt_{name}_"
+    buckets = sorted({int(k[len(pattern):]) for s in scenes for k in s
+                      if k.startswith(pattern) and k[len(pattern):].isdigit()})
+    out: dict[str, float] = {}
+    for i in buckets:
+        total = sum(float(s.get(f"n_gt_{name}_{i}", 0)) for s in scenes)
+        hits = sum(float(s.get(f"recalled_{name}_{i}", 0)) for s in scenes)
+        out[f"n_gt_{name}_{i}"] = total
+        out[f"recall_{name}_{i}"] = hits / total if total else float("nan")
+    return out
+
+
 def _harmonic(a: float, b: float) -> float:
     return 2.0 * a * b / (a + b) if a + b > 0 else 0.0
 
@@ -215,7 +278,9 @@ def aggregate(per_scene: list[Metrics]) -> dict[str, float]:
     instance, the scenes MR averages), ``n_gt`` / ``n_pred`` (totals), and ``mean_re_deg`` /
     ``mean_te_m`` (mean over scenes that have one-to-one hits), ``median_re_deg`` / ``p90_re_deg`` /
     ``median_te_m`` / ``p90_te_m`` over every one-to-one hit, and ``mean_error_base_{x,y,z}_m``,
-    the mean translation error in the hit robots' base frames. Scenes whose ground truth is
+    the mean translation error in the hit robots' base frames; ``n_gt_visible_<i>`` /
+    ``recall_visible_<i>``, recall by visibility bucket pooled over every instance (and likewise
+    for any other ``bucket_counts`` name the scenes carry, e.g. ``visible_points``). Scenes whose ground truth is
     unknown (empty scalars) are skipped; a mean over no scene is NaN, and so is MF then.
     """
     scenes = [m.scalars for m in per_scene if m.scalars]
@@ -244,6 +309,10 @@ def aggregate(per_scene: list[Metrics]) -> dict[str, float]:
         values = np.array([m.scalars.get(key, np.nan) for m in hits], np.float64)
         usable = np.isfinite(values) & (counts > 0)
         result[key] = float((values[usable] * counts[usable]).sum() / counts[usable].sum()) if usable.any() else float("nan")
+    names = sorted({k[len("n_gt_"):].rpartition("_")[0] for s in scenes for k in s
+                    if k.startswith("n_gt_") and k.rpartition("_")[2].isdigit()})
+    for name in names:
+        result.update(pooled_bucket_recall(scenes, name))
     return result
 
 

@@ -61,6 +61,10 @@ def test_per_tier_and_overall_metrics(warm):
     assert on_disk["overall"] == document["overall"]
     table = (root / "run" / "benchmark.md").read_text()
     assert "| easy | 1 |" in table and "| all | 2 | 3 |" in table
+    # recall by visibility: every instance in one surface-share bucket and one visible-points bucket
+    assert "% visible" in table and "points |" in table
+    assert sum(overall[f"n_gt_visible_{i}"] for i in range(5)) == 3
+    assert sum(overall[f"n_gt_visible_points_{i}"] for i in range(4)) == 3
 
 
 def test_second_run_is_cached_and_keeps_the_method_time(warm, tmp_path):
@@ -141,3 +145,24 @@ def test_metrics_subgraph_follows_fan_in_ports(tmp_path):
     assert targets == ["evaluate"]
     assert {"estimator", "estimator_ppf", "estimator_sac", "filter", "correspondences"} <= set(entries)
     assert "export" not in entries
+
+
+def test_visible_points_counts_occupied_centimetre_voxels_per_instance():
+    from mrg_pipeline.benchmark import visible_points
+
+    dense = np.zeros((50, 3)) + [0.0051, 0.0051, 0.0051]          # 50 points in one 1 cm voxel
+    spread = np.column_stack([np.arange(7) * 0.01 + 0.005, np.zeros(7) + 0.005, np.zeros(7) + 0.005])
+    points = np.vstack([dense, spread, [[9.0, 9.0, 9.0]]])
+    labels = np.r_[np.zeros(50), np.ones(7), -1].astype(np.int32)
+    np.testing.assert_array_equal(visible_points(points, labels, 3), [1, 7, 0])
+
+
+def test_visibility_table_rows_and_empty_buckets():
+    from mrg_pipeline.benchmark import visibility_table
+
+    row = {**{f"n_gt_visible_{i}": float(i == 2) * 4 for i in range(5)},
+           **{f"recall_visible_{i}": (0.75 if i == 2 else float("nan")) for i in range(5)}}
+    table = visibility_table({"all": row})
+    assert table.splitlines()[0].startswith("| tier | <5 % visible | 5-15 % visible | 15-30 % visible")
+    assert table.splitlines()[-1] == "| all | - | - | 75.0 (4) | - | - |"
+    assert visibility_table({"all": {"MF_o2o": 1.0}}) == ""
