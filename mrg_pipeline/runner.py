@@ -49,6 +49,9 @@ class StageRecord:
     status: str = "skipped"  # "ran" | "cached" | "skipped" (not needed and not cached)
     seconds: float = 0.0     # wall time in this run (computing, or loading from the cache)
     compute_seconds: float | None = None  # time the stage took when it ran (from the entry if cached)
+    # The files its source_files fields name (field -> path): a manifest says which checkpoint,
+    # scan or model a run read, also when a config resolved the path (estimator.checkpoint).
+    files: dict = field(default_factory=dict)
 
 
 @dataclass
@@ -64,7 +67,8 @@ class RunResult:
             "cache_dir": self.cache_dir,
             "stages": [
                 {"name": r.name, "stage": r.stage, "key": r.key, "status": r.status, "seconds": round(r.seconds, 4),
-                 "compute_seconds": None if r.compute_seconds is None else round(r.compute_seconds, 4)}
+                 "compute_seconds": None if r.compute_seconds is None else round(r.compute_seconds, 4),
+                 **({"files": r.files} if r.files else {})}
                 for r in self.records.values()
             ],
             "total_seconds": round(self.total_seconds, 4),
@@ -102,7 +106,9 @@ def run_pipeline(
     """Materialise the requested nodes (default: the leaves) and return their outputs."""
     started = time.perf_counter()
     keys = compute_keys(pipeline)
-    records = {name: StageRecord(name, node.spec.qualified_name, keys[name]) for name, node in pipeline.nodes.items()}
+    records = {name: StageRecord(name, node.spec.qualified_name, keys[name], files={
+        field_name: str(getattr(node.config, field_name)) for field_name in node.spec.source_files
+        if getattr(node.config, field_name) not in (None, "")}) for name, node in pipeline.nodes.items()}
     wanted = list(requested) if requested is not None else pipeline.leaves()
     for name in wanted:
         if name not in pipeline.nodes:

@@ -18,6 +18,7 @@ STAGE_MODULES = (
     "plugins.export",
     "plugins.evaluate",
     "plugins.dataset",
+    "plugins.adapt",
 )
 
 for _module in STAGE_MODULES:

@@ -29,6 +29,39 @@ from .config import ARCHITECTURE_FIELDS, MRGConfig, check_config
 
 DEFAULT_CHECKPOINT = str(Path(__file__).resolve().parent / "checkpoints" / "mrg_default.pt")
 _DEFAULTS = MRGConfig()
+# Networks adapted to one robot (`+experiment=adapt`, plugins/adapt), relative to the directory
+# runs start from: <store>/<sha256 of the model file>/model.pt.
+ADAPTED_STORE = "runs/adapted"
+
+
+def adapted_path(model, store: str = ADAPTED_STORE) -> Path | None:
+    """Where the network adapted to the model file ``model`` is stored (it may not exist yet);
+    None for no single model file (the demo, a list of models)."""
+    from mrg_pipeline.cache import file_content_hash
+
+    if not isinstance(model, (str, Path)) or not Path(model).is_file():
+        return None
+    return Path(store) / file_content_hash(model) / "model.pt"
+
+
+def adapted_checkpoint(model=None, store: str = ADAPTED_STORE) -> str:
+    """The checkpoint a run of ``model`` uses: the network adapted to that model's content when
+    `+experiment=adapt` stored one under ``store``, else the shipped network. conf/estimator/mrg.yaml
+    resolves ``checkpoint`` through it (``${mrg_checkpoint:...}``); ``estimator.checkpoint=`` overrides."""
+    if not Path(store).is_dir():  # no adaptation here: no file to hash
+        return DEFAULT_CHECKPOINT
+    path = adapted_path(model, store)
+    return str(path) if path is not None and path.is_file() else DEFAULT_CHECKPOINT
+
+
+def _register_resolver() -> None:
+    from omegaconf import OmegaConf
+
+    if not OmegaConf.has_resolver("mrg_checkpoint"):
+        OmegaConf.register_new_resolver("mrg_checkpoint", adapted_checkpoint)
+
+
+_register_resolver()
 
 
 def _precision_in_key(config: "MRGMatchingConfig") -> str:
