@@ -1,6 +1,6 @@
 # The MRG network trained inside the pipeline (plugins/mrg/training_stage.py): the paper's
 # architecture from random weights, the first run of the shipped checkpoint's lineage with this
-# version's loss (plugins/mrg/checkpoints/mrg_default/README.md, which also has the fine-tunings
+# version's loss (docs/training/mrg_default/README.md, which also has the fine-tunings
 # that made the shipped network), cached by these settings
 # and the code that makes the samples; a config change trains a new network, anything
 # downstream (tau, theta, k, the filter) reuses it. The run's checkpoints and loss curves go to

@@ -80,10 +80,9 @@ class MRGMatchingConfig:
     k: int = _DEFAULTS.k                                    # superpoint k-NN of IFT, mask and IHG
     tau: float = _DEFAULTS.tau                              # mask confidence threshold
     use_ihg: bool = _DEFAULTS.use_ihg                       # False: plain top-N_l (paper Table 7)
-    # N_l seeds of IHG. The network trains with 128; at inference 256 reaches more robots the
-    # network is less sure of (unseen arms, single-station scans: val xArm7 MF 92.7 -> 95.1,
-    # single station 91.1 -> 93.1, no split lower by more than 0.1, docs/BENCHMARKS.md) for about
-    # 0.08 s more fine matching on the demo cell.
+    # N_l seeds of IHG. The network trains with 128; at inference more seeds reach the robots the
+    # network is less sure of (unseen arms, single-station scans) for little more fine matching,
+    # and the filter drops the extra hypotheses that are wrong (chosen on the val splits).
     num_correspondences: int = 256
     grow_fraction: float = _DEFAULTS.grow_fraction
     expand_k: int = _DEFAULTS.expand_k
@@ -110,8 +109,8 @@ class MRGMatchingConfig:
     # orientation whose best score reaches half the best of all: six network runs per scene.
     orientations: str = "upright"
     # Arithmetic of the transformer blocks (most of the network's time): float32, bfloat16, or
-    # auto = bfloat16 where the CPU computes it natively (AVX512-BF16 or AMX; 1.4x faster there,
-    # and on the benchmark the same MF, docs/BENCHMARKS.md), float32 elsewhere (emulated bfloat16
+    # auto = bfloat16 where the CPU computes it natively (AVX512-BF16 or AMX: faster there, and
+    # the benchmark's robots are found as with float32), float32 elsewhere (emulated bfloat16
     # would be slower) and on a GPU. The key holds the resolved precision (the two give slightly
     # different numbers), so machines sharing a cache with and without bfloat16 keep both apart.
     precision: str = resolved_key("auto", _precision_in_key)
