@@ -24,17 +24,21 @@ articulate:
   model: ${kinematics.model}
 
 # What reads the instances reads the articulated ones (the same poses for a mesh model); instances.json
-# gains each instance's joints and per-link residuals.
+# gains each instance's joints and per-link residuals, scene.glb, scene.xml and scene.mcap place a
+# URDF model's instances link by link at the fitted joints (a mesh model's stay rigid).
 export:
   inputs:
     registrations: articulate.registrations
     articulations: articulate.articulations
+    kinematics: kinematics.kinematics
 evaluate:
   inputs:
     registrations: articulate.registrations
 sim:
   inputs:
     registrations: articulate.registrations
+    articulations: articulate.articulations
+    kinematics: kinematics.kinematics
 report:
   inputs:
     registrations: articulate.registrations

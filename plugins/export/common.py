@@ -210,11 +210,12 @@ class LinkedInstances:
         """Placed instance index -> row of this table."""
         return {int(row): k for k, row in enumerate(self.rows)}
 
-    def local_transforms(self, k: int) -> np.ndarray:
-        """(L, 4, 4) each link's frame in its parent link's frame (the root link's in the instance's)."""
+    def local_transforms(self, k: int, base: np.ndarray) -> np.ndarray:
+        """(L, 4, 4) row ``k``'s link frames each in its parent link's frame, the root link's in the
+        instance's frame ``base`` (4, 4) world (the identity, up to rounding of the fit's frames)."""
         frames = self.link_transforms[k]
-        local = np.tile(np.eye(4), (len(frames), 1, 1))
         kinematics = self.kinematics
+        local = np.linalg.inv(base) @ frames
         local[kinematics.joint_child] = np.linalg.inv(frames[kinematics.joint_parent]) @ frames[kinematics.joint_child]
         return local
 

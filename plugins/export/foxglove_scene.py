@@ -11,12 +11,17 @@ since the scene is static. Topics:
              precision); ``red``/``green``/``blue`` uint8 fields when the scan has colours:
              the same packing as the cache's PointCloud codec (mrg_pipeline.codecs).
 ``/tf``      one ``foxglove.FrameTransform`` per instance: parent ``scene``, child
-             ``<model>_NN``, translation and rotation = the instance's T.
+             ``<model>_NN``, translation and rotation = the instance's T. An instance of a URDF
+             model exported link by link (the articulate stage's fit) adds one per link: child
+             ``<model>_NN/<link>``, parent its parent link's frame (the root link's: the
+             instance's), the link's frame in its parent's at the fitted configuration.
 ``/models``  one ``foxglove.SceneUpdate`` with one entity per instance, in the instance's
              own frame (``frame_locked``): its model as a ``TriangleListPrimitive`` (indexed
              vertices, in the instance colour of the pictures), a billboard
              ``TextPrimitive`` with the instance name above it, and the registration's
-             model, score, overlap, rmse and inlier count as entity metadata.
+             model, score, overlap, rmse and inlier count as entity metadata. A linked
+             instance's entity has the label only; each of its links is an entity
+             ``<model>_NN/<link>`` in that link's frame with the link's mesh.
 ``/correspondences/<label>``  (a debugging view, when the export is given correspondences)
              one ``foxglove.SceneUpdate`` per correspondence set and model: the model's points
              (``/correspondences/<label>/<model>``, a ``foxglove.PointCloud``) shown beside the
@@ -116,11 +121,11 @@ def point_cloud(cloud: PointCloud) -> FoxglovePointCloud:
                               point_stride=int(dtype.itemsize), fields=fields, data=packed.tobytes())
 
 
-def frame_transform(name: str, transform: np.ndarray) -> FrameTransform:
-    """foxglove.FrameTransform ``scene`` -> ``name`` for a (4, 4) world pose."""
+def frame_transform(name: str, transform: np.ndarray, parent: str = FRAME) -> FrameTransform:
+    """foxglove.FrameTransform ``parent`` -> ``name`` for a (4, 4) pose in the parent's frame."""
     qx, qy, qz, qw = rotation_to_quaternion(transform[:3, :3])
     tx, ty, tz = (float(v) for v in transform[:3, 3])
-    return FrameTransform(timestamp=_zero_time(), parent_frame_id=FRAME, child_frame_id=name,
+    return FrameTransform(timestamp=_zero_time(), parent_frame_id=parent, child_frame_id=name,
                           translation=Vector3(x=tx, y=ty, z=tz),
                           rotation=Quaternion(x=float(qx), y=float(qy), z=float(qz), w=float(qw)))
 
@@ -139,13 +144,17 @@ def _entity(entity_id: str, frame_id: str, frame_locked: bool = True, **primitiv
 
 def scene_entities(names: list[str], colors: np.ndarray, registrations: Registrations,
                    meshes: list[tuple[np.ndarray, np.ndarray]], mesh_index: np.ndarray,
-                   model_names: list[str] | None = None) -> SceneUpdate:
+                   model_names: list[str] | None = None, linked=None,
+                   link_meshes: list[tuple[np.ndarray, np.ndarray]] | None = None) -> SceneUpdate:
     """foxglove.SceneUpdate: one entity per instance (module docstring).
 
     meshes: per model, vertices (V, 3) float64 model coordinates, metres, and faces (F, 3)
-    int64; mesh_index: (J,) int64 model of each instance. Vertices are rounded to the
-    micrometre, far below scan precision, as the JSON version of this file did.
+    int64; mesh_index: (J,) int64 model of each instance; linked: the instances drawn link by
+    link (``plugins.export.common.LinkedInstances``) with their link_meshes (link frames). Vertices
+    are rounded to the micrometre, far below scan precision, as the JSON version of this file did.
     """
+    row_of = linked.row_of() if linked is not None else {}
+    drawn_links = [(_points(np.round(v, 6)), f.reshape(-1).tolist()) for v, f in (link_meshes or [])]
     drawn = []
     for vertices, faces in meshes:
         # The label floats 10 % of the model's height above its top, over its footprint centre.
@@ -158,10 +167,17 @@ def scene_entities(names: list[str], colors: np.ndarray, registrations: Registra
         metadata = _metadata(registrations, index)
         if model_names is not None:
             metadata.insert(0, KeyValuePair(key="model", value=model_names[mesh]))
+        triangles = [TriangleListPrimitive(pose=_identity_pose(), points=points, color=_color(color),
+                                           indices=indices)]
+        if index in row_of:
+            triangles = []
+            for link, (link_points, link_indices) in zip(linked.kinematics.link_names, drawn_links):
+                if link_indices:
+                    entities.append(_entity(f"{name}/{link}", f"{name}/{link}", triangles=[TriangleListPrimitive(
+                        pose=_identity_pose(), points=link_points, color=_color(color), indices=link_indices)]))
         entities.append(_entity(
             name, name, metadata=metadata,
-            triangles=[TriangleListPrimitive(pose=_identity_pose(), points=points, color=_color(color),
-                                             indices=indices)],
+            triangles=triangles,
             texts=[TextPrimitive(pose=Pose(position=Vector3(x=lx, y=ly, z=lz),
                                            orientation=Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)),
                                  billboard=True, font_size=18.0, scale_invariant=True,  # pixels
@@ -214,12 +230,14 @@ def correspondence_entities(view: CorrespondenceView) -> SceneUpdate:
 
 def scene_mcap(scan: PointCloud, names: list[str], colors: np.ndarray, registrations: Registrations,
                meshes: list[tuple[np.ndarray, np.ndarray]], mesh_index: np.ndarray, model_names: list[str],
-               views: list[CorrespondenceView] = ()) -> bytes:
+               views: list[CorrespondenceView] = (), linked=None,
+               link_meshes: list[tuple[np.ndarray, np.ndarray]] | None = None) -> bytes:
     """The scene.mcap bytes (module docstring), written by the Foxglove SDK's MCAP writer.
 
     scan: the cloud to show (already subsampled); names / colors: per instance;
     registrations: the J instances; meshes: per model, its (decimated) vertices and faces;
-    mesh_index: (J,) model of each instance; views: correspondence sets to draw.
+    mesh_index: (J,) model of each instance; views: correspondence sets to draw; linked: the
+    instances drawn link by link, with their (decimated) link_meshes.
     """
     # A context of its own: the SDK's global one would also send these messages to any other
     # sink of the process (a live Foxglove server), and its channels would outlive the file.
@@ -235,8 +253,16 @@ def scene_mcap(scan: PointCloud, names: list[str], colors: np.ndarray, registrat
         transforms = FrameTransformChannel(TF_TOPIC, context=context)
         for name, transform in zip(names, registrations.transforms):
             transforms.log(frame_transform(name, transform), log_time=0)
+        if linked is not None:
+            links, parent = linked.kinematics.link_names, linked.link_parent()
+            for k, row in enumerate(linked.rows):
+                name, local = names[row], linked.local_transforms(k, registrations.transforms[row])
+                for link in range(len(links)):
+                    above = name if parent[link] < 0 else f"{name}/{links[parent[link]]}"
+                    transforms.log(frame_transform(f"{name}/{links[link]}", local[link], above), log_time=0)
         SceneUpdateChannel(MODELS_TOPIC, context=context).log(
-            scene_entities(names, colors, registrations, meshes, mesh_index, model_names), log_time=0)
+            scene_entities(names, colors, registrations, meshes, mesh_index, model_names, linked, link_meshes),
+            log_time=0)
         line_channels: dict[str, SceneUpdateChannel] = {}
         for view in views:
             topic = f"{CORRESPONDENCES_TOPIC}/{view.label}"

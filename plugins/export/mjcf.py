@@ -15,8 +15,20 @@ Layout of the world (scan's world frame, metres, Z up)::
           <geom name="ur10_01" type="mesh" mesh="<model>"/>
         </body> ...
 
-Instance bodies have no joints: they are welded to the world, as bolted robots are (a user
-swaps in the robot's articulated MJCF at the same pose to simulate it). ``pos`` is T's
+Instance bodies of a mesh model have no joints: they are welded to the world, as bolted robots
+are (a user swaps in the robot's articulated MJCF at the same pose to simulate it).
+
+An instance of a URDF model with the articulate stage's fit is its kinematic tree instead: the
+instance body (at T, still welded) is the root link, and every other link is a body
+``<instance>/<link>`` below its parent link's body with the URDF joint between them
+(``<instance>/<joint>``: ``hinge`` for revolute and continuous, ``slide`` for prismatic, none for
+fixed; the URDF's limits as ``range``), its link mesh (``<model>/<link>``, file
+``link_<model>_<link>.stl``) as a geom. Each body sits where the fit put its link, and each
+joint's ``ref`` is its fitted value, so the model's ``qpos0`` is the fitted q and
+``mj_forward`` on fresh data places the links as the fit did; the keyframe ``fitted`` holds the
+same qpos. Mimic joints follow their leader through a joint equality. The scan says nothing about
+masses, so every link body gets a placeholder inertial (``LINK_MASS``) that lets MuJoCo compile
+moving bodies; simulating dynamics needs the robot maker's inertials. ``pos`` is T's
 translation and ``quat`` its rotation in MuJoCo's (w, x, y, z) order, both at full double
 precision, so ``MjModel.body_pos`` / ``body_quat`` reproduce instances.json. Georeferenced
 scans keep their world coordinates (MuJoCo computes in double; only its OpenGL viewer,
@@ -54,6 +66,9 @@ import numpy as np
 from mrg_pipeline.geometry import rotation_to_quaternion
 
 MODEL_FILE = "model.stl"
+FITTED_KEY = "fitted"
+# Placeholder inertial of a link body (kg, kg m^2): see the module docstring.
+LINK_MASS, LINK_INERTIA = 1.0, 0.01
 RESIDUAL_NAME = "residual_scan"
 # Depth of the solid box MuJoCo puts under a height field (hfield size[3]); only needs to be
 # positive and thick enough that nothing tunnels through the terrain.
@@ -188,8 +203,16 @@ class _exact_numbers:
         return False
 
 
+def link_file(model_name: str, link: str) -> str:
+    """The STL file of a URDF model's link beside scene.xml."""
+    from .common import file_safe
+
+    return f"link_{file_safe(model_name)}_{file_safe(link)}.stl"
+
+
 def scene_spec(names: list[str], transforms: np.ndarray, colors: np.ndarray, mesh_names: list[str],
-               mesh_index: np.ndarray, heightfield: HeightField | None, floor_z: float | None) -> mujoco.MjSpec:
+               mesh_index: np.ndarray, heightfield: HeightField | None, floor_z: float | None,
+               linked=None) -> mujoco.MjSpec:
     """The world (module docstring) as an uncompiled ``mujoco.MjSpec`` (arguments: :func:`scene_mjcf`)."""
     spec = mujoco.MjSpec()
     spec.modelname = "mrg_scene"
@@ -205,6 +228,14 @@ def scene_spec(names: list[str], transforms: np.ndarray, colors: np.ndarray, mes
     for index, mesh_name in enumerate(mesh_names):
         spec.add_mesh(name=mesh_name, file=model_file(mesh_names, index),
                       inertia=mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL)
+    link_mesh = {}
+    if linked is not None and len(linked.rows):
+        robot = mesh_names[linked.model]
+        for link, (_, faces) in zip(linked.kinematics.link_names, linked.link_meshes):
+            if len(faces):
+                link_mesh[link] = f"{robot}/{link}"
+                spec.add_mesh(name=link_mesh[link], file=link_file(robot, link),
+                              inertia=mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL)
     spec.add_texture(name="floor_grid", type=mujoco.mjtTexture.mjTEXTURE_2D,
                      builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER, width=512, height=512,
                      rgb1=[0.82, 0.84, 0.86], rgb2=[0.72, 0.74, 0.76])
@@ -234,17 +265,80 @@ def scene_spec(names: list[str], transforms: np.ndarray, colors: np.ndarray, mes
         center = heightfield.center
         world.add_geom(name=RESIDUAL_NAME, type=mujoco.mjtGeom.mjGEOM_HFIELD, hfieldname=RESIDUAL_NAME,
                        rgba=[0.55, 0.55, 0.55, 1], pos=[center[0], center[1], heightfield.floor_z])
-    for name, transform, color, mesh in zip(names, transforms, colors, np.asarray(mesh_index, np.int64)):
+    row_of = linked.row_of() if linked is not None else {}
+    for index, (name, transform, color, mesh) in enumerate(zip(names, transforms, colors,
+                                                               np.asarray(mesh_index, np.int64))):
         qx, qy, qz, qw = rotation_to_quaternion(transform[:3, :3])
         body = world.add_body(name=name, pos=transform[:3, 3].tolist(), quat=[qw, qx, qy, qz])
-        body.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_MESH, meshname=mesh_names[mesh],
-                      rgba=[*np.round(color, 3).tolist(), 1.0])
+        rgba = [*np.round(color, 3).tolist(), 1.0]
+        if index in row_of:
+            _add_robot(spec, body, name, linked, row_of[index], transform, link_mesh, rgba)
+        else:
+            body.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_MESH, meshname=mesh_names[mesh], rgba=rgba)
     return spec
+
+
+_JOINT_TYPES = {"revolute": mujoco.mjtJoint.mjJNT_HINGE, "continuous": mujoco.mjtJoint.mjJNT_HINGE,
+                "prismatic": mujoco.mjtJoint.mjJNT_SLIDE}
+
+
+def _pose(frame: np.ndarray) -> dict:
+    qx, qy, qz, qw = rotation_to_quaternion(frame[:3, :3])
+    return {"pos": frame[:3, 3].tolist(), "quat": [qw, qx, qy, qz]}
+
+
+def _add_robot(spec: mujoco.MjSpec, body, name: str, linked, k: int, transform: np.ndarray,
+               link_mesh: dict[str, str], rgba: list[float]) -> None:
+    """Instance ``name``'s link tree below its body (module docstring); ``k`` its row of ``linked``."""
+    kinematics = linked.kinematics
+    links = kinematics.link_names
+    local = linked.local_transforms(k, transform)
+    parent = linked.link_parent()
+    bodies = {}
+    for root in np.flatnonzero(parent < 0):  # the root link is the instance body
+        bodies[root] = body
+        _add_link_geom(body, name, links[root], link_mesh, rgba, local[root])
+    _placeholder_inertial(body)
+    for j in range(len(kinematics.joint_names)):  # tree order: the parent's body exists
+        child = int(kinematics.joint_child[j])
+        link_body = bodies[int(kinematics.joint_parent[j])].add_body(name=f"{name}/{links[child]}",
+                                                                     **_pose(local[child]))
+        bodies[child] = link_body
+        kind = kinematics.joint_types[j]
+        if kind in _JOINT_TYPES:
+            low, high = kinematics.joint_limits[j]
+            limited = kind != "continuous" and bool(np.isfinite(low) and np.isfinite(high))
+            link_body.add_joint(name=f"{name}/{kinematics.joint_names[j]}", type=_JOINT_TYPES[kind],
+                                axis=kinematics.joint_axes[j].tolist(), ref=float(linked.joint_values[k, j]),
+                                limited=mujoco.mjtLimited.mjLIMITED_TRUE if limited else mujoco.mjtLimited.mjLIMITED_FALSE,
+                                range=[float(low), float(high)] if limited else [0.0, 0.0])
+            leader = int(kinematics.joint_mimic[j])
+            if leader >= 0:
+                # the offsets from qpos0 (both refs, the fitted values) follow the multiplier
+                spec.add_equality(name=f"{name}/{kinematics.joint_names[j]}/mimic", type=mujoco.mjtEq.mjEQ_JOINT,
+                                  objtype=mujoco.mjtObj.mjOBJ_JOINT, name1=f"{name}/{kinematics.joint_names[j]}",
+                                  name2=f"{name}/{kinematics.joint_names[leader]}",
+                                  data=[0.0, float(kinematics.mimic_multiplier[j])] + [0.0] * (mujoco.mjNEQDATA - 2))
+        _add_link_geom(link_body, name, links[child], link_mesh, rgba, np.eye(4))
+        _placeholder_inertial(link_body)
+
+
+def _add_link_geom(body, name: str, link: str, link_mesh: dict[str, str], rgba: list[float], offset) -> None:
+    if link in link_mesh:
+        extra = {} if np.allclose(offset, np.eye(4), atol=1e-12) else _pose(offset)
+        body.add_geom(name=f"{name}/{link}", type=mujoco.mjtGeom.mjGEOM_MESH, meshname=link_mesh[link], rgba=rgba,
+                      **extra)
+
+
+def _placeholder_inertial(body) -> None:
+    body.explicitinertial = True
+    body.mass = LINK_MASS
+    body.inertia = [LINK_INERTIA] * 3
 
 
 def scene_mjcf(names: list[str], transforms: np.ndarray, colors: np.ndarray, mesh_names: list[str],
                mesh_index: np.ndarray, heightfield: HeightField | None, floor_z: float | None,
-               mesh_files: dict[str, bytes]) -> bytes:
+               mesh_files: dict[str, bytes], linked=None) -> bytes:
     """The MJCF document (module docstring) as UTF-8 bytes, compiled by MuJoCo before it is written.
 
     names: J body names; transforms: (J, 4, 4) world poses; colors: (J, 3) RGB in [0, 1];
@@ -252,12 +346,17 @@ def scene_mjcf(names: list[str], transforms: np.ndarray, colors: np.ndarray, mes
     mesh_index: (J,) int index into mesh_names of each instance's model;
     heightfield: the residual scan, or None for none; floor_z: world z of an infinite floor
     plane, or None for no floor; mesh_files: the STL bytes of each :func:`model_file`, which
-    the compiler reads from memory.
+    the compiler reads from memory (with ``linked``, each link's :func:`link_file` too);
+    linked: the instances exported as their kinematic tree (``plugins.export.common.LinkedInstances``)
+    or None.
     """
-    spec = scene_spec(names, transforms, colors, mesh_names, mesh_index, heightfield, floor_z)
+    spec = scene_spec(names, transforms, colors, mesh_names, mesh_index, heightfield, floor_z, linked)
     spec.assets = dict(mesh_files)
     try:
-        spec.compile()
+        compiled = spec.compile()
+        if compiled.nq:
+            spec.add_key(name=FITTED_KEY, qpos=compiled.qpos0.tolist())
+            spec.compile()
     except ValueError as error:
         raise ValueError(f"export_sim: MuJoCo refuses scene.xml: {error}") from error
     with _exact_numbers():

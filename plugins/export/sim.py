@@ -3,10 +3,14 @@
 Files of the bundle (scan world frame, metres):
 
 ``scene.xml``   MuJoCo MJCF world: a fixed body per instance at its pose, a mesh asset per
-                model, the residual scan as a height field (see ``plugins.export.mjcf``).
+                model, the residual scan as a height field (see ``plugins.export.mjcf``); an
+                instance of a URDF model with the articulate stage's fit is its kinematic tree
+                with joints at the fitted q.
 ``model.stl``   the mesh scene.xml references (relative path, same directory): the model in
                 its own frame (origin folded in), decimated to ``max_mesh_faces``, a point
                 model as its convex hull. With several models: ``model_<name>.stl`` each.
+``link_<model>_<link>.stl``  a URDF model's link meshes in their link frames (scene.xml's link
+                geoms), when its instances are exported link by link.
 ``scene.mcap``  one Foxglove file: scan, a frame per instance, the models at their poses with
                 ID labels, and the correspondences as line lists when the stage is given
                 them (see ``plugins.export.foxglove_scene``).
@@ -24,12 +28,14 @@ from typing import Optional
 
 import numpy as np
 
-from mrg_pipeline.artefacts import Correspondences, FileBundle, PointCloud, Registrations, TriangleMesh
+from mrg_pipeline.artefacts import (Articulations, Correspondences, FileBundle, KinematicModel, PointCloud,
+                                   Registrations, TriangleMesh)
 from mrg_pipeline.registry import stage
 
-from .common import PlacedInstances, as_list, check_transforms, export_mesh, gather_instances, instance_colors, stl_bytes
+from .common import (PlacedInstances, as_list, check_transforms, decimated_link_meshes, export_mesh, gather_instances,
+                     instance_colors, linked_instances, stl_bytes)
 from .foxglove_scene import CorrespondenceView, scene_mcap
-from .mjcf import model_file, residual_heightfield, scene_mjcf
+from .mjcf import link_file, model_file, residual_heightfield, scene_mjcf
 from .scene import placed_residual_mask
 
 
@@ -82,22 +88,25 @@ class ExportSimConfig:
     version="1",
     inputs={"registrations": Registrations, "scene": PointCloud, "model": TriangleMesh,
             "correspondences": Correspondences, "correspondence_source": PointCloud,
-            "correspondence_target": PointCloud},
+            "correspondence_target": PointCloud, "articulations": Articulations, "kinematics": KinematicModel},
     outputs={"files": FileBundle},
     config=ExportSimConfig,
     fan_in=("registrations", "model", "correspondences", "correspondence_source", "correspondence_target"),
-    optional_inputs=("correspondences", "correspondence_source", "correspondence_target"),
+    optional_inputs=("correspondences", "correspondence_source", "correspondence_target", "articulations",
+                     "kinematics"),
 )
 def export_sim(config: ExportSimConfig, registrations: list[Registrations], scene: PointCloud,
                model: list[TriangleMesh], correspondences: list[Correspondences] | None = None,
                correspondence_source: list[PointCloud] | None = None,
-               correspondence_target: list[PointCloud] | None = None) -> dict:
+               correspondence_target: list[PointCloud] | None = None,
+               articulations: Articulations | None = None, kinematics: KinematicModel | None = None) -> dict:
     """Write scene.xml (MJCF), model.stl and scene.mcap (Foxglove) for the registered instances.
 
     registrations: per model, its world-frame model-to-scene poses; scene: the input scan
     (N points); model: the CAD models, aligned with registrations. Optional, for the
     correspondence view: correspondences, each with the source (model) and target (scan)
-    clouds it indexes; K sets per model, listed model after model (K = len / models).
+    clouds it indexes; K sets per model, listed model after model (K = len / models). Optional,
+    for robots link by link: the articulate stage's articulations with the URDF model's kinematics.
     Returns ``{"files": FileBundle}``.
     """
     for name in ("residual_distance", "surface_spacing"):
@@ -131,6 +140,15 @@ def export_sim(config: ExportSimConfig, registrations: list[Registrations], scen
                                                           header=f"mrg-pipeline model {mesh_names[index]}")
                  for index, m in enumerate(placed.models)}
     view_meshes = [export_mesh(m, config.max_view_faces) for m in placed.models]
+    linked = linked_instances("export_sim", placed, articulations, kinematics)
+    view_links = None
+    if linked is not None and len(linked.rows):
+        links = linked.kinematics.link_names
+        robot = mesh_names[linked.model]
+        stl_links = decimated_link_meshes(linked.link_meshes, config.max_mesh_faces, links)
+        stl_files.update({link_file(robot, link): stl_bytes(*mesh, header=f"mrg-pipeline {robot} link {link}")
+                          for link, mesh in zip(links, stl_links) if len(mesh[1])})
+        view_links = decimated_link_meshes(linked.link_meshes, config.max_view_faces, links)
     views = correspondence_views(config, placed, scene, correspondences, correspondence_source,
                                  correspondence_target, rng)
 
@@ -142,10 +160,10 @@ def export_sim(config: ExportSimConfig, registrations: list[Registrations], scen
 
     files = {
         "scene.xml": scene_mjcf(names, transforms, colors, mesh_names, placed.model_index, heightfield, floor_z,
-                                stl_files),
+                                stl_files, linked),
         **stl_files,
         "scene.mcap": scene_mcap(shown, names, colors, placed.registrations, view_meshes, placed.model_index,
-                                 mesh_names, views),
+                                 mesh_names, views, linked, view_links),
     }
     return {"files": FileBundle(files)}
 

@@ -11,7 +11,7 @@ import pygltflib
 import pytest
 import trimesh
 
-from mrg_pipeline.artefacts import Articulations, FileBundle, PointCloud, Registrations, TriangleMesh
+from mrg_pipeline.artefacts import Articulations, FileBundle, KinematicModel, PointCloud, Registrations, TriangleMesh
 from mrg_pipeline.codecs import read_artefacts, write_artefacts
 from mrg_pipeline.geometry import make_transform, quaternion_to_rotation, transform_points
 from mrg_pipeline.registry import REGISTRY
@@ -91,7 +91,7 @@ def test_stage_is_registered_with_its_ports():
     spec = REGISTRY.get("export_scene")
     assert spec.func is export_scene
     assert spec.inputs == {"registrations": Registrations, "scene": PointCloud, "model": TriangleMesh,
-                           "articulations": Articulations}
+                           "articulations": Articulations, "kinematics": KinematicModel}
     assert spec.outputs == {"files": FileBundle}
     assert set(run(make_registrations(), *make_scene()[:1], box_model())) == {
         "instances.json", "instances.csv", "scene.glb", "residual.ply"}

@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from mrg_pipeline.artefacts import Correspondences, FileBundle, PointCloud, Registrations, TriangleMesh
+from mrg_pipeline.artefacts import (Articulations, Correspondences, FileBundle, KinematicModel, PointCloud, Registrations,
+                                   TriangleMesh)
 from mrg_pipeline.codecs import read_artefacts, write_artefacts
 from mrg_pipeline.geometry import quaternion_to_rotation, transform_points
 from mrg_pipeline.registry import REGISTRY
@@ -53,8 +54,9 @@ def test_stage_is_registered_with_its_ports(scenes):
     assert spec.func is export_sim
     assert spec.inputs == {"registrations": Registrations, "scene": PointCloud, "model": TriangleMesh,
                            "correspondences": Correspondences, "correspondence_source": PointCloud,
-                           "correspondence_target": PointCloud}
-    assert set(spec.fan_in) == set(spec.inputs) - {"scene"}
+                           "correspondence_target": PointCloud, "articulations": Articulations,
+                           "kinematics": KinematicModel}
+    assert set(spec.fan_in) == set(spec.inputs) - {"scene", "articulations", "kinematics"}
     assert spec.outputs == {"files": FileBundle}
     assert set(run(scenes.make_registrations(), scenes.make_scene(), scenes.box_model())) == FILES
 
