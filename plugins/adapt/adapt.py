@@ -58,13 +58,15 @@ def _cells() -> DatasetConfig:
         tiers={
             "easy": TierConfig(1, 3, 0, 1, 3, 4, 0.5, 0.3),
             "medium": TierConfig(3, 6, 1, 2, 2, 3, 1.0, 0.4),
-            "hard": TierConfig(5, 8, 2, 3, 1, 2, 1.6, 0.5),
+            "hard": TierConfig(4, 6, 2, 3, 1, 2, 1.6, 0.5),
         },
         tier_cycle=["easy", "medium", "hard"],
         cell=CellConfig(rail_probability=0.1, ceiling_mount_probability=0.0, wall_mount_probability=0.0,
                         pedestal_height_min_m=0.2, pedestal_height_max_m=1.2, floor_robot_area_factor=4.0),
         scanner=ScannerConfig(angular_step_deg=0.2, visibility_samples=10000),
-        scanner_variation=ScannerVariation(angular_step_deg=[0.1, 0.3], range_noise_sigma_m=[0.001, 0.005],
+        # the training scanners' ranges, but no step finer than 0.2 deg: the network sees the scan on
+        # a 6 cm grid, and a 0.1 deg scan costs four times the rays of a 0.2 deg one
+        scanner_variation=ScannerVariation(angular_step_deg=[0.2, 0.3], range_noise_sigma_m=[0.001, 0.005],
                                            registration_sigma_m=[0.0, 0.003], registration_sigma_deg=[0.0, 0.05],
                                            mixed_pixel_probability=[0.1, 0.5], export_voxel_m=[0.0, 0.01]),
         workers=2, progress=True,
@@ -84,10 +86,12 @@ class AdaptConfig:
     model_units: str = "m"                 # units of a mesh file
     urdf: UrdfConfig = field(default_factory=UrdfConfig)
     init_weights: str = DEFAULT_CHECKPOINT  # the network adapted (the shipped one)
-    # The whole run (cells, samples, training, validation), wall clock, resumed runs included.
+    # CPU minutes of the whole run (cells, samples, training, validation; this process and its
+    # workers; resumed runs included): at most this many minutes on an idle 2-core machine. The
+    # budget is checked before each epoch after the first, against the longest epoch so far.
     budget_minutes: float = 30.0
     cells: DatasetConfig = field(default_factory=_cells)
-    train_scenes: int = 12                 # cells of the robot to train on ...
+    train_scenes: int = 10                 # cells of the robot to train on ...
     val_scenes: int = 4                    # ... and others to validate on (whole cells)
     augmentations: int = 3                 # crops per training cell
     # URDF robots: each cell's joint spread drawn from these (rad about the nominal configuration)
@@ -126,23 +130,43 @@ def _check(config: AdaptConfig) -> Path:
     return model
 
 
+def cpu_seconds() -> float:
+    """CPU seconds of this process and of every process it started (the dataset's workers), alive or
+    finished: what the run costs whatever else the machine runs."""
+    import psutil
+
+    own = psutil.Process()
+    total = sum(own.cpu_times()[:4])             # user, system, and the finished children's
+    for child in own.children(recursive=True):
+        try:
+            times = child.cpu_times()
+            total += times.user + times.system
+        except psutil.Error:                      # ended meanwhile: counted in the children's times
+            pass
+    return float(total)
+
+
 class _Clock:
-    """Seconds spent on one adaptation, kept in ``state.json`` so a resumed run goes on with what is left."""
+    """CPU seconds spent on one adaptation (``cpu_seconds``), kept in ``state.json`` so a resumed
+    run goes on with what is left. CPU time, not wall time: on a machine shared with other jobs the
+    adaptation gets the same computation, it only takes longer."""
 
     def __init__(self, path: Path, budget_s: float) -> None:
         self.path, self.budget_s = path, budget_s
         self.state = json.loads(path.read_text()) if path.is_file() else {"seconds": 0.0}
-        self._since = time.monotonic()
+        self.state.setdefault("wall_seconds", 0.0)
+        self._since, self._wall = cpu_seconds(), time.monotonic()
 
     def spent(self) -> float:
-        return self.state["seconds"] + time.monotonic() - self._since
+        return self.state["seconds"] + cpu_seconds() - self._since
 
     def left(self) -> float:
         return self.budget_s - self.spent()
 
     def save(self, **values: Any) -> None:
-        self.state.update(values, seconds=self.spent())
-        self._since = time.monotonic()
+        wall = self.state["wall_seconds"] + time.monotonic() - self._wall
+        self.state.update(values, seconds=self.spent(), wall_seconds=wall)
+        self._since, self._wall = cpu_seconds(), time.monotonic()
         write_bytes_atomic(self.path, json.dumps(self.state, indent=2).encode())
 
 
@@ -244,7 +268,7 @@ def adapt(config: AdaptConfig) -> dict:
     work = Path(config.work_dir) / model_hash / f"work-{recipe_key}"
     work.mkdir(parents=True, exist_ok=True)
     clock = _Clock(work / "state.json", 60.0 * config.budget_minutes)
-    log.info("adapt: %s (sha256 %s...), work dir %s, %.1f of %.1f min left", model, model_hash[:12], work,
+    log.info("adapt: %s (sha256 %s...), work dir %s, %.1f of %.1f CPU min left", model, model_hash[:12], work,
              clock.left() / 60, config.budget_minutes)
 
     # 1. cells of the robot (train + val) and samples of them and of the replay robots
@@ -275,10 +299,10 @@ def adapt(config: AdaptConfig) -> dict:
     history_path = work / "validation.json"
     history = json.loads(history_path.read_text()) if history_path.is_file() else []
     if not history:
-        tick = time.monotonic()
+        tick = cpu_seconds()
         history.append({"epoch": 0, "weights": config.init_weights,
                         **_validate(config.init_weights, val, train_cfg), "seconds": 0.0})
-        history[0]["validation_seconds"] = round(time.monotonic() - tick, 1)
+        history[0]["validation_seconds"] = round(cpu_seconds() - tick, 1)
         write_bytes_atomic(history_path, json.dumps(history, indent=2).encode())
         clock.save(phase="epoch 0")
     log.info("adapt: epoch 0 (the starting network): validation recall %.3f", history[0]["recall"])
@@ -287,17 +311,17 @@ def adapt(config: AdaptConfig) -> dict:
         durations = [row["seconds"] + row["validation_seconds"] for row in history[1:]]
         expected = max(durations) if durations else 0.0
         if clock.left() < expected:
-            log.info("adapt: %.1f min left, an epoch takes %.1f: stopping after epoch %d", clock.left() / 60,
+            log.info("adapt: %.1f CPU min left, an epoch takes %.1f: stopping after epoch %d", clock.left() / 60,
                      expected / 60, epoch - 1)
             break
-        tick = time.monotonic()
+        tick = cpu_seconds()
         train(replace(train_cfg, epochs=epoch))
-        seconds = time.monotonic() - tick
+        seconds = cpu_seconds() - tick
         kept = work / f"epoch_{epoch:02d}.pt"
         shutil.copyfile(work / "train" / "model.pt", kept)
-        tick = time.monotonic()
+        tick = cpu_seconds()
         row = {"epoch": epoch, "weights": str(kept), **_validate(str(kept), val, train_cfg),
-               "seconds": round(seconds, 1), "validation_seconds": round(time.monotonic() - tick, 1)}
+               "seconds": round(seconds, 1), "validation_seconds": round(cpu_seconds() - tick, 1)}
         history.append(row)
         write_bytes_atomic(history_path, json.dumps(history, indent=2).encode())
         clock.save(phase=f"epoch {epoch}")
@@ -311,7 +335,8 @@ def adapt(config: AdaptConfig) -> dict:
             best = row
     report = {"model": str(model), "model_sha256": model_hash, "work_dir": str(work),
               "chosen_epoch": best["epoch"], "weights": best["weights"],
-              "kept_starting_network": best["epoch"] == 0, "minutes": round(clock.spent() / 60, 1),
+              "kept_starting_network": best["epoch"] == 0, "cpu_minutes": round(clock.spent() / 60, 1),
+              "wall_minutes": round(clock.state["wall_seconds"] / 60, 1),
               "budget_minutes": config.budget_minutes, "training_samples": len(target),
               "replay_samples": len(replay), "validation_cells": len(val), "articulated": articulated,
               "validation": [{k: row[k] for k in ("epoch", "recall", "coarse_inlier_ratio", "mask_precision",
@@ -322,10 +347,10 @@ def adapt(config: AdaptConfig) -> dict:
 
 def _markdown(report: dict) -> str:
     lines = [f"# Adapted network for `{report['model']}`", "",
-             f"sha256 of the model file: `{report['model_sha256']}`; {report['minutes']} min of "
-             f"{report['budget_minutes']}; {report['training_samples']} training crops of the robot, "
+             f"sha256 of the model file: `{report['model_sha256']}`; {report['cpu_minutes']} CPU min of "
+             f"{report['budget_minutes']} ({report['wall_minutes']} min wall); {report['training_samples']} training crops of the robot, "
              f"{report['replay_samples']} of the shipped network's robots, {report['validation_cells']} validation cells.",
-             "", "| epoch | val recall | coarse inlier ratio | mask precision | mask recall | train s |",
+             "", "| epoch | val recall | coarse inlier ratio | mask precision | mask recall | train CPU s |",
              "|---|---|---|---|---|---|"]
     for row in report["validation"]:
         mark = " **(chosen)**" if row["epoch"] == report["chosen_epoch"] else ""
