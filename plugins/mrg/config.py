@@ -197,6 +197,9 @@ class TrainConfig:
     surface_density_per_m2: list[float] = field(default_factory=lambda: [3000.0, 20000.0])
     augmentations: int = 4                # samples per scene
     crop_radius: float = 3.0              # metres around a random instance; 0 keeps the whole scan
+    # > 0: a sample's crop radius is at least this times the model's horizontal radius (its farthest
+    # point from the base axis), so a 3 m industrial arm is cropped as whole as a cobot is in 3 m.
+    crop_model_factor: float = 0.0
     noise_sigma: float = 0.0              # metres of Gaussian jitter
     preprocess_voxel: float = 0.04        # the pipeline's preprocess.voxel_size
     # Validation after every epoch on other scenes (demo seeds val_seed.., or the dataset's val

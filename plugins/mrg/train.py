@@ -73,6 +73,8 @@ def _data_key(cfg: TrainConfig, split: str) -> str:
         "seed", "val_scenes", "val_seed")})
     if list(cfg.robots):  # only when set: sample folders of single-robot configs keep their names
         fields["robots"] = list(cfg.robots)
+    if cfg.crop_model_factor > 0:  # only when set, as robots
+        fields["crop_model_factor"] = cfg.crop_model_factor
     if cfg.surface_fraction > 0:  # only when set, as robots
         fields["surface"] = [cfg.surface_fraction, list(cfg.surface_density_per_m2)]
     fields["model"] = {name: getattr(cfg.model, name) for name in DATA_FIELDS}
@@ -145,13 +147,14 @@ def prepare_samples(cfg: TrainConfig, split: str = "train") -> list[Path]:
                          TriangleMesh(vertices, np.asarray(faces, np.int32).reshape(-1, 3)))
         scene, model = out["scene_coarse"], out["model_coarse"]
         local = world_to_local(poses, model.origin, scene.origin)
+        crop_radius = sample_crop_radius(cfg, model.world_points())
         for a in range(per_scene):
             path = expected[index * per_scene + a]
             if path.is_file():
                 continue
             rng = np.random.default_rng([cfg.seed, index, a, 0 if split == "train" else 1])
             src, tgt, lab, transforms = augment(model.points, scene.points, scene.labels, local, rng,
-                                                cfg.crop_radius, cfg.noise_sigma)
+                                                crop_radius, cfg.noise_sigma)
             batch = build_inputs(src, tgt, cfg.model, lab, transforms, cfg.workers, every_input=True)
             _save_atomic(batch, path)
     missing = [p for p in expected if not p.is_file()]
@@ -159,6 +162,16 @@ def prepare_samples(cfg: TrainConfig, split: str = "train") -> list[Path]:
         raise ValueError(f"train: {len(missing)} {split} samples were not built (source {cfg.source} gave fewer "
                          f"than {_scene_count(cfg, split)} scenes); lower train.{'scenes' if split == 'train' else 'val_scenes'}")
     return expected
+
+
+def sample_crop_radius(cfg: TrainConfig, model_points: np.ndarray) -> float:
+    """The crop radius (metres) of a scene's samples: ``crop_radius``, raised to
+    ``crop_model_factor`` times the model's horizontal radius when that is larger (0 stays 0:
+    whole scans). model_points: (M, 3) in the model's own frame (base axis = z through the origin)."""
+    if cfg.crop_radius <= 0 or cfg.crop_model_factor <= 0 or not len(model_points):
+        return cfg.crop_radius
+    radius = float(np.linalg.norm(np.asarray(model_points, np.float64)[:, :2], axis=1).max())
+    return max(cfg.crop_radius, cfg.crop_model_factor * radius)
 
 
 def _save_atomic(value, path: Path) -> None:
@@ -253,6 +266,8 @@ def _check(cfg: TrainConfig) -> None:
                          "run (e.g. plugins/mrg/checkpoints/mrg_default.pt), or leave it empty to start from random weights")
     if cfg.lr <= 0 or not 0 < cfg.lr_decay <= 1:
         raise ValueError(f"train.lr must be > 0 and train.lr_decay in (0, 1], got {cfg.lr} and {cfg.lr_decay}")
+    if cfg.crop_model_factor < 0:
+        raise ValueError(f"train.crop_model_factor must be >= 0 (0 = off), got {cfg.crop_model_factor}")
     if not 0 <= cfg.surface_fraction <= 1:
         raise ValueError(f"train.surface_fraction must be in [0, 1], got {cfg.surface_fraction}")
     density = list(cfg.surface_density_per_m2)

@@ -283,3 +283,21 @@ def test_two_ranks_train_with_ddp_and_rank_0_writes(toy_sample_files, tmp_path):
 def read_rows(path):
     with open(path, newline="") as stream:
         return list(csv.DictReader(stream))
+
+
+def test_crop_grows_with_a_large_model_and_names_its_own_samples(tmp_path):
+    """crop_model_factor: a model wider than crop_radius / factor gets a crop of factor times its
+    horizontal radius (a 3 m arm stays whole); smaller models and factor 0 keep crop_radius."""
+    from plugins.mrg import train as train_module
+
+    cfg = _config(tmp_path, crop_radius=3.0, crop_model_factor=2.5)
+    cobot = np.array([[0.6, 0.0, 1.0], [0.0, -0.4, 0.2]])
+    large = np.array([[0.0, 2.4, 1.0], [1.6, 1.2, 2.9], [0.0, 0.0, 0.0]])   # 2.0 m and 2.4 m from the axis
+    assert train_module.sample_crop_radius(cfg, cobot) == 3.0
+    assert train_module.sample_crop_radius(cfg, large) == pytest.approx(6.0)
+    off = dataclasses.replace(cfg, crop_model_factor=0.0)
+    assert train_module.sample_crop_radius(off, large) == 3.0
+    assert train_module.sample_crop_radius(dataclasses.replace(cfg, crop_radius=0.0), large) == 0.0  # whole scans
+    assert train_module._data_key(cfg, "train") != train_module._data_key(off, "train")
+    with pytest.raises(ValueError, match="train.crop_model_factor"):
+        train(dataclasses.replace(cfg, crop_model_factor=-1.0), [])
