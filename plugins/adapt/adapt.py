@@ -101,6 +101,7 @@ class AdaptConfig:
     replay_scenes: int = 6
     replay_augmentations: int = 2
     replay_surface_fraction: float = 0.3
+    replay_angular_step_deg: float = 0.3   # the demo cells' scanner (as the shipped network's training)
     lr: float = 3e-5
     lr_decay: float = 0.9
     max_epochs: int = 12
@@ -215,7 +216,7 @@ def _sample_configs(config: AdaptConfig, root: Path, model_cfg, data_dir: Path, 
     whole = replace(target, crop_radius=0.0)
     replay = replace(base, source="demo", robots=list(config.replay_robots), scenes=config.replay_scenes,
                      augmentations=config.replay_augmentations, surface_fraction=config.replay_surface_fraction,
-                     val_scenes=0)
+                     demo_angular_step_deg=config.replay_angular_step_deg, val_scenes=0)
     return target, whole, replay
 
 
@@ -315,7 +316,7 @@ def adapt(config: AdaptConfig) -> dict:
                      expected / 60, epoch - 1)
             break
         tick = cpu_seconds()
-        train(replace(train_cfg, epochs=epoch))
+        train(replace(train_cfg, epochs=epoch), samples=samples)
         seconds = cpu_seconds() - tick
         kept = work / f"epoch_{epoch:02d}.pt"
         shutil.copyfile(work / "train" / "model.pt", kept)

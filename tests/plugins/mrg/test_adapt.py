@@ -151,13 +151,13 @@ def test_bad_model_fails_early_with_the_field(tmp_path, tiny_checkpoint, robot_s
 
 
 @pytest.mark.slow
-def test_adapt_trains_validates_chooses_and_resumes_a_killed_run(tmp_path, robot_stl, tiny_checkpoint, monkeypatch):
-    config = _tiny_adapt(tmp_path, robot_stl, tiny_checkpoint)
+def test_adapt_trains_on_the_mix_validates_chooses_and_resumes_a_killed_run(tmp_path, robot_stl, tiny_checkpoint,
+                                                                          monkeypatch):
+    config = _tiny_adapt(tmp_path, robot_stl, tiny_checkpoint, replay_scenes=1, replay_augmentations=1,
+                         replay_angular_step_deg=1.0, replay_robots=["ur5"])
     real = adapt_module._validate
-    calls = []
 
     def killed_at_epoch_2(weights_file, samples, train_cfg):
-        calls.append(weights_file)
         if "epoch_02" in weights_file:
             raise KeyboardInterrupt
         return real(weights_file, samples, train_cfg)
@@ -167,16 +167,16 @@ def test_adapt_trains_validates_chooses_and_resumes_a_killed_run(tmp_path, robot
         adapt(config)
     work = next((tmp_path / "store" / file_content_hash(robot_stl)).glob("work-*"))
     assert [row["epoch"] for row in json.loads((work / "validation.json").read_text())] == [0, 1]
-    steps_per_epoch = len(list(work.glob("samples/*/sample_*.pt"))) - 1      # the validation cell is one
     spent = json.loads((work / "state.json").read_text())["seconds"]
     assert spent > 0
 
     monkeypatch.setattr(adapt_module, "_validate", real)
-    calls.clear()
     report = adapt(config)                                                   # the same command again
     assert [row["epoch"] for row in report["validation"]] == [0, 1, 2]
     assert report["chosen_epoch"] in (0, 1, 2) and Path(report["weights"]).is_file()
     assert report["kept_starting_network"] == (report["chosen_epoch"] == 0)
+    steps_per_epoch = report["training_samples"] + report["replay_samples"]  # the robot's and the replay's
+    assert report["replay_samples"] == 1 and report["training_samples"] == 1
     with (work / "train" / "loss.csv").open() as stream:
         steps = [int(line.split(",")[0]) for line in stream.read().splitlines()[1:]]
     assert steps == list(range(1, 2 * steps_per_epoch + 1))                 # no epoch trained twice
