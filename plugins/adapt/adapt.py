@@ -349,8 +349,9 @@ def adapt(config: AdaptConfig) -> dict:
 def _markdown(report: dict) -> str:
     lines = [f"# Adapted network for `{report['model']}`", "",
              f"sha256 of the model file: `{report['model_sha256']}`; {report['cpu_minutes']} CPU min of "
-             f"{report['budget_minutes']} ({report['wall_minutes']} min wall); {report['training_samples']} training crops of the robot, "
-             f"{report['replay_samples']} of the shipped network's robots, {report['validation_cells']} validation cells.",
+             f"{report['budget_minutes']} ({report['wall_minutes']} min wall); {report['training_samples']} "
+             f"training crops of the robot, {report['replay_samples']} of the shipped network's robots, "
+             f"{report['validation_cells']} validation cells.",
              "", "| epoch | val recall | coarse inlier ratio | mask precision | mask recall | train CPU s |",
              "|---|---|---|---|---|---|"]
     for row in report["validation"]:
@@ -369,15 +370,15 @@ def _markdown(report: dict) -> str:
     outputs={"weights": NetworkWeights, "report": FileBundle},
     config=AdaptConfig,
     source_files=("model", "init_weights"),
-    code_dependencies=("plugins.dataset", "plugins.synth", "plugins.preprocess"),
+    code_dependencies=("plugins.mrg", "plugins.dataset", "plugins.synth", "plugins.preprocess"),
 )
 def adapt_mrg(config: AdaptConfig) -> dict:
     """weights: the shipped network fine-tuned on synthetic cells of ``model`` (the epoch that
     validated best, possibly the shipped one); report: adapt.json and adapt.md."""
     report = adapt(config)
     weights = weights_from_checkpoint(report["weights"], "adapt_mrg")
-    weights.metadata.update({"source": f"adapted to {Path(report['model']).name}", "model_sha256": report["model_sha256"],
-                             "epoch": report["chosen_epoch"]})
+    weights.metadata.update({"source": f"adapted to {Path(report['model']).name}",
+                             "model_sha256": report["model_sha256"], "epoch": report["chosen_epoch"]})
     files = {"adapt.json": json.dumps(report, indent=2).encode(), "adapt.md": _markdown(report).encode()}
     return {"weights": weights, "report": FileBundle(files)}
 
