@@ -8,8 +8,13 @@ ring and a red "FP" label. Coordinates are drawn relative to a display origin (t
 origin), so georeferenced scans do not print seven-digit tick labels.
 
 The perspective view is a projection of its own rather than mplot3d: all points are depth
-sorted and drawn in one scatter from far to near (painter's algorithm), so near surfaces hide
-far ones, which mplot3d does not do across collections.
+sorted and drawn from far to near (painter's algorithm), so near surfaces hide far ones, which
+mplot3d does not do across collections.
+
+Points are not matplotlib scatter markers: Agg draws a scatter marker by marker (seconds per
+100 000 points). They are splatted as round dots into an RGB image the size of the axes in
+pixels (``_splat``, vectorised over points) and that image is shown with ``imshow``; labels,
+rings, axes and legend are matplotlib's as before.
 """
 
 from __future__ import annotations
@@ -89,19 +94,110 @@ def _height_range(drawing: Drawing) -> tuple[float, float]:
     return float(np.percentile(z, 1)), float(np.percentile(z, 99))
 
 
-def marker_area(count: int, area_px: float, dpi: int, fill: float = 0.7) -> float:
-    """Scatter marker area (points^2) for ``count`` points spread over ``area_px`` pixels.
+def marker_diameter(count: int, area_px: float, fill: float = 0.7) -> float:
+    """Dot diameter (pixels) for ``count`` points spread over ``area_px`` pixels.
 
-    A marker about ``fill`` times the mean spacing between points: a dense scan stays fine
+    A dot about ``fill`` times the mean spacing between points: a dense scan stays fine
     grained, a sparse one (a coarse test cloud, a thinned scan) does not vanish; 1 to 5 px.
     """
     spacing = np.sqrt(area_px / max(count, 1))
-    return _pixels(float(np.clip(fill * spacing, 1.0, 5.0)), dpi)
+    return float(np.clip(fill * spacing, 1.0, 5.0))
 
 
-def _pixels(diameter_px: float, dpi: int) -> float:
-    """Scatter area (points^2) of a round marker ``diameter_px`` pixels wide."""
-    return (diameter_px * 72.0 / dpi) ** 2
+def _splat(shape: tuple[int, int], rows: np.ndarray, cols: np.ndarray, diameters: np.ndarray,
+           count_layers: bool = False) -> tuple[np.ndarray, np.ndarray | None]:
+    """((H, W) int64, (H, W) int64 or None): per pixel the index of the last of N dots drawn over
+    it (-1 where none is) and, with ``count_layers``, how many dots cover it.
+
+    rows / cols: (N,) float pixel positions of the dots' centres (pixel (i, j) spans [i, i + 1) x
+    [j, j + 1)), in drawing order (a later dot covers an earlier one, as markers painted in that
+    order would); diameters: (N,) float pixels. A dot covers its own pixel and every pixel whose
+    centre lies within its radius, so it inks about its area, as an antialiased marker does.
+    Dots of one size (half-pixel steps) share their candidate offsets: one vectorised pass per
+    distinct size and offset.
+    """
+    height, width = shape
+    winner = np.full(height * width, -1, np.int64)
+    if len(rows) == 0 or height <= 0 or width <= 0:
+        return winner.reshape(shape), np.zeros(shape, np.int64) if count_layers else None
+    rows, cols = np.asarray(rows, np.float64), np.asarray(cols, np.float64)
+    base_rows, base_cols = np.floor(rows).astype(np.int64), np.floor(cols).astype(np.int64)
+    sizes = np.round(np.asarray(diameters, np.float64) * 2) / 2
+    order = np.arange(len(rows))
+    pixels, dots = [], []
+    for size in np.unique(sizes):
+        members = order[sizes == size]
+        radius = 0.5 * float(size)
+        reach = int(np.ceil(radius + 0.5))
+        for d_row in range(-reach, reach + 1):
+            for d_col in range(-reach, reach + 1):
+                r, c = base_rows[members] + d_row, base_cols[members] + d_col
+                covered = (r + 0.5 - rows[members]) ** 2 + (c + 0.5 - cols[members]) ** 2 <= radius**2
+                if d_row == 0 and d_col == 0:
+                    covered[:] = True
+                covered &= (r >= 0) & (r < height) & (c >= 0) & (c < width)
+                pixels.append(r[covered] * width + c[covered])
+                dots.append(members[covered])
+    pixels = np.concatenate(pixels)
+    np.maximum.at(winner, pixels, np.concatenate(dots))
+    layers = np.bincount(pixels, minlength=height * width).reshape(shape) if count_layers else None
+    return winner.reshape(shape), layers
+
+
+class _Canvas:
+    """The pixels of ``axes``: an (H, W, 3) float RGB image (white) over its data limits, filled
+    by ``paint`` and shown once by ``show``. Built after the layout is final, so the image has
+    the axes' own pixel size and is drawn 1:1; the figure's layout is fixed from then on."""
+
+    def __init__(self, figure, axes) -> None:
+        # The constrained layout once, then fixed: an image inside the limits changes no margin, and
+        # savefig would lay out again (a fraction of a second per picture).
+        figure.get_layout_engine().execute(figure)
+        figure.set_layout_engine("none")
+        axes.apply_aspect()
+        box = axes.get_window_extent()
+        self.axes = axes
+        self.width, self.height = max(int(round(box.width)), 1), max(int(round(box.height)), 1)
+        self.xlim, self.ylim = axes.get_xlim(), axes.get_ylim()
+        self.image = np.ones((self.height, self.width, 3))
+        self.covered = np.zeros((self.height, self.width), bool)  # unpainted pixels stay see-through (grid)
+
+    def pixel(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(rows, cols) float pixel positions of data points (row 0 at the top)."""
+        (x0, x1), (y0, y1) = self.xlim, self.ylim
+        return (y1 - y) / (y1 - y0) * self.height, (x - x0) / (x1 - x0) * self.width
+
+    def paint(self, x: np.ndarray, y: np.ndarray, colors: np.ndarray, diameters, alphas=1.0,
+              under: np.ndarray | None = None) -> None:
+        """Dots at data (x, y) (N,) in drawing order, RGB ``colors`` (N, 3), ``diameters`` (N,) or
+        one value in pixels, ``alphas`` (N,) or one value, blended over the image as it is (or
+        over ``under`` (H, W, 3) where given). k translucent dots on one pixel blend as k layers
+        of the top one's colour (exact for a one-colour set, as stacked markers of alpha a give
+        1 - (1 - a)^k)."""
+        count = len(x)
+        rows, cols = self.pixel(np.asarray(x, np.float64), np.asarray(y, np.float64))
+        alphas = np.broadcast_to(np.asarray(alphas, np.float64), (count,))
+        translucent = bool((alphas < 1.0).any())
+        winner, layers = _splat((self.height, self.width), rows, cols, np.broadcast_to(diameters, (count,)),
+                                translucent)
+        hit = winner >= 0
+        top = winner[hit]
+        alpha = alphas[top]
+        if translucent:
+            alpha = 1.0 - (1.0 - alpha) ** layers[hit]
+        alpha = alpha[:, None]
+        below = (self.image if under is None else under)[hit]
+        self.image[hit] = alpha * np.asarray(colors, np.float64).reshape(-1, 3)[top] + (1 - alpha) * below
+        self.covered |= hit
+
+    def show(self) -> None:
+        (x0, x1), (y0, y1) = self.xlim, self.ylim
+        rgba = np.concatenate([self.image, self.covered[..., None].astype(np.float64)], axis=2)
+        # Above the grid (0.5), below rings and labels (1 and up), as the scatter markers were.
+        self.axes.imshow(rgba, extent=(x0, x1, y0, y1), origin="upper", interpolation="nearest",
+                         aspect=self.axes.get_aspect(), zorder=0.9)
+        self.axes.set_xlim(self.xlim)
+        self.axes.set_ylim(self.ylim)
 
 
 def view_box(drawing: Drawing) -> tuple[np.ndarray, np.ndarray]:
@@ -157,27 +253,11 @@ def top_view_png(drawing: Drawing, dpi: int = 120) -> bytes:
     scale = 10.0 / width.max()
     figure, axes = _figure(max(5.0, width[0] * scale) + 0.6, max(5.0, width[1] * scale) + 1.2, dpi)
     z_low, z_high = _height_range(drawing)
-    if len(drawing.scan):
-        scan = drawing.scan - drawing.origin
-        order = np.argsort(scan[:, 2], kind="stable")  # higher points drawn last: what a top view sees
-        # Points that fall inside the frame set the density (the frame ignores stray ones).
-        inside = int(_inside(scan[:, :2], low, high, 0.0).sum())
-        size = marker_area(inside, float(np.prod(figure.get_size_inches())) * dpi * dpi * 0.7, dpi)
-        axes.scatter(scan[order, 0], scan[order, 1], s=size, c=_grey(scan[order, 2] + drawing.origin[2],
-                     z_low, z_high), marker="o", linewidths=0, rasterized=True)
     centers = np.array([0.5 * (m.points[:, :2].min(axis=0) + m.points[:, :2].max(axis=0)) for m in marked]
                        ).reshape(-1, 2) - drawing.origin[:2]
     lift = _stagger(centers, 0.08 * width)
     for item, extra in zip(marked, lift):
         points = item.points - drawing.origin
-        order = np.argsort(points[:, 2], kind="stable")
-        alpha = 0.45 if item.kind == MISS else 0.9
-        # Markers sized to the model's footprint in pixels so that it reads as one solid shape.
-        pixels_per_m = figure.get_size_inches()[0] * dpi / width[0]
-        footprint_px = float(np.prod(np.ptp(points[:, :2], axis=0) + 0.01)) * pixels_per_m ** 2
-        size = _pixels(float(np.clip(1.2 * np.sqrt(0.5 * footprint_px / max(len(points), 1)), 1.5, 6.0)), dpi)
-        axes.scatter(points[order, 0], points[order, 1], s=size, color=item.color, alpha=alpha,
-                     marker="o", linewidths=0, rasterized=True)
         center = 0.5 * (points[:, :2].min(axis=0) + points[:, :2].max(axis=0))
         radius = 0.5 * float(np.linalg.norm(points[:, :2].max(axis=0) - points[:, :2].min(axis=0))) + 0.1
         if item.ring:
@@ -203,6 +283,26 @@ def top_view_png(drawing: Drawing, dpi: int = 120) -> bytes:
     axes.set_title(drawing.title, fontsize=11)
     # "outside": constrained layout makes room for the legend below the axes.
     figure.legend(handles=_legend_handles(drawing), loc="outside lower center", ncol=4, fontsize=8, frameon=False)
+
+    canvas = _Canvas(figure, axes)
+    if len(drawing.scan):
+        scan = drawing.scan - drawing.origin
+        order = np.argsort(scan[:, 2], kind="stable")  # higher points drawn last: what a top view sees
+        # Points that fall inside the frame set the density (the frame ignores stray ones).
+        inside = int(_inside(scan[:, :2], low, high, 0.0).sum())
+        diameter = marker_diameter(inside, float(np.prod(figure.get_size_inches())) * dpi * dpi * 0.7)
+        canvas.paint(scan[order, 0], scan[order, 1], _grey(scan[order, 2] + drawing.origin[2], z_low, z_high),
+                     diameter)
+    pixels_per_m = canvas.width / (canvas.xlim[1] - canvas.xlim[0])
+    for item in marked:
+        points = item.points - drawing.origin
+        order = np.argsort(points[:, 2], kind="stable")
+        # Dots sized to the model's footprint in pixels so that it reads as one solid shape.
+        footprint_px = float(np.prod(np.ptp(points[:, :2], axis=0) + 0.01)) * pixels_per_m ** 2
+        diameter = float(np.clip(1.2 * np.sqrt(0.5 * footprint_px / max(len(points), 1)), 1.5, 6.0))
+        canvas.paint(points[order, 0], points[order, 1], np.tile(item.color, (len(points), 1)), diameter,
+                     0.45 if item.kind == MISS else 0.9)
+    canvas.show()
     return _png(figure)
 
 
@@ -240,24 +340,23 @@ def perspective_png(drawing: Drawing, dpi: int = 120, azimuth_deg: float = -60.0
     eye, right, up, forward = look_at(center, extent, azimuth_deg, elevation_deg)
 
     z_low, z_high = _height_range(drawing)
-    colors = [np.concatenate([_grey(scan[:, 2] + drawing.origin[2], z_low, z_high), np.ones((len(scan), 1))], 1)]
+    colors = [_grey(scan[:, 2] + drawing.origin[2], z_low, z_high)]
+    alphas = [np.ones(len(scan))]
     # The scan covers about half of the 11 x 8 in picture.
-    sizes = [np.full(len(scan), marker_area(len(scan), 0.5 * 88.0 * dpi * dpi, dpi))]
+    diameters = [np.full(len(scan), marker_diameter(len(scan), 0.5 * 88.0 * dpi * dpi))]
     for item in marked:
-        rgba = (*item.color, 0.55 if item.kind == MISS else 1.0)
-        colors.append(np.tile(rgba, (len(item.points), 1)))
-        sizes.append(np.full(len(item.points), _pixels(2.4, dpi)))
-    colors, sizes = np.concatenate(colors), np.concatenate(sizes)
+        colors.append(np.tile(item.color, (len(item.points), 1)))
+        alphas.append(np.full(len(item.points), 0.55 if item.kind == MISS else 1.0))
+        diameters.append(np.full(len(item.points), 2.4))
+    colors, alphas, diameters = np.concatenate(colors), np.concatenate(alphas), np.concatenate(diameters)
     relative = every - eye
     depth = relative @ forward
     visible = depth > 1e-3 * extent
     screen = np.stack([relative @ right, relative @ up], axis=1) / np.maximum(depth, 1e-9)[:, None]
-    # Near points larger: the size falls with the square of depth relative to the centre.
-    sizes = sizes * np.clip((1.2 * extent / np.maximum(depth, 1e-9)) ** 2, 0.3, 4.0)
-    order = np.argsort(-depth[visible], kind="stable")  # far to near
+    # Near points larger: the area falls with the square of depth relative to the centre.
+    diameters = diameters * np.sqrt(np.clip((1.2 * extent / np.maximum(depth, 1e-9)) ** 2, 0.3, 4.0))
+    order = np.flatnonzero(visible)[np.argsort(-depth[visible], kind="stable")]  # far to near
     figure, axes = _figure(11.0, 8.0, dpi)
-    axes.scatter(screen[visible][order, 0], screen[visible][order, 1], s=sizes[visible][order],
-                 c=colors[visible][order], marker="o", linewidths=0, rasterized=True)
     tops = np.array([[*(0.5 * (m.points[:, :2].min(axis=0) + m.points[:, :2].max(axis=0))), m.points[:, 2].max()]
                      for m in marked]).reshape(-1, 3) - drawing.origin - eye
     ahead = tops @ forward > 0  # a label behind the camera is not drawn
@@ -277,8 +376,25 @@ def perspective_png(drawing: Drawing, dpi: int = 120, azimuth_deg: float = -60.0
                             "alpha": 0.9})
     if len(every) == 0:
         axes.text(0.5, 0.5, "empty scan, no instance", ha="center", va="center", transform=axes.transAxes)
+    if visible.any():  # the frame a scatter of these points would autoscale to (5 % margins)
+        screen_low, screen_high = screen[visible].min(axis=0), screen[visible].max(axis=0)
+        margin = 0.05 * np.maximum(screen_high - screen_low, 1e-9)
+        axes.set_xlim(screen_low[0] - margin[0], screen_high[0] + margin[0])
+        axes.set_ylim(screen_low[1] - margin[1], screen_high[1] + margin[1])
     axes.set_aspect("equal")
     axes.set_axis_off()
     axes.set_title(drawing.title, fontsize=11)
     axes.legend(handles=_legend_handles(drawing), loc="lower left", fontsize=8, framealpha=0.85)
+
+    canvas = _Canvas(figure, axes)
+    # Translucent dots (misses) blend over what the opaque ones alone leave at that pixel.
+    opaque = order[alphas[order] >= 1.0]
+    if len(opaque) < len(order):
+        canvas.paint(screen[opaque, 0], screen[opaque, 1], colors[opaque], diameters[opaque])
+        under = canvas.image.copy()
+        canvas.image[:] = 1.0
+        canvas.paint(screen[order, 0], screen[order, 1], colors[order], diameters[order], alphas[order], under)
+    else:
+        canvas.paint(screen[order, 0], screen[order, 1], colors[order], diameters[order])
+    canvas.show()
     return _png(figure)
