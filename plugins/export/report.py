@@ -35,8 +35,8 @@ from .render import FALSE_POSITIVE, INSTANCE, MISS, Drawing, Marked, perspective
 
 @dataclass
 class ReportConfig:
-    # Scan points drawn (random subsample): 200 000 show a cell's structure; more only slow
-    # matplotlib down (seconds per 100 000 points) without a visible difference.
+    # Scan points drawn (random subsample): 200 000 show a cell's structure; more add no visible
+    # detail at about 1300 px across (render.py splats them into the picture's pixels).
     max_scan_points: int = 200_000
     # Surface samples drawn per instance: enough for a robot to read as solid at 1 px each.
     model_points: int = 6_000
