@@ -10,6 +10,13 @@ near it are moved into that frame once, and the unknowns are a correction C of t
    scan (within ``coarse_distance``, normals agreeing), the samples of links further down the chain
    counted less (their own joints are not fitted yet); a small distal part also scores the share of
    the scan points around it that it explains.
+   A base turning about the first joint's axis while that joint turns back leaves every moving link
+   where it is: on a round base (a UR's) the two are one degree of freedom. After the first sweep,
+   the turn of the base about that axis is chosen from the base's own surface (the links no
+   joint moves): the turn under which most of its samples land on the scan (within
+   ``inlier_distance``), the joint turned back by as much; when no turn beats the current one by
+   ``YAW_MARGIN`` of the samples (a round base), the split stays the rigid registration's. The
+   chosen base then centres the prior.
 2. Fine: Gauss-Newton on both trimmed point-to-plane terms, scan-to-model (every scan point's
    nearest posed sample) and model-to-scan (every sample's nearest scan point), Cauchy-weighted,
    each a mean over its pairs, with a Gaussian prior on C; the trimming distance shrinks from
@@ -70,6 +77,10 @@ class InstanceFit:
     status: str
 
 
+# The base-yaw sweep: its step, and the share of the base's samples a turn must land on the scan
+# beyond the current one to be taken (a round base scores alike at every turn, up to noise).
+YAW_STEP_RAD = np.deg2rad(2.0)
+YAW_MARGIN = 0.08
 # Each link's samples in a coarse sweep, at least (or all it has).
 MIN_SWEEP_SAMPLES = 150
 # The prior's scale: a correction of one prior sigma costs as much as a mean squared residual of this.
@@ -107,6 +118,12 @@ class ArticulatedModel:
         position[by_link] = np.arange(len(order)) - np.repeat(np.cumsum(per_link) - per_link, per_link)
         self.coarse = np.flatnonzero(position < share[self.sample_link])
         self.reach = self._reach()
+        # the base: links no actuated joint moves; the first revolute joint on it turns with its yaw
+        still = ~self.moved.any(axis=1)
+        self.base_samples = np.flatnonzero(still[self.sample_link])
+        on_base = [a for a in range(len(self.actuated)) if still[model.joint_parent[self.actuated[a]]]
+                   and not self.prismatic[a]]
+        self.base_joint = on_base[0] if len(on_base) == 1 and len(self.base_samples) else None
 
     def _reach(self) -> float:
         """An upper bound (m) on how far any sample can be from the root, in any configuration."""
@@ -173,6 +190,16 @@ def fit_instance(model: ArticulatedModel, scene_points: np.ndarray, scene_normal
         shrink = 3.0 if (step and step == passes - 1) else 1.0
         if passes:
             q = _sweep(model, scan, points, normals, correction, q, settings, shrink, bounds)
+        if step == 0 and model.base_joint is not None:
+            turn, q = _base_yaw(model, scan, correction, q, settings, bounds)
+            if turn is not None:
+                # the turned base is the prior from here: the frame the points are held in moves with it
+                base = base @ turn
+                inverse = np.linalg.inv(turn)
+                points = points @ inverse[:3, :3].T + inverse[:3, 3]
+                normals = None if normals is None else normals @ inverse[:3, :3].T
+                scan = _Scan(scene_tree, scene_normals, base)
+                correction = identity.copy()
         first = settings.start_distance / shrink ** 0.5
         correction, q = _refine(model, points, normals, correction, q, settings, fine_iterations,
                                 max(first, settings.inlier_distance), bounds)
@@ -229,6 +256,40 @@ def _bounds(model: ArticulatedModel, settings: FitSettings) -> np.ndarray:
     low = np.maximum(model.limits[:, 0], model.nominal - width)
     high = np.minimum(model.limits[:, 1], model.nominal + width)
     return np.stack([low, np.maximum(high, low)], axis=1)
+
+
+def _base_yaw(model: ArticulatedModel, scan: _Scan, correction, q, settings: FitSettings, bounds: np.ndarray):
+    """The base's turn about the first joint's axis, that joint turned back (module docstring, step 1).
+
+    Returns (turn, q): the (4, 4) turn to apply to the instance frame, ``correction`` folded in, with
+    the joint's new value; (None, q) when the current split stays.
+    """
+    a = model.base_joint
+    frames = correction[None] @ model.frames(q)
+    child = frames[model.children[a]]
+    axis = child[:3, :3] @ model.axes[a]
+    centre = child[:3, 3]
+    # turns that keep the joint within its bounds once it is turned back
+    low, high = q[a] - bounds[a, 1], q[a] - bounds[a, 0]
+    turns = np.arange(np.ceil(low / YAW_STEP_RAD), np.floor(high / YAW_STEP_RAD) + 1) * YAW_STEP_RAD
+    if len(turns) < 2:
+        return None, q
+    rotations = Rotation.from_rotvec(turns[:, None] * axis[None]).as_matrix()          # (T, 3, 3)
+    moves = np.tile(np.eye(4), (len(turns), 1, 1))
+    moves[:, :3, :3] = rotations
+    moves[:, :3, 3] = centre - np.einsum("tij,j->ti", rotations, centre)
+    index = model.base_samples
+    posed, posed_normals = model.posed(frames, np.eye(4), index)
+    turned = np.einsum("tij,pj->tpi", moves[:, :3, :3], posed) + moves[:, None, :3, 3]
+    turned_normals = np.einsum("tij,pj->tpi", moves[:, :3, :3], posed_normals)
+    score = scan.hits(turned, turned_normals, settings.inlier_distance, settings).mean(axis=1)
+    current = score[int(np.argmin(np.abs(turns)))]
+    best = int(np.argmax(score - 1e-6 * np.abs(turns)))
+    if score[best] < current + YAW_MARGIN:
+        return None, q
+    q = q.copy()
+    q[a] = np.clip(q[a] - turns[best], *bounds[a])
+    return moves[best] @ correction, q
 
 
 def _sweep(model: ArticulatedModel, scan: _Scan, points, normals, correction, q, settings: FitSettings,

@@ -29,13 +29,38 @@ def _selected(config: "KinematicsConfig") -> Optional[str]:
     return None if path in (None, "") else str(path)
 
 
+def _scene_robot(path: str) -> Optional[str]:
+    """The robot of a generated dataset scene file (plugins/dataset/FORMAT.md), None for another file."""
+    if not path.lower().endswith(".mcap") or not Path(path).is_file():
+        return None
+    from mrg_pipeline.codecs import read_metadata
+
+    try:
+        metadata = read_metadata(path)
+    except Exception:  # not a dataset scene: no robot to articulate
+        return None
+    if metadata.get("stage") != "dataset_scene":
+        return None
+    return (metadata.get("record") or {}).get("robot") or (metadata.get("config") or {}).get("robot")
+
+
 def _content_key(config: "KinematicsConfig") -> Any:
     """The cache key of ``path``: the digests of the URDF and of every mesh file it names, and the
-    file's stem (the model's default name); not where the file lies, so a copied cache still hits."""
+    file's stem (the model's default name); not where the file lies, so a copied cache still hits.
+    A dataset scene file: its robot's name and the digest of that robot's URDF (or xacro)."""
     path = _selected(config)
     if path is None:
         return None
     stem = Path(path).stem
+    robot = _scene_robot(path)
+    if robot is not None:
+        from plugins.synth.robots import builtin_spec, is_builtin, resolve_urdf
+
+        if not is_builtin(robot):
+            return {"stem": stem, "robot": robot}
+        urdf = resolve_urdf(builtin_spec(robot))
+        digest = hashlib.sha256(urdf.read_bytes() if urdf.is_file() else b"missing").hexdigest()
+        return {"robot": robot, "sha256": digest, "spec": repr(builtin_spec(robot))}
     if not path.lower().endswith(".urdf"):
         return {"stem": stem}  # no kinematics: only the name can differ
     from plugins.io.urdf import mesh_files
@@ -71,6 +96,10 @@ def load_kinematics(config: KinematicsConfig) -> dict:
     name = names[config.model] if config.model < len(names) and names[config.model] else None
     if path is None:
         return {"kinematics": KinematicModel.none(name or "model")}
+    robot = _scene_robot(path)
+    if robot is not None:
+        # a generated scene: its robot's URDF at the home pose its model mesh is at
+        return {"kinematics": _catalogue_kinematics(robot, name or robot, config.samples)}
     name = name or model_name_from_path(path)
     if not path.lower().endswith(".urdf"):
         return {"kinematics": KinematicModel.none(name)}
@@ -79,6 +108,43 @@ def load_kinematics(config: KinematicsConfig) -> dict:
         raise ValueError("input.urdf.joints sets the nominal configuration of a single-model run; with several "
                          "models give URDFs whose zero configuration is the nominal one, or leave it unset")
     return {"kinematics": read_urdf_kinematics(path, config.package_paths, config.joints, name, config.samples)}
+
+
+def _catalogue_kinematics(robot: str, name: str, samples: int) -> KinematicModel:
+    """The kinematic model of a builtin or catalogue robot (plugins/synth) at its home configuration,
+    read as the scene generator reads it (xacro expanded, its package's mesh lookup); a robot that
+    is not builtin has none, and its instances keep their rigid poses."""
+    import warnings
+
+    import yourdfpy
+
+    from plugins.io.urdf import _kinematic_model
+    from plugins.synth.robots import _make_filename_handler, builtin_spec, expand_xacro, is_builtin, resolve_urdf
+
+    if not is_builtin(robot):
+        log.warning("kinematics: scene robot %r is no builtin or catalogue arm; its instances stay rigid", robot)
+        return KinematicModel.none(name)
+    spec = builtin_spec(robot)
+    path = resolve_urdf(spec)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)  # yourdfpy calls a deprecated trimesh API
+        urdf = yourdfpy.URDF.load(expand_xacro(path) if path.suffix == ".xacro" else str(path),
+                                  filename_handler=_make_filename_handler(path, spec.package), build_scene_graph=True,
+                                  load_meshes=True, build_collision_scene_graph=True, load_collision_meshes=True)
+    # the generator's home pose: the spec's values, every other actuated joint at 0, clipped to the limits
+    given = dict(spec.joints)
+    home = {}
+    for joint in urdf.robot.joints:
+        if joint.type in ("revolute", "prismatic", "continuous") and joint.mimic is None:
+            low, high = -np.inf, np.inf
+            if joint.type != "continuous" and joint.limit is not None:
+                low = -np.inf if joint.limit.lower is None else joint.limit.lower
+                high = np.inf if joint.limit.upper is None else joint.limit.upper
+            home[joint.name] = float(np.clip(given.get(joint.name, 0.0), low, high))
+    model = _kinematic_model(urdf, str(path), home, int(samples))
+    import dataclasses
+
+    return dataclasses.replace(model, name=name)
 
 
 @dataclass

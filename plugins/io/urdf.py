@@ -258,8 +258,9 @@ def _kinematic_model(urdf, path: str, nominal: dict, samples: int) -> KinematicM
         mimic_offset=offset, nominal=q, vertices=vertices, faces=faces, vertex_link=vertex_link,
         samples=points, sample_normals=normals, sample_link=point_link)
     model.nominal[:] = _with_mimic(model, model.nominal)
+    # a mimic joint's value is its leader's business: only the joints given a value of their own
     outside = [(joints[j].name, float(q[j])) for j in range(len(joints))
-               if not model.joint_limits[j, 0] <= q[j] <= model.joint_limits[j, 1]]
+               if model.joint_mimic[j] < 0 and not model.joint_limits[j, 0] <= q[j] <= model.joint_limits[j, 1]]
     if outside:
         raise InputError(f"input.urdf.joints puts {outside} outside the limits in '{path}'; give values within them")
     return model

@@ -1,0 +1,49 @@
+"""A generated dataset scene is articulated: its robot's URDF read at the generator's home pose."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from mrg_pipeline.artefacts import TriangleMesh
+from mrg_pipeline.codecs import write_artefacts
+from plugins.articulate import KinematicsConfig, load_kinematics
+from plugins.articulate.stage import _content_key
+from plugins.io.urdf import posed_mesh
+from plugins.synth.robots import BUILTIN_ROBOTS, load_robot, resolve_urdf
+
+
+def _scene_file(path, robot: str):
+    vertices, faces = load_robot(robot)
+    with open(path, "wb") as stream:
+        write_artefacts(stream, {"model": TriangleMesh(vertices, faces, name=robot)},
+                        {"stage": "dataset_scene", "version": 1, "key": "k", "config": {"robot": robot},
+                         "record": {"robot": robot, "scene_id": path.stem}})
+    return vertices
+
+
+@pytest.mark.parametrize("robot", ["ur10"])
+def test_a_dataset_scene_gives_its_robots_kinematics_at_home(tmp_path, robot):
+    if not resolve_urdf(BUILTIN_ROBOTS[robot]).is_file():
+        pytest.skip(f"{robot} URDF not installed")
+    path = tmp_path / "test_00000.mcap"
+    model_vertices = _scene_file(path, robot)
+    kinematics = load_kinematics(KinematicsConfig(path=str(path), samples=1000))["kinematics"]
+    assert kinematics.articulated and kinematics.name == robot
+    home = dict(BUILTIN_ROBOTS[robot].joints)
+    for j in kinematics.actuated:
+        assert kinematics.nominal[j] == pytest.approx(home.get(kinematics.joint_names[j], 0.0))
+    # the kinematic tree at its nominal configuration is the scene's model mesh
+    vertices, _ = posed_mesh(kinematics, kinematics.nominal)
+    distance, _ = cKDTree(vertices).query(model_vertices[::20])
+    assert distance.max() < 1e-6
+
+
+def test_the_key_of_a_dataset_scene_names_its_robot(tmp_path):
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    _scene_file(tmp_path / "a" / "test_00000.mcap", "ur10")
+    _scene_file(tmp_path / "b" / "test_00000.mcap", "ur5")
+    keys = [_content_key(KinematicsConfig(path=str(tmp_path / d / "test_00000.mcap"))) for d in "ab"]
+    assert keys[0]["robot"] == "ur10" and keys[1]["robot"] == "ur5" and keys[0] != keys[1]
