@@ -39,10 +39,10 @@ from mrg_pipeline.runner import run_pipeline
 from plugins.evaluate.metrics import EvaluateConfig, aggregate, evaluate
 from plugins.filter import filter_optimize as fo
 
-THETAS = (0.05, 0.2, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.99)
+THETAS = (0.05, 0.4, 0.6, 0.8, 0.9, 0.99)
 # max_shared off (1.0) too at these, to see whether it does theta's job
-SHARED_OFF_THETAS = (0.4, 0.8, 0.99)
-SEEDS = (256, 128, 64, 32, 16, 8)
+SHARED_OFF_THETAS = (0.4, 0.99)
+SEEDS = (256, 64, 16)
 
 
 def scenes_and_outputs(overrides: list[str], nodes: list[str]):
@@ -65,6 +65,16 @@ def scenes_and_outputs(overrides: list[str], nodes: list[str]):
 
 def _truth(outputs: dict, input_node: str) -> GroundTruth:
     return next(v for v in outputs[input_node].values() if isinstance(v, GroundTruth))
+
+
+def _hit_matrix(transforms: np.ndarray, truth: GroundTruth, thresholds: EvaluateConfig | None = None) -> np.ndarray:
+    """(H, G) bool: hypothesis h within the paper's thresholds of ground-truth robot g."""
+    thresholds = thresholds or EvaluateConfig()
+    if len(transforms) == 0 or len(truth) == 0:
+        return np.zeros((len(transforms), len(truth)), bool)
+    re = rotation_error_deg(truth.transforms[None, :, :3, :3], transforms[:, None, :3, :3])
+    te = np.linalg.norm(transforms[:, None, :3, 3] - truth.transforms[None, :, :3, 3], axis=-1)
+    return (re <= thresholds.rotation_threshold_deg) & (te <= thresholds.translation_threshold_m)
 
 
 def hits_per_truth(transforms: np.ndarray, truth: GroundTruth, thresholds: EvaluateConfig) -> np.ndarray:
@@ -101,11 +111,13 @@ class SuppressCounter:
 
     def __init__(self) -> None:
         self.calls: list[tuple[int, int]] = []
+        self.kept: list[list[int]] = []
         self.original = fo._suppress
 
     def __call__(self, transforms, order, add_points, radius, theta):
         kept = self.original(transforms, order, add_points, radius, theta)
         self.calls.append((len(order), len(kept)))
+        self.kept.append(list(kept))
         return kept
 
     def __enter__(self):
@@ -138,7 +150,16 @@ def theta_study(overrides: list[str]) -> None:
                 with SuppressCounter() as counter:
                     registrations = fo.filter_optimize(config, hypotheses=hypotheses, **args)["registrations"]
                 row = rows.setdefault((theta, max_shared), {"metrics": [], "first": 0, "second_in": 0, "second": 0,
-                                                            "pred": 0, "seconds": 0.0, "hypotheses": 0})
+                                                            "pred": 0, "seconds": 0.0, "hypotheses": 0,
+                                                            "first_robots": 0, "first_duplicates": 0, "first_false": 0})
+                # the first suppression's survivors (before refinement and max_hypotheses): the robots
+                # they hit (15 deg / 0.2 m), the further hits of an already hit robot, the misses
+                first = hypotheses.transforms[counter.kept[0]] if counter.kept and counter.kept[0] else np.zeros((0, 4, 4))
+                hit = _hit_matrix(first, truth)
+                robots = int(hit.any(axis=0).sum())
+                row["first_robots"] += robots
+                row["first_duplicates"] += int(hit.any(axis=1).sum()) - robots
+                row["first_false"] += int((~hit.any(axis=1)).sum())
                 row["metrics"].append(_metrics(registrations, truth))
                 row["first"] += counter.calls[0][1]
                 row["second_in"] += counter.calls[1][0] if len(counter.calls) > 1 else 0
@@ -148,20 +169,26 @@ def theta_study(overrides: list[str]) -> None:
                 row["seconds"] += time.perf_counter() - tick
         print(f"scene {scene.scene_id} ({scene.tier}, {len(truth)} robots, {len(hypotheses)} hypotheses) done",
               file=sys.stderr, flush=True)
+        _theta_table(rows, sims)
+
+
+def _theta_table(rows: dict, sims: list) -> None:
+    """The tables over the scenes so far (printed after every scene: a long run can be read early)."""
     n_scenes = len(next(iter(rows.values()))["metrics"])
     sims = np.array(sims) if sims else np.zeros(1)
-    print(f"\nGround-truth robot pairs: {len(sims)} over {n_scenes} scenes; sim = 1 - ADD / r: max {sims.max():.3f}, "
-          f"quantiles 50/90/99 % {np.quantile(sims, 0.5):.3f} / {np.quantile(sims, 0.9):.3f} / "
-          f"{np.quantile(sims, 0.99):.3f}; pairs with sim >= 0.4: {int((sims >= 0.4).sum())}, >= 0 : "
+    print(f"\n## After {n_scenes} scene(s)\n\nGround-truth robot pairs: {len(sims)}; sim = 1 - ADD / r: max "
+          f"{sims.max():.3f}, quantiles 50/90/99 % {np.quantile(sims, 0.5):.3f} / {np.quantile(sims, 0.9):.3f} / "
+          f"{np.quantile(sims, 0.99):.3f}; pairs with sim >= 0.4: {int((sims >= 0.4).sum())}, >= 0: "
           f"{int((sims >= 0).sum())}\n")
-    print("| theta | max_shared | hypotheses in (sum) | kept by the 1st suppression | refined -> kept by the 2nd | "
-          "registrations | MR | MP | MF | filter s/scene |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("| theta | max_shared | hypotheses in (sum) | kept by the 1st suppression | of them: robots hit / "
+          "duplicate hits / misses | refined -> kept by the 2nd | registrations | MR | MP | MF | filter s/scene |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for (theta, max_shared), row in rows.items():
         summary = aggregate(row["metrics"])
-        print(f"| {theta:.2f} | {max_shared:.1f} | {row['hypotheses']} | {row['first']} | {row['second_in']} -> "
+        print(f"| {theta:.2f} | {max_shared:.1f} | {row['hypotheses']} | {row['first']} | {row['first_robots']} / "
+              f"{row['first_duplicates']} / {row['first_false']} | {row['second_in']} -> "
               f"{row['second']} | {row['pred']} | {_pct(summary, 'MR_o2o')} | {_pct(summary, 'MP_o2o')} | "
-              f"{_pct(summary, 'MF_o2o')} | {row['seconds'] / n_scenes:.1f} |")
+              f"{_pct(summary, 'MF_o2o')} | {row['seconds'] / n_scenes:.1f} |", flush=True)
 
 
 class HypothesisRecorder:
@@ -244,6 +271,12 @@ def ihg_study(overrides: list[str]) -> None:
                 row["seconds"] += network
                 row["scenes"] += 1
         print(f"scene {scene.scene_id} ({scene.tier}, {len(truth)} robots) done", file=sys.stderr, flush=True)
+        _ihg_table(rows)
+
+
+def _ihg_table(rows: dict) -> None:
+    """The table over the scenes so far (printed after every scene)."""
+    print(f"\n## After {next(iter(rows.values()))['scenes']} scene(s)\n")
     print("| N_l | IHG | grown (scenes) | region size (mean) | GT robots touched by the coarse corr. | "
           "coarse corr. per robot (median / min) | hypotheses (mean) | hypothesis recall | MR | MP | MF | network s/scene |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
@@ -254,7 +287,7 @@ def ihg_study(overrides: list[str]) -> None:
         print(f"| {seeds} | {'on' if use_ihg else 'off'} | {row['grown']}/{n} | {row['region'] / n:.0f} | "
               f"{row['touched']}/{row['gt']} | {np.median(per_robot):.0f} / {per_robot.min()} | "
               f"{row['hypotheses'] / n:.0f} | {row['recalled']}/{row['gt']} | {_pct(summary, 'MR_o2o')} | "
-              f"{_pct(summary, 'MP_o2o')} | {_pct(summary, 'MF_o2o')} | {row['seconds'] / n:.1f} |")
+              f"{_pct(summary, 'MP_o2o')} | {_pct(summary, 'MF_o2o')} | {row['seconds'] / n:.1f} |", flush=True)
 
 
 if __name__ == "__main__":

@@ -16,7 +16,7 @@ from mrg_pipeline.compare import (
 from mrg_pipeline.config import conf_dir, register_schemas
 from mrg_pipeline.registry import REGISTRY
 
-ALL_METHODS = ["sequential_ransac", "tlinkage", "ransacov", "ecc", "pointclm", "ppf"]
+ALL_METHODS = ["sequential_ransac", "tlinkage", "ransacov", "ecc", "spectral_compat", "pointclm", "consac", "ppf"]
 
 
 def _register():
@@ -46,7 +46,7 @@ def test_rows_swap_only_the_estimator_and_the_filter(tmp_path):
     cfg = _compose(tmp_path)
     compare = compare_config(cfg.compare)
     assert compare.methods == ALL_METHODS and compare.variants == ["filtered", "alone"]
-    assert "consac" in compare.not_implemented
+    assert compare.not_implemented == {}  # CONSAC and the learned PointCLM are estimators now
     filtered = method_config(cfg, compare, "ecc", "filtered", theta=0.6)
     alone = method_config(cfg, compare, "ecc", "alone", seed=3, max_scenes=2)
     for row in (filtered, alone):
@@ -135,7 +135,9 @@ def test_the_main_command_dispatches_compare_configs(tmp_path, monkeypatch):
 
 
 @pytest.mark.parametrize("experiment, rows", [
-    ("ablation_ihg", {"MRG, IHG": {"use_ihg": True}, "MRG, top-N_l": {"use_ihg": False}}),
+    ("ablation_ihg", {"MRG, IHG": {"use_ihg": True}, "MRG, top-N_l": {"use_ihg": False},
+                      "MRG, IHG, N_l=16": {"use_ihg": True, "num_correspondences": 16},
+                      "MRG, top-N_l, N_l=16": {"use_ihg": False, "num_correspondences": 16}}),
     ("ablation_k", {f"k={k}": {"k": k} for k in (4, 8, 16, 32, 48, 64)}),
     ("ablation_modules", {"ID3 backbone + NMM": {"use_ram": False, "use_ihg": False},
                           "ID4 backbone + RAM + NMM": {"use_ihg": False},
