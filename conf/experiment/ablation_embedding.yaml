@@ -1,9 +1,10 @@
 # @package _global_
-# Paper Table 5: the geometric embedding in the RAM and in the neighbour mask module, each one of
-# none / geo / gde / age. Architecture switches: every row trains its own network in the pipeline
-# (the train_mrg node, conf/mrg_weights/train.yaml), cached like any artefact (the default row's
-# network is the one ablation_modules trains for its first row). About 1.5 h of training per row
-# on a 2-core CPU.
+# Paper Table 5: the geometric embedding of the RAM and of the neighbour mask module, "RAM & NMM",
+# each one of none / geo / gde / age, the paper's eight rows (GEO & AGE is MRG) plus None & AGE.
+# Architecture switches: every row trains its own network in the pipeline (the train_mrg node,
+# conf/mrg_weights/train.yaml), cached like any artefact (the GEO & AGE network is the one
+# ablation_modules trains for ID4/ID5). docs/ablations/ablation_embedding.md has each training's
+# cost.
 #
 #   python -m mrg_pipeline +experiment=ablation_embedding
 defaults:
@@ -13,10 +14,30 @@ defaults:
 
 compare:
   rows:
-    "GEO & AGE (MRG)": {method: mrg, estimator: {checkpoint: "", inputs: {weights: mrg_weights.weights}}}
-    "GEO & GEO": {method: mrg, estimator: {embedding_nmm: geo, checkpoint: "", inputs: {weights: mrg_weights.weights}},
-                  nodes: {mrg_weights: {model: {embedding_nmm: geo}}}}
-    "None & AGE": {method: mrg, estimator: {embedding_ram: none, checkpoint: "", inputs: {weights: mrg_weights.weights}},
-                   nodes: {mrg_weights: {model: {embedding_ram: none}}}}
-    "AGE & AGE": {method: mrg, estimator: {embedding_ram: age, checkpoint: "", inputs: {weights: mrg_weights.weights}},
-                  nodes: {mrg_weights: {model: {embedding_ram: age}}}}
+    "None & None": {method: mrg, estimator: {embedding_ram: none, embedding_nmm: none, checkpoint: "",
+                                             inputs: {weights: mrg_weights.weights}},
+                    nodes: {mrg_weights: {model: {embedding_ram: none, embedding_nmm: none}}}}
+    "GEO & None": {method: mrg, estimator: {embedding_ram: geo, embedding_nmm: none, checkpoint: "",
+                                            inputs: {weights: mrg_weights.weights}},
+                   nodes: {mrg_weights: {model: {embedding_ram: geo, embedding_nmm: none}}}}
+    "GEO & GEO": {method: mrg, estimator: {embedding_ram: geo, embedding_nmm: geo, checkpoint: "",
+                                           inputs: {weights: mrg_weights.weights}},
+                  nodes: {mrg_weights: {model: {embedding_ram: geo, embedding_nmm: geo}}}}
+    "GEO & GDE": {method: mrg, estimator: {embedding_ram: geo, embedding_nmm: gde, checkpoint: "",
+                                           inputs: {weights: mrg_weights.weights}},
+                  nodes: {mrg_weights: {model: {embedding_ram: geo, embedding_nmm: gde}}}}
+    "GDE & GDE": {method: mrg, estimator: {embedding_ram: gde, embedding_nmm: gde, checkpoint: "",
+                                           inputs: {weights: mrg_weights.weights}},
+                  nodes: {mrg_weights: {model: {embedding_ram: gde, embedding_nmm: gde}}}}
+    "GDE & AGE": {method: mrg, estimator: {embedding_ram: gde, embedding_nmm: age, checkpoint: "",
+                                           inputs: {weights: mrg_weights.weights}},
+                  nodes: {mrg_weights: {model: {embedding_ram: gde, embedding_nmm: age}}}}
+    "AGE & AGE": {method: mrg, estimator: {embedding_ram: age, embedding_nmm: age, checkpoint: "",
+                                           inputs: {weights: mrg_weights.weights}},
+                  nodes: {mrg_weights: {model: {embedding_ram: age, embedding_nmm: age}}}}
+    "GEO & AGE (MRG)": {method: mrg, estimator: {embedding_ram: geo, embedding_nmm: age, checkpoint: "",
+                                                 inputs: {weights: mrg_weights.weights}},
+                        nodes: {mrg_weights: {model: {embedding_ram: geo, embedding_nmm: age}}}}
+    "None & AGE (extra)": {method: mrg, estimator: {embedding_ram: none, embedding_nmm: age, checkpoint: "",
+                                                    inputs: {weights: mrg_weights.weights}},
+                           nodes: {mrg_weights: {model: {embedding_ram: none, embedding_nmm: age}}}}

@@ -1,18 +1,34 @@
 # @package _global_
-# Paper Table 6: the superpoint neighbourhood size k of the RAM, the neighbour mask and IHG, at
-# inference on the default checkpoint (trained with k=16; the paper retrains per k: pass
-# estimator.checkpoint per row to do the same).
+# Paper Table 6: the superpoint neighbourhood size k of the RAM, the neighbour mask and IHG. The
+# paper trains one network per k: the "trained at k" rows do (the train_mrg node,
+# conf/mrg_weights/train.yaml, with the row's k; the k=16 row's network is ablation_modules' ID5).
+# The "shipped network" rows change k at inference only, on the shipped checkpoint (trained at
+# k=16): an extra, not the paper's protocol. docs/ablations/ablation_k.md has each training's cost.
 #
 #   python -m mrg_pipeline +experiment=ablation_k
+#   python -m mrg_pipeline +experiment=ablation_k 'compare.rows={k=8 shipped network: {method: mrg, estimator: {k: 8}}}'
 defaults:
   - _mrg_ablation
+  - /mrg_weights: train
   - _self_
 
 compare:
   rows:
-    "k=4": {method: mrg, estimator: {k: 4}}
-    "k=8": {method: mrg, estimator: {k: 8}}
-    "k=16": {method: mrg, estimator: {k: 16}}
-    "k=32": {method: mrg, estimator: {k: 32}}
-    "k=48": {method: mrg, estimator: {k: 48}}
-    "k=64": {method: mrg, estimator: {k: 64}}
+    "k=4 trained at k": {method: mrg, estimator: {k: 4, checkpoint: "", inputs: {weights: mrg_weights.weights}},
+                         nodes: {mrg_weights: {model: {k: 4}}}}
+    "k=8 trained at k": {method: mrg, estimator: {k: 8, checkpoint: "", inputs: {weights: mrg_weights.weights}},
+                         nodes: {mrg_weights: {model: {k: 8}}}}
+    "k=16 trained at k": {method: mrg, estimator: {k: 16, checkpoint: "", inputs: {weights: mrg_weights.weights}},
+                          nodes: {mrg_weights: {model: {k: 16}}}}
+    "k=32 trained at k": {method: mrg, estimator: {k: 32, checkpoint: "", inputs: {weights: mrg_weights.weights}},
+                          nodes: {mrg_weights: {model: {k: 32}}}}
+    "k=48 trained at k": {method: mrg, estimator: {k: 48, checkpoint: "", inputs: {weights: mrg_weights.weights}},
+                          nodes: {mrg_weights: {model: {k: 48}}}}
+    "k=64 trained at k": {method: mrg, estimator: {k: 64, checkpoint: "", inputs: {weights: mrg_weights.weights}},
+                          nodes: {mrg_weights: {model: {k: 64}}}}
+    "k=4 shipped network": {method: mrg, estimator: {k: 4}}
+    "k=8 shipped network": {method: mrg, estimator: {k: 8}}
+    "k=16 shipped network": {method: mrg, estimator: {k: 16}}
+    "k=32 shipped network": {method: mrg, estimator: {k: 32}}
+    "k=48 shipped network": {method: mrg, estimator: {k: 48}}
+    "k=64 shipped network": {method: mrg, estimator: {k: 64}}

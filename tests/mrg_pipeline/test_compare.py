@@ -138,12 +138,16 @@ def test_the_main_command_dispatches_compare_configs(tmp_path, monkeypatch):
     ("ablation_ihg", {"MRG, IHG": {"use_ihg": True}, "MRG, top-N_l": {"use_ihg": False},
                       "MRG, IHG, N_l=16": {"use_ihg": True, "num_correspondences": 16},
                       "MRG, top-N_l, N_l=16": {"use_ihg": False, "num_correspondences": 16}}),
-    ("ablation_k", {f"k={k}": {"k": k} for k in (4, 8, 16, 32, 48, 64)}),
+    ("ablation_k", {**{f"k={k} trained at k": {"k": k, "checkpoint": ""} for k in (4, 8, 16, 32, 48, 64)},
+                    **{f"k={k} shipped network": {"k": k} for k in (4, 8, 16, 32, 48, 64)}}),
     ("ablation_modules", {"ID3 backbone + NMM": {"use_ram": False, "use_ihg": False},
                           "ID4 backbone + RAM + NMM": {"use_ihg": False},
                           "ID5 backbone + RAM + NMM + IHG (MRG)": {"use_ihg": True},
                           "Table 4: MRG without IFT": {"use_ift": False}}),
-    ("ablation_embedding", {"None & AGE": {"embedding_ram": "none"}}),
+    ("ablation_embedding", {"None & None": {"embedding_ram": "none", "embedding_nmm": "none"},
+                            "GEO & GDE": {"embedding_ram": "geo", "embedding_nmm": "gde"},
+                            "GDE & GDE": {"embedding_ram": "gde", "embedding_nmm": "gde"},
+                            "None & AGE (extra)": {"embedding_ram": "none"}}),
 ])
 def test_ablation_experiments_vary_the_mrg_estimator_per_row(tmp_path, experiment, rows):
     _register()
@@ -174,6 +178,24 @@ def test_ablation_rows_can_change_the_filter(tmp_path):
     assert list(compare_config(theta.compare).thetas) == [0.4, 0.5, 0.6, 0.7, 0.8, 0.9]
     with pytest.raises(ValueError, match=r"compare.rows.bad must be"):
         compare_config({"rows": {"bad": {"estimator": {"k": 4}}}})
+
+
+def test_table6_rows_train_one_network_per_k_and_the_extras_use_the_shipped_one(tmp_path):
+    _register()
+    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+        cfg = compose("config", overrides=["+experiment=ablation_k", f"cache.dir={tmp_path}"])
+    compare = compare_config(cfg.compare)
+    from mrg_pipeline.dag import build_pipeline
+
+    trained = {}
+    for k in (4, 8, 16, 32, 48, 64):
+        pipeline = build_pipeline(method_config(cfg, compare, f"k={k} trained at k", "filtered"))
+        assert pipeline.nodes["estimator"].wiring["weights"] == ("mrg_weights", "weights")
+        assert pipeline.nodes["mrg_weights"].config.model.k == k
+        trained[k] = json.dumps(pipeline.nodes["mrg_weights"].key_config(), sort_keys=True)
+        shipped = build_pipeline(method_config(cfg, compare, f"k={k} shipped network", "filtered"))
+        assert "weights" not in shipped.nodes["estimator"].wiring and shipped.nodes["estimator"].config.checkpoint
+    assert len(set(trained.values())) == 6
 
 
 @pytest.mark.parametrize("experiment", ["ablation_modules", "ablation_embedding"])
