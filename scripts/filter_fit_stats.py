@@ -1,9 +1,10 @@
 """Per-fit overlap and unexplained_ratio on a benchmark split, labelled against ground truth.
 
-How filter_optimize's explained-scene threshold (max_unexplained) was chosen: run the benchmark's
-pipeline with min_overlap low and the check off, then print, for every fit the filter returns, its
-final overlap, its unexplained_ratio, and whether it matches a ground-truth robot (evaluate's
-paper thresholds, 15 deg / 0.2 m).
+How filter_optimize's explained-scene bound (max_unexplained, unexplained_slope) was chosen: run
+the benchmark's pipeline with the overlap gate low and the check off, then print, for every fit the
+filter returns, its final overlap, its unexplained_ratio, the bound at that overlap
+(max_unexplained_at, at the defaults), whether the defaults keep it, and whether it matches a
+ground-truth robot (evaluate's paper thresholds, 15 deg / 0.2 m).
 
     .venv/bin/python scripts/filter_fit_stats.py benchmark.split=val benchmark.dataset.robot=xarm7
 
@@ -27,10 +28,10 @@ from mrg_pipeline.dag import build_pipeline
 from mrg_pipeline.geometry import rotation_error_deg, transform_points, world_to_local
 from mrg_pipeline.runner import run_pipeline
 from plugins.evaluate.metrics import EvaluateConfig
-from plugins.filter.filter_optimize import FilterOptimizeConfig, unexplained_ratio
+from plugins.filter.filter_optimize import FilterOptimizeConfig, max_unexplained_at, unexplained_ratio
 from plugins.preprocess import cloud_ops as ops
 
-LOW_OVERLAP = 0.25
+LOW_OVERLAP = 0.1
 
 
 def main(overrides: list[str]) -> None:
@@ -46,7 +47,7 @@ def main(overrides: list[str]) -> None:
     scenes, _ = synthetic_scenes(bench, cache.directory, progress=False)
     if bench.max_scenes > 0:
         scenes = scenes[: bench.max_scenes]
-    print("scene tier overlap unexplained_ratio true_fit")
+    print("scene tier overlap unexplained_ratio true_fit bound kept")
     for scene in scenes:
         entries, _ = metrics_subgraph(_scene_config(cfg, bench.input_node, scene))
         outputs = run_pipeline(build_pipeline(entries), cache, requested=["filter", "preprocess", bench.input_node],
@@ -63,7 +64,9 @@ def main(overrides: list[str]) -> None:
             re = rotation_error_deg(world[None, :3, :3], truth.transforms[:, :3, :3])
             te = np.linalg.norm(truth.transforms[:, :3, 3] - world[:3, 3], axis=1)
             true_fit = bool(((re <= thresholds.rotation_threshold_deg) & (te <= thresholds.translation_threshold_m)).any())
-            print(f"{scene.scene_id} {scene.tier} {overlap:.3f} {ratio:.3f} {int(true_fit)}")
+            bound = max_unexplained_at(overlap, defaults)
+            kept = overlap >= defaults.min_overlap or (overlap >= defaults.min_overlap_explained and ratio <= bound)
+            print(f"{scene.scene_id} {scene.tier} {overlap:.3f} {ratio:.3f} {int(true_fit)} {bound:.3f} {int(kept)}")
 
 
 if __name__ == "__main__":

@@ -11,11 +11,12 @@ From any estimator's hypotheses to final registrations:
    cropped around the instance, whose last passes pair each scene point with the model surface
    (pairs from the complete model into a one-sided scan would pull the pose towards the scanner);
 4. re-measure the overlap on the fine clouds (a much sharper test than the coarse d_th), re-check
-   duplicates, reject fits whose overlap is below ``min_overlap`` and fits whose scene inliers are
-   mostly claimed by a better instance; sort by score (the final overlap). A fit whose overlap is
-   only between ``min_overlap_explained`` and ``min_overlap`` (a heavily occluded robot, or a
-   model laid on part of a larger object) is kept when the scene around it is explained: few
-   scene points lie near its surface but off it (:func:`unexplained_ratio`).
+   duplicates, reject fits whose overlap is below ``min_overlap_explained``, fits whose scene
+   around them the model does not explain (:func:`unexplained_ratio` above a bound that rises
+   with the overlap, :func:`max_unexplained_at`) and fits whose scene inliers are mostly claimed by
+   a better instance; sort by score (the final overlap times the fit quality). A heavily occluded
+   robot has little overlap and little beside its surface; a model laid on part of a larger
+   object has the rest of that object around it, whatever its overlap.
 """
 
 from __future__ import annotations
@@ -88,23 +89,26 @@ class FilterOptimizeConfig:
     icp_final_factor: float = 0.0
     # The fine scene is cropped to the placed model's bounding box grown by this many d_th.
     crop_margin_factor: float = 2.0
-    # Final overlap is measured on the fine clouds (d_th = overlap_factor x fine resolution). On
-    # eight UR10 demo cells real instances scored 0.49-0.83 (close to their visible fraction),
-    # fits on distractor robots, clutter or flipped copies at most 0.26: 0.35 splits the two with
-    # margin on both sides. A fit above it is kept on overlap alone.
-    min_overlap: float = 0.35
-    # Fits with overlap in [min_overlap_explained, min_overlap) are kept only when
-    # unexplained_ratio <= max_unexplained: the scene points within explain_band_factor x d_th of
-    # the placed fine model but farther than d_th from it, per scene point within d_th. A real
-    # robot has little beside its surface (pedestal rims, a cable, scanner noise), a small arm laid
-    # on a larger robot or a copy fitted across two objects has the rest of that object there.
-    # Chosen on val splits only (UR10, xArm7, single station; scripts/filter_fit_stats.py) at the
-    # unbiased poses of the scene-to-model ICP: the real robots of [0.15, 0.35) scored at most 0.19
-    # and every false fit at least 0.40, so 0.3 keeps a margin to both.
-    # min_overlap_explained >= min_overlap turns the check off.
+    # Final overlap is measured on the fine clouds (d_th = overlap_factor x fine resolution).
+    # A fit is kept when its overlap is at least min_overlap_explained and its unexplained_ratio
+    # (the scene points within explain_band_factor x d_th of the placed fine model but farther
+    # than d_th from it, per scene point within d_th) is at most
+    #     max_unexplained + unexplained_slope x (overlap - min_overlap_explained).
+    # A real robot has little beside its surface (pedestal rims, a cable, scanner noise), and the
+    # more of it the scan shows the more clutter beside it is tolerated; a small arm laid on a
+    # larger robot, or a copy fitted across two objects, has the rest of that object there at any
+    # overlap. One bound continuous in the overlap: a fixed overlap above which a fit is kept on
+    # overlap alone put a knife edge under false fits of overlap 0.35-0.4, which harmless input
+    # changes (a LAS offset, a point-cloud model) moved across it. Chosen on val splits only
+    # (scripts/filter_fit_stats.py; UR10, xArm7, single station, rough scanner) as the rounded
+    # line of widest margin between the real robots' fits and the false ones (docs/BENCHMARKS.md).
     min_overlap_explained: float = 0.15
     explain_band_factor: float = 6.0
-    max_unexplained: float = 0.3
+    max_unexplained: float = 0.15
+    unexplained_slope: float = 1.75
+    # Fits with at least this overlap are kept on overlap alone (no explained-scene check); the
+    # default 1 applies the check at every overlap.
+    min_overlap: float = 1.0
     # Reject an instance when more than this fraction of its scene inliers already belong to a
     # better instance (a second fit of the same robot, flipped or shifted along a link).
     max_shared: float = 0.5
@@ -119,9 +123,9 @@ def _check(config: FilterOptimizeConfig, model: PointCloud, scene: PointCloud, m
         raise ValueError(f"filter_optimize.icp_pairs must be one of {ICP_PAIRS}, got {config.icp_pairs!r}")
     if not 0 <= config.min_overlap_explained <= 1:
         raise ValueError(f"filter_optimize.min_overlap_explained must be in [0, 1], got {config.min_overlap_explained}")
-    if config.explain_band_factor <= 1 or config.max_unexplained < 0:
-        raise ValueError(f"filter_optimize: need explain_band_factor > 1 and max_unexplained >= 0, got "
-                         f"{config.explain_band_factor} and {config.max_unexplained}")
+    if config.explain_band_factor <= 1 or config.max_unexplained < 0 or config.unexplained_slope < 0:
+        raise ValueError(f"filter_optimize: need explain_band_factor > 1, max_unexplained >= 0 and unexplained_slope >= 0, "
+                         f"got {config.explain_band_factor}, {config.max_unexplained} and {config.unexplained_slope}")
     if not 0 < config.theta <= 1:
         raise ValueError(f"filter_optimize.theta must be in (0, 1], got {config.theta}")
     for name, cloud in (("model", model), ("scene", scene), ("model_fine", model_fine), ("scene_fine", scene_fine)):
@@ -196,6 +200,12 @@ def unexplained_ratio(placed: np.ndarray, scene: np.ndarray, distance: float, ba
     gap, _ = cKDTree(placed).query(near, k=1, distance_upper_bound=band)
     explained = int((gap <= distance).sum())
     return float(((gap > distance) & np.isfinite(gap)).sum()) / max(explained, 1)
+
+
+def max_unexplained_at(overlap: float, config: FilterOptimizeConfig) -> float:
+    """The largest unexplained_ratio a fit of this overlap may have (see FilterOptimizeConfig):
+    linear in the overlap, so no overlap value is a threshold by itself."""
+    return config.max_unexplained + config.unexplained_slope * max(overlap - config.min_overlap_explained, 0.0)
 
 
 def _suppress(transforms: np.ndarray, order: np.ndarray, add_points: np.ndarray, radius: float, theta: float) -> list[int]:
@@ -358,7 +368,7 @@ def _icp_scene_to_model(transform_fine: np.ndarray, model_tree: cKDTree, model_f
 
 @stage(
     "filter_optimize",
-    version="3",
+    version="4",
     inputs={"hypotheses": InstanceHypotheses, "model": PointCloud, "scene": PointCloud,
             "model_fine": PointCloud, "scene_fine": PointCloud},
     outputs={"registrations": Registrations},
@@ -462,7 +472,7 @@ def filter_optimize(config: FilterOptimizeConfig, hypotheses: InstanceHypotheses
         if final_ratios[i] < config.min_overlap:
             placed, band = transform_points(fine_local[i], fine_model), config.explain_band_factor * fine_overlap.distance
             around = slab.points[slab.rows(placed.min(axis=0) - band, placed.max(axis=0) + band)]
-            if unexplained_ratio(placed, around, fine_overlap.distance, band) > config.max_unexplained:
+            if unexplained_ratio(placed, around, fine_overlap.distance, band) > max_unexplained_at(final_ratios[i], config):
                 continue
         rows, scene_rows, d = fine_overlap.pairs(fine_local[i])
         scene_rows = np.unique(scene_rows)

@@ -148,8 +148,11 @@ def test_a_low_overlap_fit_is_kept_only_where_the_scene_around_it_is_explained(t
     # Check off (min_overlap_explained >= min_overlap): overlap alone decides.
     assert len(_run(clean, pose, min_overlap=0.99, min_overlap_explained=0.99)) == 0
     assert len(_run(enveloped, pose, min_overlap=0.0, min_overlap_explained=0.0)) == 1
-    # At the defaults this well-visible instance is above min_overlap, so the check does not apply.
-    assert len(_run(enveloped, pose)) == 1
+    # At the defaults the check applies at every overlap: this well-visible fit inside a larger
+    # object goes too; with a fixed overlap above which overlap alone decides, it stays.
+    assert len(_run(enveloped, pose)) == 0
+    assert len(_run(clean, pose)) == 1
+    assert len(_run(enveloped, pose, min_overlap=0.35)) == 1
 
 
 def test_bad_explanation_config_names_the_field(toy_preprocessed, toy_poses):
