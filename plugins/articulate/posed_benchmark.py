@@ -1,26 +1,29 @@
 """The articulated-robot figures of a benchmark run on a posed split (issue 20).
 
-    python -m mrg_pipeline +experiment=benchmark +dataset@benchmark.dataset=posed_medium \
-        benchmark.dataset.n_scenes=6 hydra.run.dir=out            # base pose MF, per tier
-    python -m plugins.articulate.posed_benchmark out/benchmark.json   # joints, link surfaces, seconds
+    python -m plugins.articulate.posed_benchmark +dataset@benchmark.dataset=posed_medium \
+        benchmark.dataset.n_scenes=6 --max-scenes 3 --out articulation.json
 
-The second command reads the first one's benchmark.json, runs the same pipeline per scene (every
-stage a cache hit) and measures, over the predictions the evaluation matched to a ground-truth
-robot (one-to-one, the paper's thresholds):
+runs the benchmark's pipeline (``+experiment=benchmark`` with the given overrides; stages the
+benchmark already ran are cache hits) on the split's scenes and measures the base pose's MF at
+the paper's and the strict thresholds (of the articulated poses and of the filter's, before the
+fit), and, over the predictions the evaluation matched to a ground-truth robot (one-to-one, the
+paper's thresholds):
 
 * joint angle error per joint, |q_fit - q_true| (revolute joints wrapped to [-pi, pi]), for joints
   whose child link holds at least ``--min-link-points`` scan points of its robot: the scan points
   labelled with the robot, each given to the link whose true posed surface is nearest (within
   2 cm); median, p90 and max, over all such joints and per joint;
 * the share of matched robots whose every link surface lies within 1 cm of the scan: every link
-  holding at least ``--min-surface-points`` of its robot's scan points has the 90th percentile of
-  their point-to-surface distances to the fitted link (nearest link sample, along its normal) at
-  most 1 cm. The same measure with the true link frames (what the scan noise allows) and with the
+  holding at least ``--min-surface-points`` of its robot's scan points has the 75th percentile
+  (``--surface-percentile``) of their point-to-surface distances to the fitted link (nearest link
+  sample, along its normal) at most 1 cm. Not the 90th: the scanners' range noise (up to 5 mm
+  sigma, whose 90th percentile is 8 mm) puts it near 1 cm at the true link frames already; not the
+  median: a link turned about an axis in its side faces' planes leaves half its points in place. The same measure with the true link frames (what the scan noise allows) and with the
   rigid pose at the nominal configuration (the filter's, before the fit) is reported beside it;
 * the base pose's rotation / translation errors before (filter) and after (articulate) the fit;
 * the articulate stage's compute seconds per instance it was given.
 
-Writes ``<benchmark dir>/articulation.json`` and prints a markdown summary.
+Writes ``--out`` (JSON, every instance's figures) and prints a markdown summary.
 """
 
 from __future__ import annotations
@@ -52,8 +55,9 @@ def _posed_samples(kinematics, frames: np.ndarray):
     return points, normals, link
 
 
-def _link_p90(kinematics, frames: np.ndarray, points: np.ndarray, owner: np.ndarray, min_points: int) -> np.ndarray:
-    """(L,) p90 point-to-surface distance of each link's scan points (``owner``) to the link posed at
+def _link_distance(kinematics, frames: np.ndarray, points: np.ndarray, owner: np.ndarray, min_points: int,
+                   percentile: float) -> np.ndarray:
+    """(L,) the ``percentile`` of the point-to-surface distances of each link's scan points (``owner``) to the link posed at
     ``frames``; NaN for a link with fewer than ``min_points`` points."""
     posed, normals, link = _posed_samples(kinematics, frames)
     links = len(kinematics.link_names)
@@ -69,12 +73,12 @@ def _link_p90(kinematics, frames: np.ndarray, points: np.ndarray, owner: np.ndar
         plane = np.abs(np.einsum("ij,ij->i", offset, normals[own][nearest]))
         # along the normal near the sample, the full distance past one sample spacing off it
         distance = np.where(np.linalg.norm(offset, axis=1) < 0.02, plane, np.linalg.norm(offset, axis=1))
-        out[k] = float(np.percentile(distance, 90))
+        out[k] = float(np.percentile(distance, percentile))
     return out
 
 
 def scene_figures(kinematics, articulations, fitted_registrations, rigid_registrations, metrics, truth, scene,
-                  record: dict, min_link_points: int, min_surface_points: int) -> dict:
+                  record: dict, min_link_points: int, min_surface_points: int, surface_percentile: float = 75.0) -> dict:
     """The per-instance figures of one scene (module docstring)."""
     from plugins.io.urdf import link_transforms
 
@@ -104,7 +108,8 @@ def scene_figures(kinematics, articulations, fitted_registrations, rigid_registr
         robot_points, owner = points[mine][found], link[nearest[found]]
         link_points = np.bincount(owner, minlength=len(kinematics.link_names))
         nominal_frames = rigid_registrations.transforms[i] @ link_transforms(kinematics, kinematics.nominal)
-        surface = {name: _link_p90(kinematics, frames, robot_points, owner, min_surface_points)
+        surface = {name: _link_distance(kinematics, frames, robot_points, owner, min_surface_points,
+                                        surface_percentile)
                    for name, frames in (("fitted", articulations.link_transforms[i]), ("truth", true_frames),
                                         ("rigid", nominal_frames))}
         error = _wrapped(articulations.joints[i] - q_true, revolute)
@@ -123,7 +128,7 @@ def scene_figures(kinematics, articulations, fitted_registrations, rigid_registr
             "joints": actuated, "error": error.tolist(), "child_points": link_points[child].tolist(),
             "first_joint_combined_error": combined,
             "rigid_error": _wrapped(kinematics.nominal[kinematics.actuated] - q_true, revolute).tolist(),
-            "surface_p90": {k: [None if not math.isfinite(v) else float(v) for v in values]
+            "surface_distance": {k: [None if not math.isfinite(v) else float(v) for v in values]
                             for k, values in surface.items()},
             "base_re_deg": _rotation_deg(truth.transforms[g], fitted_registrations.transforms[i]),
             "base_te_m": float(np.linalg.norm(truth.transforms[g][:3, 3] - fitted_registrations.transforms[i][:3, 3])),
@@ -165,7 +170,7 @@ def summary(instances: list[dict], min_link_points: int) -> dict:
                 combined.append(abs(math.degrees(first)) if (k == 0 and first is not None) else abs(math.degrees(e)))
 
     def within(entry, key):
-        values = [v for v in entry["surface_p90"][key] if v is not None]
+        values = [v for v in entry["surface_distance"][key] if v is not None]
         return bool(values) and max(values) <= SURFACE_M
 
     def stats(values):
@@ -191,32 +196,36 @@ def summary(instances: list[dict], min_link_points: int) -> dict:
     }
 
 
-def run(benchmark_json: Path, min_link_points: int, min_surface_points: int) -> dict:
+def run(overrides: list[str], max_scenes: int, min_link_points: int, min_surface_points: int,
+        surface_percentile: float = 75.0) -> dict:
+    """The figures over the first ``max_scenes`` scenes (0: all) of the benchmark ``overrides`` select."""
+    from hydra import compose, initialize_config_dir
+
     from mrg_pipeline.artefacts import Articulations, GroundTruth, KinematicModel, Metrics, PointCloud
+    from mrg_pipeline.benchmark import _scene_config, benchmark_config, metrics_subgraph, synthetic_scenes
     from mrg_pipeline.cache import Cache
+    from mrg_pipeline.cli import resolve_cache_dir
+    from mrg_pipeline.config import conf_dir, register_schemas
     from mrg_pipeline.dag import build_pipeline
     from mrg_pipeline.runner import run_pipeline
-    from plugins.dataset.synthetic.format import read_index, scene_path
+    from plugins.dataset.synthetic.format import read_index
+    from plugins.evaluate.metrics import evaluate
 
-    document = json.loads(benchmark_json.read_text())
-    root = Path(document["dataset"]["root"])
-    split = document["dataset"]["split"]
+    register_schemas()
+    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+        cfg = compose(config_name="config", overrides=["+experiment=benchmark", "progress=false", *overrides])
+    bench = benchmark_config(cfg.benchmark)
+    cache = Cache(resolve_cache_dir(cfg.cache.dir), enabled=cfg.cache.enabled, refresh=cfg.cache.refresh)
+    scenes, dataset = synthetic_scenes(bench, cache.directory, False)
+    scenes = scenes[:max_scenes] if max_scenes > 0 else scenes
+    root, split = Path(dataset["root"]), dataset["split"]
     records = {r["scene_id"]: r for r in read_index(root)["scenes"] if r["split"] == split}
-    pipeline_entries = document["pipeline"]
-    cache = Cache(Path(document.get("cache_dir") or "runs/cache"))
-    from plugins.evaluate.metrics import aggregate, evaluate
 
     instances, seconds, given = [], 0.0, 0
     scene_metrics: dict[str, list] = {}
-    for scene_entry in document["scenes"]:
-        scene_id = scene_entry["scene_id"]
-        record = records[scene_id]
-        file = scene_path(root, split, scene_id)
-        entries = json.loads(json.dumps(pipeline_entries))
-        entries["input"] = {"stage": "load_dataset_scene", "root": str(root), "split": split, "scene_id": scene_id,
-                            "scene_file": str(file), "model": str(file)}
-        if "kinematics" in entries:
-            entries["kinematics"]["path"] = str(file)
+    for benchmark_scene in scenes:
+        record = records[benchmark_scene.scene_id]
+        entries, _ = metrics_subgraph(_scene_config(cfg, bench.input_node, benchmark_scene))
         pipeline = build_pipeline(entries)
         result = run_pipeline(pipeline, cache, requested=["evaluate", "articulate"], progress=False)
 
@@ -245,9 +254,11 @@ def run(benchmark_json: Path, min_link_points: int, min_surface_points: int) -> 
             continue
         scene = port("input", PointCloud)
         instances += scene_figures(kinematics, articulations, fitted, rigid, metrics, truth, scene,
-                                   record, min_link_points, min_surface_points)
-    out = {"benchmark": str(benchmark_json), "split": split, "root": str(root),
+                                   record, min_link_points, min_surface_points, surface_percentile)
+    out = {"overrides": list(overrides), "scenes": [scene.scene_id for scene in scenes], "split": split,
+           "root": str(root),
            "min_link_points": min_link_points, "min_surface_points": min_surface_points,
+           "surface_percentile": surface_percentile,
            "articulate_seconds_per_instance": seconds / given if given else None,
            "overall": summary(instances, min_link_points),
            "tiers": {t: summary([e for e in instances if e["tier"] == t], min_link_points)
@@ -265,6 +276,8 @@ def _sources(wired):
 
 def _base_pose(pairs) -> dict:
     """MF (paper thresholds and strict) of the articulated poses and of the filter's, over scenes."""
+    from plugins.evaluate.metrics import aggregate
+
     keys = ("MF_o2o", "MR_o2o", "MP_o2o", "MF_o2o_strict", "median_re_deg", "median_te_m")
     fitted, rigid = aggregate([p[0] for p in pairs]), aggregate([p[1] for p in pairs])
     return {**{k: fitted[k] for k in keys}, **{f"filter_{k}": rigid[k] for k in keys}, "n_scenes": len(pairs)}
@@ -302,18 +315,22 @@ def markdown(result: dict) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("benchmark_json", type=Path, help="benchmark.json of a benchmark run on a posed split")
+    parser.add_argument("overrides", nargs="*", help="the benchmark's overrides, e.g. +dataset@benchmark.dataset="
+                        "posed_medium benchmark.dataset.n_scenes=6")
+    parser.add_argument("--max-scenes", type=int, default=0, help="the split's first N scenes (0: all)")
+    parser.add_argument("--out", type=Path, default=Path("articulation.json"))
     parser.add_argument("--min-link-points", type=int, default=200)
     parser.add_argument("--min-surface-points", type=int, default=50)
+    parser.add_argument("--surface-percentile", type=float, default=75.0)
     args = parser.parse_args(argv)
     from mrg_pipeline.registry import load_plugins
 
     load_plugins()
-    result = run(args.benchmark_json, args.min_link_points, args.min_surface_points)
-    target = args.benchmark_json.parent / "articulation.json"
-    target.write_text(json.dumps(result, indent=1) + "\n")
+    result = run(args.overrides, args.max_scenes, args.min_link_points, args.min_surface_points,
+                 args.surface_percentile)
+    args.out.write_text(json.dumps(result, indent=1) + "\n")
     print(markdown(result))
-    print(f"wrote {target}")
+    print(f"wrote {args.out}")
     return 0
 
 
