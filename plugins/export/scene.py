@@ -120,14 +120,15 @@ def export_scene(config: ExportConfig, registrations: list[Registrations], scene
                          "give one path per model, in the order of the model inputs")
     rng = np.random.default_rng(config.seed)
 
+    linked = linked_instances("export_scene", placed, articulations, kinematics)
     residual_cloud = scene.subset(placed_residual_mask(scene, placed, config.residual_distance,
-                                                       config.surface_spacing, config.max_surface_samples, rng))
+                                                       config.surface_spacing, config.max_surface_samples, rng,
+                                                       linked))
 
     files = {
         "instances.json": instances_json(placed, paths, articulations),
         "instances.csv": instances_csv(placed),
-        "scene.glb": scene_glb(placed, residual_cloud, config.max_glb_points, rng,
-                               linked_instances("export_scene", placed, articulations, kinematics)),
+        "scene.glb": scene_glb(placed, residual_cloud, config.max_glb_points, rng, linked),
         "residual.ply": ply_bytes(residual_cloud, comment=(
             f"mrg-pipeline residual scan: points farther than {config.residual_distance} m "
             f"from all {len(placed)} registered instances")),
@@ -269,15 +270,35 @@ def residual_mask(scene: PointCloud, transforms: np.ndarray, model_local: np.nda
 
 
 def placed_residual_mask(scene: PointCloud, placed: PlacedInstances, distance: float, spacing: float,
-                         max_samples: int, rng: np.random.Generator) -> np.ndarray:
-    """(N,) bool: scan points farther than ``distance`` from every placed instance of every model."""
+                         max_samples: int, rng: np.random.Generator,
+                         linked: LinkedInstances | None = None) -> np.ndarray:
+    """(N,) bool: scan points farther than ``distance`` from every placed instance of every model;
+    ``linked``'s instances as their links at the fitted frames."""
     residual = np.ones(len(scene), dtype=bool)
     for index, model in enumerate(placed.models):
+        if linked is not None and index == linked.model:
+            for k, row in enumerate(linked.rows):  # a loop over instances; each posed model is its own
+                transform = placed.registrations.transforms[row]
+                residual &= residual_mask(scene, transform[None], _posed_links(linked, k, transform, spacing,
+                                                                                max_samples, rng), np.zeros(3), distance)
+            continue
         transforms = placed.registrations.transforms[placed.model_index == index]
         if len(transforms):
             model_local = model_sample_points(model, spacing, max_samples, rng)
             residual &= residual_mask(scene, transforms, model_local, model.origin, distance)
     return residual
+
+
+def _posed_links(linked: LinkedInstances, k: int, transform: np.ndarray, spacing: float, max_samples: int,
+                 rng: np.random.Generator) -> np.ndarray:
+    """(M, 3) float64 samples of row ``k``'s links at their fitted frames, in the instance's frame."""
+    local = np.linalg.inv(transform) @ linked.link_transforms[k]
+    parts = []
+    for frame, (vertices, faces) in zip(local, linked.link_meshes):
+        if len(vertices):
+            link = model_sample_points(TriangleMesh(vertices, faces), spacing, max_samples, rng)
+            parts.append(link @ frame[:3, :3].T + frame[:3, 3])
+    return np.concatenate(parts) if parts else np.zeros((0, 3))
 
 
 # --- residual.ply ---------------------------------------------------------------------------
@@ -379,9 +400,7 @@ def _add_linked(scene: trimesh.Scene, placed: PlacedInstances, linked: LinkedIns
         name = placed.names[row]
         transform = placed.registrations.transforms[row]
         scene.graph.update(frame_to=name, frame_from=base, matrix=transform)
-        local = linked.local_transforms(k)
-        # the root link's frame in the instance's: the identity, up to rounding of the fit's frames
-        local[parent < 0] = np.linalg.inv(transform) @ linked.link_transforms[k][parent < 0]
+        local = linked.local_transforms(k, transform)
         for link in order:
             node, above = f"{name}/{links[link]}", name if parent[link] < 0 else f"{name}/{links[parent[link]]}"
             vertices, faces = linked.link_meshes[link]

@@ -121,8 +121,9 @@ def export_sim(config: ExportSimConfig, registrations: list[Registrations], scen
     colors = instance_colors(len(placed))
     rng = np.random.default_rng(config.seed)
 
+    linked = linked_instances("export_sim", placed, articulations, kinematics)
     residual = scene.subset(placed_residual_mask(scene, placed, config.residual_distance, config.surface_spacing,
-                                                 config.max_surface_samples, rng))
+                                                 config.max_surface_samples, rng, linked))
     heightfield = residual_heightfield(residual.world_points(), config.hfield_cell, config.hfield_max_cells,
                                        config.hfield_max_height, config.floor_z, config.hfield_min_points,
                                        config.hfield_quantile)
@@ -140,7 +141,6 @@ def export_sim(config: ExportSimConfig, registrations: list[Registrations], scen
                                                           header=f"mrg-pipeline model {mesh_names[index]}")
                  for index, m in enumerate(placed.models)}
     view_meshes = [export_mesh(m, config.max_view_faces) for m in placed.models]
-    linked = linked_instances("export_sim", placed, articulations, kinematics)
     view_links = None
     if linked is not None and len(linked.rows):
         links = linked.kinematics.link_names

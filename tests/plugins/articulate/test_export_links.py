@@ -212,3 +212,24 @@ def test_mcap_has_a_frame_per_link_and_a_mesh_entity_per_link(ur10):
         assert tf["ur10_01/shoulder_link"].parent_frame_id == "ur10_01/base_link"
         assert entities[f"{name}/shoulder_link"].frame_id == f"{name}/shoulder_link"
         assert entities[f"{name}/shoulder_link"].triangles
+
+
+def test_residual_leaves_out_the_links_at_their_fitted_frames(ur10):
+    registrations, articulations, model, _ = _fit(ur10)
+    full = ur10.nominal.copy()
+    full[ur10.actuated] = articulations.joints[0]
+    vertices, faces = posed_mesh(ur10, full)
+    points, _ = trimesh.sample.sample_surface(trimesh.Trimesh(vertices, faces, process=False), 4000, seed=2)
+    world = points @ POSES[0][:3, :3].T + POSES[0][:3, 3]
+    scene = PointCloud(world)
+
+    def residual(*inputs):
+        files = export_scene(ExportConfig(), [registrations], scene, [model], *inputs)["files"].files
+        header = files["residual.ply"].split(b"end_header")[0].decode()
+        return int(next(line.split()[-1] for line in header.splitlines() if line.startswith("element vertex")))
+
+    assert residual(articulations, ur10) == 0
+    assert residual() > 200  # the rigid model at the nominal configuration misses the moved arm
+    files = export_sim(ExportSimConfig(), [registrations], scene, [model], articulations=articulations,
+                       kinematics=ur10)["files"].files
+    assert "residual_scan" not in _compiled(files).names.decode()
