@@ -100,12 +100,14 @@ class FilterOptimizeConfig:
     # overlap. One bound continuous in the overlap: a fixed overlap above which a fit is kept on
     # overlap alone put a knife edge under false fits of overlap 0.35-0.4, which harmless input
     # changes (a LAS offset, a point-cloud model) moved across it. Chosen on val splits only
-    # (scripts/filter_fit_stats.py; UR10, xArm7, single station, rough scanner) as the rounded
-    # line of widest margin between the real robots' fits and the false ones (docs/BENCHMARKS.md).
+    # (scripts/filter_fit_stats.py; UR10, xArm7, single station, rough scanner): the previous
+    # bound at low overlaps, where the rough scanner's mixed pixels put real robots' ratios near
+    # it, and the slope that keeps every real robot of higher overlap while rejecting every false
+    # fit (docs/BENCHMARKS.md has the margins).
     min_overlap_explained: float = 0.15
     explain_band_factor: float = 6.0
-    max_unexplained: float = 0.15
-    unexplained_slope: float = 1.75
+    max_unexplained: float = 0.3
+    unexplained_slope: float = 0.75
     # Fits with at least this overlap are kept on overlap alone (no explained-scene check); the
     # default 1 applies the check at every overlap.
     min_overlap: float = 1.0
