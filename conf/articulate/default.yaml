@@ -14,6 +14,7 @@ kinematics:
   name: ${oc.select:input.model_name,null}
   package_paths: ${oc.select:input.urdf.package_paths,[]}
   joints: ${oc.select:input.urdf.joints,null}
+  robot: ${oc.select:input.demo.robot,null}   # the built-in demo's robot (no model file)
 
 articulate:
   stage: articulate

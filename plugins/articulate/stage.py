@@ -82,6 +82,9 @@ class KinematicsConfig:
     package_paths: List[str] = field(default_factory=list)   # searched for package:// meshes
     joints: Optional[Dict[str, float]] = None                 # the nominal configuration (rad, m)
     samples: int = 8000                  # link surface samples the fit measures residuals on
+    # Without a model file (the built-in demo): the demo's robot, a builtin or catalogue name, read
+    # from its URDF at the home pose the demo's model mesh is at.
+    robot: Optional[str] = None
 
 
 @stage("load_kinematics", version="1", inputs={}, outputs={"kinematics": KinematicModel}, config=KinematicsConfig,
@@ -95,6 +98,8 @@ def load_kinematics(config: KinematicsConfig) -> dict:
     names = config.name if isinstance(config.name, (list, tuple)) else [config.name]
     name = names[config.model] if config.model < len(names) and names[config.model] else None
     if path is None:
+        if config.robot and config.model == 0:
+            return {"kinematics": _catalogue_kinematics(str(config.robot), name or str(config.robot), config.samples)}
         return {"kinematics": KinematicModel.none(name or "model")}
     robot = _scene_robot(path)
     if robot is not None:

@@ -47,3 +47,14 @@ def test_the_key_of_a_dataset_scene_names_its_robot(tmp_path):
     _scene_file(tmp_path / "b" / "test_00000.mcap", "ur5")
     keys = [_content_key(KinematicsConfig(path=str(tmp_path / d / "test_00000.mcap"))) for d in "ab"]
     assert keys[0]["robot"] == "ur10" and keys[1]["robot"] == "ur5" and keys[0] != keys[1]
+
+
+def test_the_demo_without_a_model_file_gives_its_robots_kinematics(compose_config):
+    if not resolve_urdf(BUILTIN_ROBOTS["ur10"]).is_file():
+        pytest.skip("ur10 URDF not installed")
+    cfg = compose_config(["input.demo.robot=ur10"])
+    assert cfg.kinematics.robot == "ur10" and cfg.kinematics.path is None
+    kinematics = load_kinematics(KinematicsConfig(robot="ur10", samples=500))["kinematics"]
+    assert kinematics.articulated and kinematics.name == "ur10"
+    # a model file wins over the demo's robot
+    assert not load_kinematics(KinematicsConfig(path="arm.stl", robot="ur10"))["kinematics"].articulated
