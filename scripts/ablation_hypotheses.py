@@ -13,6 +13,7 @@ IHG    mrg_matching with use_ihg on and off at several N_l (num_correspondences)
 
     .venv/bin/python scripts/ablation_hypotheses.py theta benchmark.split=val
     .venv/bin/python scripts/ablation_hypotheses.py ihg benchmark.split=val benchmark.max_scenes=5
+    .venv/bin/python scripts/ablation_hypotheses.py pairs benchmark.split=val   # the robots' pairwise sim only
 
 Extra arguments are Hydra overrides of ``+experiment=benchmark``. Prints markdown tables.
 """
@@ -191,6 +192,28 @@ def _theta_table(rows: dict, sims: list) -> None:
               f"{_pct(summary, 'MF_o2o')} | {row['seconds'] / n_scenes:.1f} |", flush=True)
 
 
+def pairs_study(overrides: list[str]) -> None:
+    """sim = 1 - ADD / r of every pair of ground-truth robots of the split (no filter run)."""
+    sims, distances, scenes = [], [], 0
+    for scene, outputs, scene_cfg, input_node in scenes_and_outputs(overrides, ["preprocess"]):
+        truth = _truth(outputs, input_node)
+        model_points = outputs["preprocess"]["model_coarse"].points.astype(np.float64)
+        radius = model_diameter(model_points)
+        add_points = model_points[np.linspace(0, len(model_points) - 1, min(fo.ADD_POINTS, len(model_points))).astype(int)]
+        scenes += 1
+        if len(truth) > 1:
+            upper = np.triu_indices(len(truth), 1)
+            add = pairwise_add(truth.transforms, truth.transforms, add_points)[upper]
+            sims.extend((1.0 - add / radius).tolist())
+            base = np.linalg.norm(truth.transforms[:, None, :3, 3] - truth.transforms[None, :, :3, 3], axis=-1)[upper]
+            distances.extend((base / radius).tolist())
+    sims, distances = np.array(sims), np.array(distances)
+    print(f"{scenes} scenes, {len(sims)} pairs of ground-truth robots; r = the model diameter")
+    print(f"sim = 1 - ADD / r: max {sims.max():.3f}, quantiles 1/10/50 % of 1 - sim {np.quantile(1 - sims, 0.01):.3f} / "
+          f"{np.quantile(1 - sims, 0.1):.3f} / {np.quantile(1 - sims, 0.5):.3f}; pairs with sim >= 0: {int((sims >= 0).sum())}")
+    print(f"base distance / r: min {distances.min():.3f}, 1 % quantile {np.quantile(distances, 0.01):.3f}")
+
+
 class HypothesisRecorder:
     """Wraps plugins.mrg.model.generate_hypotheses: keeps each call's result, the target superpoints
     (local frame) and the size of the grown region."""
@@ -291,6 +314,7 @@ def _ihg_table(rows: dict) -> None:
 
 
 if __name__ == "__main__":
-    if len(sys.argv) < 2 or sys.argv[1] not in ("theta", "ihg"):
-        sys.exit("usage: scripts/ablation_hypotheses.py theta|ihg [hydra overrides of +experiment=benchmark]")
-    {"theta": theta_study, "ihg": ihg_study}[sys.argv[1]](sys.argv[2:])
+    studies = {"theta": theta_study, "ihg": ihg_study, "pairs": pairs_study}
+    if len(sys.argv) < 2 or sys.argv[1] not in studies:
+        sys.exit("usage: scripts/ablation_hypotheses.py theta|ihg|pairs [hydra overrides of +experiment=benchmark]")
+    studies[sys.argv[1]](sys.argv[2:])

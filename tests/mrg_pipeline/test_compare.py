@@ -175,7 +175,7 @@ def test_ablation_rows_can_change_the_filter(tmp_path):
     assert method_config(cfg, compare, "no ICP", "filtered").filter.icp == "none"
     with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
         theta = compose("config", overrides=["+experiment=ablation_theta", f"cache.dir={tmp_path}"])
-    assert list(compare_config(theta.compare).thetas) == [0.4, 0.5, 0.6, 0.7, 0.8, 0.9]
+    assert list(compare_config(theta.compare).thetas) == [0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.99]
     with pytest.raises(ValueError, match=r"compare.rows.bad must be"):
         compare_config({"rows": {"bad": {"estimator": {"k": 4}}}})
 
