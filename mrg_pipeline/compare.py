@@ -12,8 +12,7 @@ benchmark config (``conf/experiment/benchmark.yaml``) plus a top-level ``compare
    ``filter_optimize``). Every node upstream of the estimator keeps its config, so the engine's
    cache computes the correspondences of each scene once and every method reuses them;
 2. writes the paper's Table 1/2 layout (MR, MP, MF, seconds per scene) as ``compare.md`` and
-   ``compare.json``, with rows for methods not implemented (CONSAC) and notes (PointCLM without
-   its learned embedding);
+   ``compare.json``, with rows for methods listed as not implemented and a note per method;
 3. plots (PNG, matplotlib Agg): MR/MP/MF against the number of instances per method (paper
    Fig. 11), mean and standard deviation of MR over ``compare.trials`` seeds on
    ``compare.trial_scenes`` scenes (Fig. 12), MR/MP/MF against the filter's theta on
@@ -47,13 +46,14 @@ log = logging.getLogger(__name__)
 
 # The comparison estimators live in plugins/estimators/; importing them registers their stages
 # (a no-op once plugins/estimators/__init__.py imports them itself).
-ESTIMATOR_MODULES = ("tlinkage", "ransacov", "ecc", "pointclm", "ppf", "direct")
+ESTIMATOR_MODULES = ("tlinkage", "ransacov", "ecc", "pointclm", "spectral_compat", "consac", "ppf", "direct")
 VARIANTS = ("filtered", "alone")
 DIRECT_STAGE = "direct_registrations"
 
 DISPLAY = {
     "sequential_ransac": "Sequential RANSAC", "tlinkage": "T-linkage", "ransacov": "RansaCov", "ecc": "ECC",
-    "pointclm": "PointCLM", "ppf": "PPF (Drost)", "consac": "CONSAC",
+    "pointclm": "PointCLM", "spectral_compat": "PointCLM w/o embedding (spectral_compat)", "ppf": "PPF (Drost)",
+    "consac": "CONSAC",
 }
 
 

@@ -1,12 +1,8 @@
-# PointCLM-style (Yuan et al. 2022), learning-free: the contrastive embedding is NOT used; spatial
-# compatibility pruning, spectral clustering with the eigengap number of instances, a RANSAC per cluster.
-# Defaults tuned on the synthetic val split (6 scenes, 33 UR10 instances, FPFH correspondences) for the
-# pipeline (estimator + filter_optimize, MF o2o):
-#   compat_factor 1.5 vs 2 vs 3 (x voxel): filtered MR 78.1 vs 74.7 %, alone MF 30.5 vs 23.0 vs 28.7 -> 1.5.
-#   min_degree 6 (3: same, 10: alone MF +5 but fewer weak instances kept), max_clusters 24 (40: no gain,
-#     twice the time), max_pruned 1500 (2500: no gain, twice the time).
-#   min_inliers 6 for the filter; scored on its own output (compare's "alone" rows) 25 is best of
-#     6/10/15/20/25 (alone MF 73.7): compare_methods.yaml sets that for those rows.
+# PointCLM (Yuan et al. 2022) with its learned contrastive embedding: pruning by embedding similarity and
+# spatial compatibility, eigengap spectral clustering, a RANSAC per cluster (plugins/estimators/pointclm.py).
+# Checkpoint: plugins/estimators/checkpoints/pointclm_ur10.pt, trained on the benchmark's UR10 train split
+# (python -m plugins.estimators.train_pointclm; see plugins/estimators/checkpoints/README.md).
+# The learning-free variant (compatibility only) is conf/estimator/spectral_compat.yaml.
 defaults:
   - /schema/pointclm@_here_
   - _self_
@@ -15,7 +11,3 @@ inputs:
   correspondences: correspondences.correspondences
   source: preprocess.model_coarse
   target: preprocess.scene_coarse
-compat_factor: 1.5
-min_degree: 6
-max_clusters: 24
-min_inliers: 6

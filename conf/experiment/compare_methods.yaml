@@ -16,7 +16,7 @@ defaults:
   - _self_
 
 compare:
-  methods: [sequential_ransac, tlinkage, ransacov, ecc, pointclm, ppf]
+  methods: [sequential_ransac, tlinkage, ransacov, ecc, spectral_compat, pointclm, consac, ppf]
   # filtered: estimator + filter_optimize (the pipeline); alone: the estimator's own output, as the
   # paper scores its baselines (direct_registrations stands in for the filter).
   variants: [filtered, alone]
@@ -29,13 +29,14 @@ compare:
     tlinkage: {min_cluster_size: 20}              # 55.4 (8: 14.6, 12: 37.1, 16: 51.8, 25: 55.4)
     ransacov: {min_gain: 30}                      # 57.9 (10: 19.6, 20: 56.0, 40: 56.8)
     ecc: {max_seeds: 300, min_cluster_size: 20}   # 65.4 (16: 63.8; 1000 seeds: 18.8)
-    pointclm: {min_inliers: 25}                   # 73.7 (6: 30.5, 15: 51.6, 20: 66.5)
+    spectral_compat: {min_inliers: 25}            # 73.7 (6: 30.5, 15: 51.6, 20: 66.5); was `pointclm`
     ppf: {min_votes: 150}                         # 70.1 (10: 16.7, 100: 65.4, 250: 49.1)
   nodes: {}                # replaced for every method, e.g. Table 8: {correspondences: <MRG matching node>}
-  not_implemented:
-    consac: "needs a learned sampler (Kluger et al. 2020); not implemented"
+  not_implemented: {}
   notes:
-    pointclm: "learning-free: spatial compatibility instead of the contrastive embedding"
+    spectral_compat: "learning-free PointCLM: spatial compatibility instead of the contrastive embedding"
+    pointclm: "learned contrastive embedding (checkpoints/pointclm_ur10.pt)"
+    consac: "learned conditional sampler (checkpoints/consac_ur10.pt)"
     ecc: "deterministic (no seed)"
     ppf: "votes on the clouds (no correspondences); deterministic"
     tlinkage: "local minimal samples"

@@ -10,7 +10,7 @@ defaults:
   - _self_
 
 compare:
-  methods: [mrg, sequential_ransac, tlinkage, ransacov, ecc, pointclm]
+  methods: [mrg, sequential_ransac, tlinkage, ransacov, ecc, spectral_compat]
   nodes:
     correspondences:
       stage: mrg_matching
@@ -23,7 +23,7 @@ compare:
     tlinkage: "on MRG's dense correspondences"
     ransacov: "on MRG's dense correspondences"
     ecc: "on MRG's dense correspondences"
-    pointclm: "on MRG's dense correspondences"
+    spectral_compat: "on MRG's dense correspondences"
   not_implemented: {}
   trials: 0
   thetas: []

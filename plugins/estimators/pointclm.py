@@ -1,72 +1,74 @@
-"""The ``pointclm`` stage: PointCLM-style clustering (after Yuan et al., ECCV 2022), learning-free.
+"""The ``pointclm`` stage: PointCLM (Yuan et al., ECCV 2022) with its learned contrastive embedding.
 
-PointCLM embeds the correspondences with a contrastively trained network, prunes outliers and
-clusters the embeddings spectrally. This variant does **not** use the learned embedding: the
-similarity of two correspondences is their spatial compatibility alone.
+1. embedding: a trained network (``pointclm_net.EmbeddingNet``, checkpoint
+   ``checkpoints/pointclm_ur10.pt``, trained by ``python -m plugins.estimators.train_pointclm``)
+   maps every correspondence to a unit vector f_i; s_ij = max(0, 1 - d_ij^2 / sigma^2) is the
+   spatial compatibility (``multi_common.compatibility``), also the network's attention weight;
+2. pruning, as the published evaluation does: a correspondence is kept when more than
+   ``min_degree`` others are both spatially compatible (s > ``prune_compat``) and similar in the
+   embedding (f_i.f_j > ``prune_similarity``); at most ``max_pruned`` (highest such degree) stay;
+3. clustering: eigengap number of instances and spectral clustering (k-means on the row-normalised
+   eigenvectors, ``spectral_compat.spectral_embedding``) of the affinity among the kept ones:
+   ``affinity=spatial`` uses s (the published code), ``joint`` uses s x max(0, f_i.f_j);
+4. a RANSAC per cluster, the best motion re-fitted on its inliers; clusters with fewer than
+   ``min_inliers`` inliers are dropped, duplicates (ADD < duplicate_factor x diameter) merged.
 
-1. spatial compatibility: s_ij = max(0, 1 - d_ij^2 / sigma^2), d_ij = | |p_i - p_j| - |q_i - q_j| |,
-   sigma = compat_factor x resolution (0 beyond the model's reach and for pairs at the same spot);
-2. pruning: correspondences compatible (s > 0) with fewer than ``min_degree`` others are outliers;
-   of the rest, at most ``max_pruned`` (highest compatibility degree) are kept;
-3. spectral clustering: the normalised Laplacian L = I - D^-1/2 W D^-1/2 of the kept ones; the
-   number of instances k is the position of the largest gap among its ``max_clusters`` + 1
-   smallest eigenvalues (the eigengap heuristic); k-means (seeded) on the row-normalised
-   eigenvectors of the k smallest;
-4. a RANSAC per cluster (local minimal samples, support counted within the cluster), the best
-   motion re-fitted on its inliers; clusters with fewer than ``min_inliers`` are dropped.
+The learning-free variant (compatibility only, no embedding) is the ``spectral_compat`` stage.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from scipy.cluster.vq import kmeans2
-from scipy.linalg import eigh
-from scipy.spatial import cKDTree
 
 from mrg_pipeline.artefacts import Correspondences, InstanceHypotheses, PointCloud
 from mrg_pipeline.registry import non_key, stage
 
 from . import multi_common as common
-from . import sampling
+from .spectral_compat import fit_clusters, spectral_embedding
 
 NAME = "pointclm"
+DEFAULT_CHECKPOINT = str(Path(__file__).resolve().parent / "checkpoints" / "pointclm_ur10.pt")
+AFFINITIES = ("spatial", "joint")
+
+_NETS: dict = {}  # checkpoint path + mtime -> network: loaded once per process
 
 
 @dataclass
 class PointCLMConfig:
-    # Point spacing (metres) the thresholds scale with; 0 = the scene's measured median NN spacing.
-    resolution: float = 0.0
-    # Inlier distance of a correspondence to a fitted motion: inlier_factor x resolution.
-    inlier_factor: float = 2.0
-    # Compatibility kernel width sigma = compat_factor x resolution.
-    compat_factor: float = 1.5
-    # Pairs closer than near_factor x resolution in the scene are not evidence (same spot).
-    near_factor: float = 2.0
-    # Pruning: a correspondence needs this many compatible partners.
+    # The embedding network (train_pointclm's output). The key holds the file's content, not its path.
+    checkpoint: str = non_key(DEFAULT_CHECKPOINT)
+    resolution: float = 0.0            # metres; 0 = the scene's median NN spacing
+    inlier_factor: float = 2.0         # inlier distance to a motion: inlier_factor x resolution
+    compat_factor: float = 1.5         # compatibility width sigma = compat_factor x resolution
+    near_factor: float = 2.0           # scene pairs closer than this x resolution are not evidence
+    # Pruning (published: s > 0.9, f.f > 0.85, more than 20 partners).
+    prune_compat: float = 0.5
+    prune_similarity: float = 0.85
     min_degree: int = 6
-    # At most this many correspondences (highest degree) are clustered (dense eigendecomposition).
     max_pruned: int = 1500
-    # Eigengap search range for the number of instances.
+    affinity: str = "spatial"
     max_clusters: int = 24
     kmeans_iterations: int = 50
-    # RANSAC per cluster.
     ransac_samples: int = 2000
     sample_radius_factor: float = 0.5
     edge_tolerance_factor: float = 1.0
     min_edge_factor: float = 0.08
     min_inliers: int = 6
     refine_iterations: int = 10
-    # Re-fitted motions closer than this x model diameter (ADD) are one instance.
     duplicate_factor: float = 0.05
-    # At most this many correspondences (the best matching scores) enter the (C, C) matrix.
-    max_correspondences: int = 6000
+    # At most this many correspondences (best matching scores) are embedded: the network's
+    # attention and the compatibility are (C, C).
+    max_correspondences: int = 4000
     seed: int = 0
     workers: int = non_key(2)
 
 
 def _check(config: PointCLMConfig) -> None:
+    common.require(NAME, config.affinity in AFFINITIES, f"affinity must be one of {AFFINITIES}, got '{config.affinity}'")
     for name in ("compat_factor", "sample_radius_factor", "edge_tolerance_factor"):
         common.require(NAME, getattr(config, name) > 0, f"{name} must be > 0, got {getattr(config, name)}")
     common.require(NAME, config.max_clusters >= 1, f"max_clusters must be >= 1, got {config.max_clusters}")
@@ -76,26 +78,25 @@ def _check(config: PointCLMConfig) -> None:
                    "max_pruned must be >= 3 and ransac_samples >= 1")
 
 
-def spectral_embedding(weights: np.ndarray, max_clusters: int) -> tuple[int, np.ndarray, np.ndarray]:
-    """Eigengap number of clusters k and the row-normalised (K, k) embedding of a similarity matrix.
+def load_net(path: str):
+    from .pointclm_net import load_checkpoint
 
-    weights: (K, K) symmetric, non-negative, zero diagonal, every row with a positive sum.
-    Returns (k, embedding, the max_clusters + 1 smallest eigenvalues of the normalised Laplacian).
-    """
-    count = len(weights)
-    degree = weights.sum(axis=1)
-    scale = 1.0 / np.sqrt(degree)
-    normalised = (weights * scale[:, None]) * scale[None, :]
-    top = min(max_clusters + 1, count)
-    # The largest eigenvalues of D^-1/2 W D^-1/2 are 1 - the smallest of L.
-    values, vectors = eigh(normalised.astype(np.float64), subset_by_index=[count - top, count - 1])
-    laplacian = 1.0 - values[::-1]
-    vectors = vectors[:, ::-1]
-    gaps = np.diff(laplacian)  # gaps[k - 1] = lambda_k - lambda_{k-1}: k clusters below the gap
-    k = int(np.argmax(gaps[: max_clusters])) + 1 if len(gaps) else 1
-    embedding = vectors[:, :k]
-    norms = np.linalg.norm(embedding, axis=1, keepdims=True)
-    return k, embedding / np.where(norms > 0, norms, 1.0), laplacian
+    stamp = (str(path), Path(path).stat().st_mtime_ns if Path(path).is_file() else None)
+    if stamp not in _NETS:
+        _NETS.clear()
+        _NETS[stamp] = load_checkpoint(path, f"{NAME}.checkpoint")[0]
+    return _NETS[stamp]
+
+
+def embed(net, src: np.ndarray, tgt: np.ndarray, compatibility: np.ndarray, diameter: float) -> np.ndarray:
+    """(C, channels) float32 unit embeddings of the correspondences (src, tgt (C, 3), compatibility (C, C))."""
+    import torch
+
+    from .pointclm_net import normalised_positions
+
+    positions = torch.from_numpy(normalised_positions(src, tgt, diameter))[None]
+    with torch.no_grad():
+        return net(positions, torch.from_numpy(compatibility)[None])[0].numpy()
 
 
 @stage(
@@ -104,16 +105,17 @@ def spectral_embedding(weights: np.ndarray, max_clusters: int) -> tuple[int, np.
     inputs={"correspondences": Correspondences, "source": PointCloud, "target": PointCloud},
     outputs={"hypotheses": InstanceHypotheses},
     config=PointCLMConfig,
+    source_files=("checkpoint",),
     code_dependencies=("plugins.preprocess.cloud_ops",),
 )
 def pointclm(config: PointCLMConfig, correspondences: Correspondences, source: PointCloud, target: PointCloud) -> dict:
-    """Instance hypotheses by compatibility pruning, eigengap spectral clustering and a RANSAC per cluster.
+    """Instance hypotheses by learned-embedding pruning, eigengap spectral clustering and a RANSAC per cluster.
 
-    Learning-free: PointCLM's contrastive embedding is replaced by spatial compatibility.
     Returns one world-frame motion per cluster with >= min_inliers inliers, scores = geometric
     overlap of the placed model with the scan (in [0, 1]), inlier_counts = its inliers in the cluster.
     """
     _check(config)
+    net = load_net(config.checkpoint)
     problem = common.prepare(NAME, correspondences, source, target, config.resolution, config.inlier_factor,
                              config.max_correspondences)
     empty = np.zeros((0, 4, 4))
@@ -121,47 +123,27 @@ def pointclm(config: PointCLMConfig, correspondences: Correspondences, source: P
         return common.emit(empty, np.zeros(0), problem)
     rng = np.random.default_rng(config.seed)
     sigma = config.compat_factor * problem.resolution
-    weights = common.compatibility(problem.src, problem.tgt, sigma, problem.diameter + sigma,
-                                   config.near_factor * problem.resolution)
-    degree = (weights > 0).sum(axis=1)
-    kept = np.flatnonzero(degree >= config.min_degree)
+    compat = common.compatibility(problem.src, problem.tgt, sigma, problem.diameter + sigma,
+                                  config.near_factor * problem.resolution)
+    feature = embed(net, problem.src, problem.tgt, compat, problem.diameter)
+    similarity = feature @ feature.T
+    degree = ((compat > config.prune_compat) & (similarity > config.prune_similarity)).sum(axis=1)
+    kept = np.flatnonzero(degree > config.min_degree)
     kept = np.sort(kept[np.argsort(-degree[kept], kind="stable")][: config.max_pruned])
     if len(kept) < config.min_inliers:
         return common.emit(empty, np.zeros(0), problem)
-    sub = weights[np.ix_(kept, kept)].astype(np.float64)
-    # Pruning can leave a row without partners among the kept ones: it joins no cluster.
+    sub = compat[np.ix_(kept, kept)].astype(np.float64)
+    if config.affinity == "joint":
+        sub = sub * np.clip(similarity[np.ix_(kept, kept)], 0.0, None)
     connected = sub.sum(axis=1) > 0
     kept, sub = kept[connected], sub[np.ix_(connected, connected)]
     if len(kept) < config.min_inliers:
         return common.emit(empty, np.zeros(0), problem)
-    k, embedding, _ = spectral_embedding(sub, config.max_clusters)
+    k, spectral, _ = spectral_embedding(sub, config.max_clusters)
     if k == 1:
         labels = np.zeros(len(kept), np.int64)
     else:
-        seed = int(rng.integers(2**31))
-        _, labels = kmeans2(embedding, k, iter=config.kmeans_iterations, minit="++", seed=seed)
-    transforms, counts = [], []
-    for label in range(k):
-        members = kept[labels == label]
-        if len(members) < config.min_inliers:
-            continue
-        src, tgt = problem.src[members], problem.tgt[members]
-        candidates, _ = sampling.generate_hypotheses(
-            rng, src, tgt, config.ransac_samples, config.sample_radius_factor * problem.diameter,
-            config.edge_tolerance_factor * problem.threshold, config.min_edge_factor * problem.diameter, cKDTree(tgt))
-        if len(candidates) == 0:
-            continue
-        support = sampling.score_hypotheses(candidates, src, tgt, problem.threshold)
-        best = int(np.argmax(support))
-        if support[best] < config.min_inliers:
-            continue
-        transform, inliers = sampling.refine_on_inliers(candidates[best], src, tgt, problem.threshold,
-                                                        config.refine_iterations)
-        if inliers.sum() < config.min_inliers:
-            continue
-        transforms.append(transform)
-        counts.append(int(inliers.sum()))
-    transforms_array = np.array(transforms).reshape(-1, 4, 4)
-    counts_array = np.array(counts, np.int64)
-    keep = common.suppress_duplicates(transforms_array, counts_array, problem, config.duplicate_factor)
-    return common.emit(transforms_array[keep], counts_array[keep], problem, config.workers)
+        _, labels = kmeans2(spectral, k, iter=config.kmeans_iterations, minit="++", seed=int(rng.integers(2**31)))
+    transforms, counts = fit_clusters(problem, kept, labels, k, config, rng)
+    keep = common.suppress_duplicates(transforms, counts, problem, config.duplicate_factor)
+    return common.emit(transforms[keep], counts[keep], problem, config.workers)
