@@ -64,6 +64,12 @@ def scenes_and_outputs(overrides: list[str], nodes: list[str]):
         yield scene, outputs, scene_cfg, bench.input_node
 
 
+def _add_points(model_points: np.ndarray) -> np.ndarray:
+    """The filter's ADD subsample of the coarse model (filter_optimize.ADD_POINTS, evenly strided)."""
+    count = min(fo.ADD_POINTS, len(model_points))
+    return model_points[np.linspace(0, len(model_points) - 1, count).astype(int)]
+
+
 def _truth(outputs: dict, input_node: str) -> GroundTruth:
     return next(v for v in outputs[input_node].values() if isinstance(v, GroundTruth))
 
@@ -138,7 +144,7 @@ def theta_study(overrides: list[str]) -> None:
         args = _filter_args(outputs)
         model_points = args["model"].points.astype(np.float64)
         radius = model_diameter(model_points)
-        add_points = model_points[np.linspace(0, len(model_points) - 1, min(fo.ADD_POINTS, len(model_points))).astype(int)]
+        add_points = _add_points(model_points)
         if len(truth) > 1:
             add = pairwise_add(truth.transforms, truth.transforms, add_points)
             upper = np.triu_indices(len(truth), 1)
@@ -155,7 +161,8 @@ def theta_study(overrides: list[str]) -> None:
                                                             "first_robots": 0, "first_duplicates": 0, "first_false": 0})
                 # the first suppression's survivors (before refinement and max_hypotheses): the robots
                 # they hit (15 deg / 0.2 m), the further hits of an already hit robot, the misses
-                first = hypotheses.transforms[counter.kept[0]] if counter.kept and counter.kept[0] else np.zeros((0, 4, 4))
+                kept = counter.kept[0] if counter.kept else []
+                first = hypotheses.transforms[kept] if kept else np.zeros((0, 4, 4))
                 hit = _hit_matrix(first, truth)
                 robots = int(hit.any(axis=0).sum())
                 row["first_robots"] += robots
@@ -199,7 +206,7 @@ def pairs_study(overrides: list[str]) -> None:
         truth = _truth(outputs, input_node)
         model_points = outputs["preprocess"]["model_coarse"].points.astype(np.float64)
         radius = model_diameter(model_points)
-        add_points = model_points[np.linspace(0, len(model_points) - 1, min(fo.ADD_POINTS, len(model_points))).astype(int)]
+        add_points = _add_points(model_points)
         scenes += 1
         if len(truth) > 1:
             upper = np.triu_indices(len(truth), 1)
@@ -209,8 +216,9 @@ def pairs_study(overrides: list[str]) -> None:
             distances.extend((base / radius).tolist())
     sims, distances = np.array(sims), np.array(distances)
     print(f"{scenes} scenes, {len(sims)} pairs of ground-truth robots; r = the model diameter")
-    print(f"sim = 1 - ADD / r: max {sims.max():.3f}, quantiles 1/10/50 % of 1 - sim {np.quantile(1 - sims, 0.01):.3f} / "
-          f"{np.quantile(1 - sims, 0.1):.3f} / {np.quantile(1 - sims, 0.5):.3f}; pairs with sim >= 0: {int((sims >= 0).sum())}")
+    gap = 1 - sims
+    print(f"sim = 1 - ADD / r: max {sims.max():.3f}, quantiles 1/10/50 % of 1 - sim {np.quantile(gap, 0.01):.3f} / "
+          f"{np.quantile(gap, 0.1):.3f} / {np.quantile(gap, 0.5):.3f}; pairs with sim >= 0: {int((sims >= 0).sum())}")
     print(f"base distance / r: min {distances.min():.3f}, 1 % quantile {np.quantile(distances, 0.01):.3f}")
 
 
@@ -301,7 +309,8 @@ def _ihg_table(rows: dict) -> None:
     """The table over the scenes so far (printed after every scene)."""
     print(f"\n## After {next(iter(rows.values()))['scenes']} scene(s)\n")
     print("| N_l | IHG | grown (scenes) | region size (mean) | GT robots touched by the coarse corr. | "
-          "coarse corr. per robot (median / min) | hypotheses (mean) | hypothesis recall | MR | MP | MF | network s/scene |")
+          "coarse corr. per robot (median / min) | hypotheses (mean) | hypothesis recall | MR | MP | MF | "
+          "network s/scene |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for (seeds, use_ihg), row in rows.items():
         summary = aggregate(row["metrics"])

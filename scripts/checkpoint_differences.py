@@ -80,7 +80,8 @@ def tensor_widths(tensors: dict, levels: int) -> list[tuple[str, str, str]]:
     """(what, the checkpoint's value read from its weight shapes, GeoTransformer 3DMatch's)."""
     backbone = []
     for level in range(levels):
-        expand = sorted(n for n in tensors if n.startswith(f"backbone.encoders.{level}.") and n.endswith("expand.linear.weight"))
+        prefix = f"backbone.encoders.{level}."
+        expand = sorted(n for n in tensors if n.startswith(prefix) and n.endswith("expand.linear.weight"))
         if expand:
             backbone.append(str(int(tensors[expand[-1]].shape[0])))
     out = [("backbone channels per level", "-".join(backbone), "64-128-256-512 (init_dim 64, doubled per stage)")]

@@ -32,11 +32,17 @@ ROWS = {
     "Table 3 ID3 + NMM": {"use_ram": False},
     "Table 4 without IFT": {"use_ift": False},
     "Table 5 None & None": {"embedding_ram": "none", "embedding_nmm": "none"},
+    "Table 5 GEO & None": {"embedding_nmm": "none"},
+    "Table 5 GEO & GEO": {"embedding_nmm": "geo"},
     "Table 5 GEO & GDE": {"embedding_nmm": "gde"},
     "Table 5 GDE & GDE": {"embedding_ram": "gde", "embedding_nmm": "gde"},
     "Table 5 GDE & AGE": {"embedding_ram": "gde"},
+    "Table 5 AGE & AGE": {"embedding_ram": "age"},
+    "Table 5 None & AGE": {"embedding_ram": "none"},
+    "Table 6 k=4": {"k": 4},
     "Table 6 k=8": {"k": 8},
     "Table 6 k=32": {"k": 32},
+    "Table 6 k=48": {"k": 48},
     "Table 6 k=64": {"k": 64},
 }
 
@@ -67,8 +73,9 @@ def main(argv: list[str]) -> int:
         seconds = []
         for index, sample in enumerate(samples):
             src, tgt, gt = sample["src"], sample["tgt"], sample["gt"]
-            batch = build_inputs(src["fine_points"].numpy().astype(np.float64), tgt["fine_points"].numpy().astype(np.float64),
-                                 cfg, target_labels=tgt["fine_labels"].numpy(), gt_transforms=gt["transforms"].numpy())
+            source, target = (cloud["fine_points"].numpy().astype(np.float64) for cloud in (src, tgt))
+            batch = build_inputs(source, target, cfg, target_labels=tgt["fine_labels"].numpy(),
+                                 gt_transforms=gt["transforms"].numpy())
             tick = time.process_time()
             loss = criterion(net(batch), batch)
             optimizer.zero_grad(set_to_none=True)

@@ -20,7 +20,8 @@ that layout end to end. What PointCLM's three scripts write, and what this write
   (C = 10000 there; here the smallest voxelised scan of the set caps it, so every row is as long).
 
 Pair i is scene i of the generated split; the benchmark finds them with split sizes that put
-them in its split (``+benchmark.scan2cad.train_size=0 +benchmark.scan2cad.val_size=0 +benchmark.scan2cad.test_size=<P>`` for test).
+them in its split (for test: ``+benchmark.scan2cad.train_size=0 +benchmark.scan2cad.val_size=0``
+``+benchmark.scan2cad.test_size=<P>``).
 
     python -m plugins.dataset.scan2cad.make_layout --out /tmp/scan2cad_synth --scenes 3
     python -m mrg_pipeline +experiment=benchmark input=scan2cad_pair benchmark.scan2cad.root=/tmp/scan2cad_synth \\

@@ -56,7 +56,8 @@ def test_files_are_laid_out_as_pointclms_scripts_write_them(layout):
             assert raw["scan"].dtype == np.float64
         with np.load(pair_file(out, index)) as extracted:          # extract_feature.py's --save_root
             assert sorted(extracted.files) == ["scan", "scan_ft", "shape", "shape_ft", "trans"]
-            assert len(extracted["scan_ft"]) == len(extracted["scan"]) and len(extracted["shape_ft"]) == len(extracted["shape"])
+            assert len(extracted["scan_ft"]) == len(extracted["scan"])
+            assert len(extracted["shape_ft"]) == len(extracted["shape"])
         pair = read_pair(pair_file(out, index))
         assert np.allclose(pair.trans, truth.transforms) and instance_count(pair_file(out, index)) == len(truth)
         rows = read_correspondences(out / CORRESPONDENCE_FILE, index)

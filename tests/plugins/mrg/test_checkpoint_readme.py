@@ -16,7 +16,8 @@ END = "<!-- end of generated table -->"
 
 
 def _script():
-    spec = importlib.util.spec_from_file_location("checkpoint_differences", ROOT / "scripts" / "checkpoint_differences.py")
+    path = ROOT / "scripts" / "checkpoint_differences.py"
+    spec = importlib.util.spec_from_file_location("checkpoint_differences", path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
