@@ -36,6 +36,11 @@ from plugins.preprocess import cloud_ops as ops
 
 ICP_METHODS = ("point_to_plane", "point_to_point", "none")
 ICP_PAIRS = ("final_scene_to_model", "scene_to_model", "model_to_scene")
+OVERLAP_DISTANCES = ("point", "plane")
+# With overlap_distance=plane a model point counts when the nearest scene point within this many
+# d_th is within d_th along that point's normal: the plane reaches across the gaps between scan
+# points, not beyond the next one.
+PLANE_REACH = 2.0
 
 # ADD needs only a mean distance over the model: a fixed subsample is exact enough and keeps
 # pairwise_add's (A, B, N, 3) temporaries small.
@@ -50,6 +55,10 @@ class FilterOptimizeConfig:
     resolution: float = 0.0
     # d_th = overlap_factor x pr decides which model points overlap the scene (paper: 1.5 pr).
     overlap_factor: float = 1.5
+    # The distance the overlap and the inlier selection measure (paper Table 9): "point", a model
+    # point's distance to the nearest scene point; "plane", its distance along that scene point's
+    # normal (the nearest one within PLANE_REACH x d_th), which does not grow with the scan's spacing.
+    overlap_distance: str = "point"
     # Only the best max_hypotheses (by overlap, after suppression) are refined: bounds the cost
     # when an estimator returns thousands of hypotheses.
     max_hypotheses: int = 64
@@ -121,6 +130,11 @@ def _check(config: FilterOptimizeConfig, model: PointCloud, scene: PointCloud, m
            scene_fine: PointCloud) -> None:
     if config.icp not in ICP_METHODS:
         raise ValueError(f"filter_optimize.icp must be one of {ICP_METHODS}, got {config.icp!r}")
+    if config.overlap_distance not in OVERLAP_DISTANCES:
+        raise ValueError(f"filter_optimize.overlap_distance must be one of {OVERLAP_DISTANCES}, got {config.overlap_distance!r}")
+    if config.overlap_distance == "plane" and (scene.normals is None or scene_fine.normals is None):
+        raise ValueError("filter_optimize: overlap_distance plane needs scene and scene_fine normals; run preprocess or "
+                         "set overlap_distance: point")
     if config.icp_pairs not in ICP_PAIRS:
         raise ValueError(f"filter_optimize.icp_pairs must be one of {ICP_PAIRS}, got {config.icp_pairs!r}")
     if not 0 <= config.min_overlap_explained <= 1:
@@ -141,18 +155,30 @@ class _Overlap:
     """Overlap of a placed model with a scene, on fixed clouds (local frames)."""
 
     def __init__(self, model_points: np.ndarray, scene_points: np.ndarray, distance: float, workers: int,
-                 tree: cKDTree | None = None) -> None:
+                 tree: cKDTree | None = None, scene_normals: np.ndarray | None = None) -> None:
         self.model = model_points
         self.scene = scene_points
         self.tree = cKDTree(scene_points) if tree is None else tree
         self.distance = distance
         self.workers = workers
+        # (M, 3) scene normals: distances along them (overlap_distance=plane); None: point distances.
+        self.normals = scene_normals
+
+    def _query(self, placed: np.ndarray, distance: float) -> tuple[np.ndarray, np.ndarray]:
+        """(K,) distances of placed points (K, 3) to the scene (inf beyond ``distance``) and nearest rows."""
+        reach = distance if self.normals is None else PLANE_REACH * distance
+        d, nearest = self.tree.query(placed, k=1, distance_upper_bound=reach, workers=self.workers)
+        if self.normals is None:
+            return d, nearest
+        rows = np.flatnonzero(np.isfinite(d))
+        along = np.full(len(d), np.inf)
+        along[rows] = np.abs(np.einsum("ij,ij->i", placed[rows] - self.scene[nearest[rows]], self.normals[nearest[rows]]))
+        return np.where(along <= distance, along, np.inf), nearest
 
     def pairs(self, transform: np.ndarray, distance: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(model rows, scene rows, distances) of model points within ``distance`` of the scene."""
         distance = self.distance if distance is None else distance
-        d, nearest = self.tree.query(transform_points(transform, self.model), k=1, distance_upper_bound=distance,
-                                     workers=self.workers)
+        d, nearest = self._query(transform_points(transform, self.model), distance)
         hit = np.isfinite(d)
         return np.flatnonzero(hit), nearest[hit], d[hit]
 
@@ -166,7 +192,7 @@ class _Overlap:
         for start in range(0, len(transforms), per_batch):
             chunk = np.asarray(transforms[start:start + per_batch], np.float64)
             placed = np.einsum("hij,nj->hni", chunk[:, :3, :3], self.model) + chunk[:, None, :3, 3]
-            d, _ = self.tree.query(placed.reshape(-1, 3), k=1, distance_upper_bound=self.distance, workers=self.workers)
+            d, _ = self._query(placed.reshape(-1, 3), self.distance)
             out.append(np.isfinite(d).reshape(len(chunk), -1).sum(axis=1) / len(self.model))
         return np.concatenate(out) if out else np.zeros(0)
 
@@ -401,7 +427,9 @@ def filter_optimize(config: FilterOptimizeConfig, hypotheses: InstanceHypotheses
     if radius <= 0:
         raise ValueError("filter_optimize: the model's points all coincide; wire preprocess.model_coarse as model")
     add_points = model_points[np.linspace(0, len(model_points) - 1, min(ADD_POINTS, len(model_points))).astype(np.int64)]
-    overlap = _Overlap(model_points, scene_points, d_th, config.workers, scene_tree)
+    plane = config.overlap_distance == "plane"
+    overlap = _Overlap(model_points, scene_points, d_th, config.workers, scene_tree,
+                       scene.normals.astype(np.float64) if plane else None)
 
     # 1-2: rank by overlap, suppress duplicates, in the coarse clouds' local frames.
     local = world_to_local(hypotheses.transforms, model.origin, scene.origin)
@@ -423,7 +451,8 @@ def filter_optimize(config: FilterOptimizeConfig, hypotheses: InstanceHypotheses
     fine_distance = config.icp_fine_factor * fine_resolution
     # Final overlap is judged on the fine clouds: at the coarse grid's d_th (~6 cm) a model placed
     # on a similar robot or on clutter still "overlaps" 40 %, at the fine grid's it does not.
-    fine_overlap = _Overlap(fine_model, fine_scene, config.overlap_factor * fine_resolution, config.workers, fine_tree)
+    fine_overlap = _Overlap(fine_model, fine_scene, config.overlap_factor * fine_resolution, config.workers, fine_tree,
+                            fine_normals if plane else None)
     refined = []
     for i in kept:
         transform = _refine_inliers(local[i], overlap, config)
