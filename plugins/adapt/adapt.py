@@ -87,8 +87,9 @@ class AdaptConfig:
     urdf: UrdfConfig = field(default_factory=UrdfConfig)
     init_weights: str = DEFAULT_CHECKPOINT  # the network adapted (the shipped one)
     # CPU minutes of the whole run (cells, samples, training, validation; this process and its
-    # workers; resumed runs included): at most this many minutes on an idle 2-core machine. The
-    # budget is checked before each epoch after the first, against the longest epoch so far.
+    # workers; resumed runs included): at most this many minutes on an idle 2-core machine. An
+    # epoch starts only while the budget left covers the longest epoch so far; a budget spent on
+    # the cells and samples keeps the starting network.
     budget_minutes: float = 30.0
     cells: DatasetConfig = field(default_factory=_cells)
     train_scenes: int = 10                 # cells of the robot to train on ...

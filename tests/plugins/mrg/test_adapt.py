@@ -206,3 +206,12 @@ def test_the_experiment_stores_the_network_for_the_model(compose_config, tmp_pat
     assert weights_from_checkpoint(str(stored)).digest() == \
         weights_from_checkpoint(report["weights"]).digest()
     assert adapted_checkpoint(robot_stl, str(store)) == str(stored)
+
+
+@pytest.mark.slow
+def test_a_spent_budget_trains_no_epoch_and_keeps_the_starting_network(tmp_path, robot_stl, tiny_checkpoint):
+    report = adapt(_tiny_adapt(tmp_path, robot_stl, tiny_checkpoint, budget_minutes=1e-4, max_epochs=3))
+    assert [row["epoch"] for row in report["validation"]] == [0]
+    assert report["kept_starting_network"] and report["weights"] == tiny_checkpoint
+    spent = json.loads((Path(report["work_dir"]) / "state.json").read_text())["seconds"]
+    assert spent >= 60 * 1e-4
