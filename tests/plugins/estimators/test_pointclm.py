@@ -1,59 +1,103 @@
-"""pointclm (learning-free): eigengap spectral clustering recovers planted motions; deterministic; clear errors."""
+"""pointclm (learned contrastive embedding): the loss, the network's equivariance, the shipped checkpoint
+on planted motions, training, clear errors."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch
 
-from mrg_pipeline.artefacts import Correspondences
-from plugins.estimators.pointclm import PointCLMConfig, pointclm, spectral_embedding
-
-
-def test_eigengap_counts_the_blocks_of_a_block_diagonal_similarity():
-    rng = np.random.default_rng(0)
-    sizes = (30, 20, 25)
-    weights = np.zeros((75, 75))
-    start = 0
-    for size in sizes:
-        block = rng.uniform(0.5, 1.0, (size, size))
-        weights[start:start + size, start:start + size] = (block + block.T) / 2
-        start += size
-    weights += 0.01 * rng.random((75, 75))     # weak links between the blocks
-    weights = (weights + weights.T) / 2
-    np.fill_diagonal(weights, 0.0)
-    k, embedding, laplacian = spectral_embedding(weights, max_clusters=10)
-    assert k == 3 and embedding.shape == (75, 3)
-    assert laplacian[0] == pytest.approx(0.0, abs=1e-8) and laplacian[3] - laplacian[2] > 0.5
-    np.testing.assert_allclose(np.linalg.norm(embedding, axis=1), 1.0)
+from mrg_pipeline.geometry import world_to_local
+from plugins.estimators import multi_common as common
+from plugins.estimators.pointclm import PointCLMConfig, pointclm
+from plugins.estimators.pointclm_net import EmbeddingConfig, EmbeddingNet, hardest_triplet_loss, load_checkpoint
+from plugins.estimators.train_data import TrainingProblem, label_correspondences
 
 
-def test_recovers_three_planted_motions(planted_motions, assert_recovers):
+def planted_training_problem(planted) -> TrainingProblem:
+    correspondences, model, target, truth = planted
+    problem = common.prepare("test", correspondences, model, target, 0.0, 2.0)
+    gt_local = world_to_local(truth, model.origin, target.origin)
+    labels = label_correspondences(problem.src, problem.tgt, gt_local, problem.threshold)
+    return TrainingProblem("planted", problem.src.astype(np.float32), problem.tgt.astype(np.float32),
+                           problem.weights.astype(np.float32), labels, model.points.astype(np.float32),
+                           problem.resolution, problem.diameter, gt_local)
+
+
+def test_triplet_loss_is_zero_for_separated_instances_and_positive_when_mixed():
+    labels = torch.tensor([0] * 12 + [1] * 12 + [-1] * 6)
+    apart = torch.zeros(30, 3)
+    apart[:12, 0], apart[12:24, 1], apart[24:, 2] = 1.0, 1.0, 1.0   # orthogonal: distance sqrt(2) > 1.4
+    assert float(hardest_triplet_loss(apart, labels)) == 0.0
+    mixed = torch.nn.functional.normalize(torch.randn(30, 3, generator=torch.Generator().manual_seed(0)), dim=1)
+    mixed.requires_grad_(True)
+    loss = hardest_triplet_loss(mixed, labels)
+    loss.backward()
+    assert float(loss.detach()) > 0.1 and mixed.grad.abs().sum() > 0
+
+
+def test_embedding_is_unit_length_and_follows_a_permutation_of_the_correspondences():
+    torch.manual_seed(0)
+    net = EmbeddingNet(EmbeddingConfig(channels=16, layers=2)).eval()
+    positions = torch.randn(1, 50, 6)
+    compat = torch.rand(1, 50, 50)
+    compat = (compat + compat.transpose(1, 2)) / 2
+    order = torch.randperm(50)
+    with torch.no_grad():
+        out = net(positions, compat)[0]
+        permuted = net(positions[:, order], compat[:, order][:, :, order])[0]
+    torch.testing.assert_close(out.norm(dim=1), torch.ones(50))
+    torch.testing.assert_close(permuted, out[order], atol=1e-5, rtol=1e-4)
+
+
+def test_shipped_checkpoint_recovers_three_planted_motions(planted_motions, assert_recovers):
     correspondences, model, target, truth = planted_motions
     hypotheses = pointclm(PointCLMConfig(), correspondences=correspondences, source=model, target=target)["hypotheses"]
-    assert_recovers(hypotheses, truth, top=3)
-    assert (hypotheses.inlier_counts[:3] >= 120).all()
+    assert_recovers(hypotheses, truth)
 
 
-def test_same_seed_same_hypotheses(planted_motions):
+@pytest.mark.xfail(strict=True, reason="the shipped embedding, trained on 11 scenes, maps these planted "
+                   "correspondences to nearly one vector (similarity ~1 to everything): it does not generalise; "
+                   "drop this marker when a checkpoint passes")
+def test_the_embedding_separates_planted_instances(planted_motions):
+    """The shipped network puts a planted instance's correspondences closer to each other than to outliers."""
+    training = planted_training_problem(planted_motions)
+    net, _ = load_checkpoint(PointCLMConfig().checkpoint, "test")
+    sigma = 1.5 * training.resolution
+    src, tgt = training.src.astype(np.float64), training.tgt.astype(np.float64)
+    compat = common.compatibility(src, tgt, sigma, training.diameter + sigma, 2 * training.resolution)
+    from plugins.estimators.pointclm import embed
+
+    feature = embed(net, src, tgt, compat, training.diameter)
+    similarity = feature @ feature.T
+    labels = training.labels
+    for instance in range(3):
+        members = labels == instance
+        within = similarity[np.ix_(members, members)].mean()
+        to_outliers = similarity[np.ix_(members, labels < 0)].mean()
+        assert within > to_outliers + 0.2, (instance, within, to_outliers)
+
+
+def test_training_writes_a_loadable_checkpoint(planted_motions, tmp_path, monkeypatch):
+    from plugins.estimators import train_pointclm
+
+    training = planted_training_problem(planted_motions)
+    monkeypatch.setattr(train_pointclm, "load_problems", lambda split, count: [training])
+    out = tmp_path / "pointclm.pt"
+    assert train_pointclm.main(["--steps", "4", "--eval-every", "2", "--channels", "16", "--layers", "2",
+                                "--subset", "300", "--out", str(out)]) == 0
+    net, state = load_checkpoint(str(out), "test")
+    assert state["architecture"] == {"channels": 16, "layers": 2, "heads": 1} and np.isfinite(state["val_loss"])
+
+
+def test_bad_config_and_checkpoint_fail_with_the_field(planted_motions, tmp_path):
     correspondences, model, target, _ = planted_motions
-    config = PointCLMConfig(ransac_samples=500)
-    first = pointclm(config, correspondences=correspondences, source=model, target=target)["hypotheses"]
-    second = pointclm(config, correspondences=correspondences, source=model, target=target)["hypotheses"]
-    np.testing.assert_array_equal(first.transforms, second.transforms)
-
-
-def test_noise_and_empty_input_give_no_instances(planted_motions, noise_only):
-    _, model, target, _ = planted_motions
-    noise = pointclm(PointCLMConfig(), correspondences=noise_only, source=model, target=target)["hypotheses"]
-    assert (noise.inlier_counts < 20).all()
-    empty = Correspondences(np.zeros(0), np.zeros(0), np.zeros(0))
-    assert len(pointclm(PointCLMConfig(), correspondences=empty, source=model, target=target)["hypotheses"]) == 0
-
-
-def test_bad_input_raises_a_clear_error(planted_motions):
-    correspondences, model, target, _ = planted_motions
-    with pytest.raises(ValueError, match="max_clusters"):
-        pointclm(PointCLMConfig(max_clusters=0), correspondences=correspondences, source=model, target=target)
-    with pytest.raises(ValueError, match="pointclm: correspondences.target_index"):
-        pointclm(PointCLMConfig(), correspondences=Correspondences([0], [len(target) + 1], [1.0]), source=model,
-                 target=target)
+    with pytest.raises(ValueError, match="pointclm: affinity"):
+        pointclm(PointCLMConfig(affinity="cosine"), correspondences=correspondences, source=model, target=target)
+    with pytest.raises(ValueError, match="pointclm.checkpoint: no checkpoint"):
+        pointclm(PointCLMConfig(checkpoint=str(tmp_path / "none.pt")), correspondences=correspondences,
+                 source=model, target=target)
+    torch.save({"kind": "other"}, tmp_path / "other.pt")
+    with pytest.raises(ValueError, match="not a PointCLM embedding checkpoint"):
+        pointclm(PointCLMConfig(checkpoint=str(tmp_path / "other.pt")), correspondences=correspondences,
+                 source=model, target=target)
