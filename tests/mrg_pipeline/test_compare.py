@@ -171,8 +171,15 @@ def test_ablation_rows_can_change_the_filter(tmp_path):
     with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
         cfg = compose("config", overrides=["+experiment=ablation_icp", f"cache.dir={tmp_path}"])
     compare = compare_config(cfg.compare)
-    assert method_config(cfg, compare, "point-to-point", "filtered").filter.icp == "point_to_point"
-    assert method_config(cfg, compare, "no ICP", "filtered").filter.icp == "none"
+    # Table 9 as the paper means it: the distance of the overlap / inlier filtering
+    assert method_config(cfg, compare, "point-to-point", "filtered").filter.overlap_distance == "point"
+    assert method_config(cfg, compare, "point-to-plane", "filtered").filter.overlap_distance == "plane"
+    assert method_config(cfg, compare, "ICP point-to-point (extra)", "filtered").filter.icp == "point_to_point"
+    assert method_config(cfg, compare, "no ICP (extra)", "filtered").filter.icp == "none"
+    from mrg_pipeline.dag import build_pipeline
+
+    assert build_pipeline(method_config(cfg, compare, "point-to-plane", "filtered")).nodes["filter"].config \
+        .overlap_distance == "plane"
     with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
         theta = compose("config", overrides=["+experiment=ablation_theta", f"cache.dir={tmp_path}"])
     assert list(compare_config(theta.compare).thetas) == [0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.99]
