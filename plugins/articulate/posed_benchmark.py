@@ -18,7 +18,8 @@ paper's thresholds):
   (``--surface-percentile``) of their point-to-surface distances to the fitted link (nearest link
   sample, along its normal) at most 1 cm. Not the 90th: the scanners' range noise (up to 5 mm
   sigma, whose 90th percentile is 8 mm) puts it near 1 cm at the true link frames already; not the
-  median: a link turned about an axis in its side faces' planes leaves half its points in place. The same measure with the true link frames (what the scan noise allows) and with the
+  median: a link turned about an axis in its side faces' planes leaves half its points in place.
+  The same measure with the true link frames (what the scan noise allows) and with the
   rigid pose at the nominal configuration (the filter's, before the fit) is reported beside it;
 * the base pose's rotation / translation errors before (filter) and after (articulate) the fit;
 * the articulate stage's compute seconds per instance it was given.
@@ -57,7 +58,8 @@ def _posed_samples(kinematics, frames: np.ndarray):
 
 def _link_distance(kinematics, frames: np.ndarray, points: np.ndarray, owner: np.ndarray, min_points: int,
                    percentile: float) -> np.ndarray:
-    """(L,) the ``percentile`` of the point-to-surface distances of each link's scan points (``owner``) to the link posed at
+    """(L,) the ``percentile`` of the point-to-surface distances of each link's scan points
+    (``owner``) to the link posed at
     ``frames``; NaN for a link with fewer than ``min_points`` points."""
     posed, normals, link = _posed_samples(kinematics, frames)
     links = len(kinematics.link_names)
@@ -78,7 +80,8 @@ def _link_distance(kinematics, frames: np.ndarray, points: np.ndarray, owner: np
 
 
 def scene_figures(kinematics, articulations, fitted_registrations, rigid_registrations, metrics, truth, scene,
-                  record: dict, min_link_points: int, min_surface_points: int, surface_percentile: float = 75.0) -> dict:
+                  record: dict, min_link_points: int, min_surface_points: int,
+                  surface_percentile: float = 75.0) -> dict:
     """The per-instance figures of one scene (module docstring)."""
     from plugins.io.urdf import link_transforms
 
@@ -293,17 +296,19 @@ def markdown(result: dict) -> str:
     lines = [f"split {result['split']} ({result['root']})",
              f"articulate: {num(result['articulate_seconds_per_instance'])} s per instance",
              "", "| tier | MF (filter) | MF strict (filter) | robots matched | fitted | joints (>= "
-             f"{result['min_link_points']} pts) | joint err median deg | p90 | max | first joint as base yaw + joint: median / p90 | rigid (nominal q) median / p90 |"
+             f"{result['min_link_points']} pts) | joint err median deg | p90 | max |"
+             " first joint as base yaw + joint: median / p90 | rigid (nominal q) median / p90 |"
              " surface <= 1 cm: fitted / truth / rigid % | base RE / TE median: filter -> articulate |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for tier, row in {**result["tiers"], "all": result["overall"]}.items():
         pose = result["base_pose"].get(tier, {})
         joint, rigid, share = row["joint_error_deg"], row["joint_error_rigid_deg"], row["surface_within_1cm"]
+        combined = row["joint_error_combined_first_deg"]
         lines.append(
             f"| {tier} | {pct(pose.get('MF_o2o'))} ({pct(pose.get('filter_MF_o2o'))}) | "
             f"{pct(pose.get('MF_o2o_strict'))} ({pct(pose.get('filter_MF_o2o_strict'))}) | {row['instances']} | "
             f"{row['fitted']} | {joint['n']} | {num(joint['median'])} | {num(joint['p90'])} | {num(joint['max'])} | "
-            f"{num(row['joint_error_combined_first_deg']['median'])} / {num(row['joint_error_combined_first_deg']['p90'])} | "
+            f"{num(combined['median'])} / {num(combined['p90'])} | "
             f"{num(rigid['median'])} / {num(rigid['p90'])} | {pct(share['fitted'])} / {pct(share['truth'])} / "
             f"{pct(share['rigid'])} | {num(row['rigid_re_deg']['median'])} deg {num(row['rigid_te_mm']['median'], 1)}"
             f" mm -> {num(row['base_re_deg']['median'])} deg {num(row['base_te_mm']['median'], 1)} mm |")

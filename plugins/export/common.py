@@ -246,7 +246,8 @@ def linked_instances(stage_name: str, placed: PlacedInstances, articulations, ki
                          f"{names}; give the URDF the name of its model (input.model_name)")
     rows = np.flatnonzero(placed.model_index == model).astype(np.int64)
     actuated = kinematics.actuated
-    missing = [kinematics.joint_names[j] for j in actuated if kinematics.joint_names[j] not in articulations.joint_names]
+    missing = [kinematics.joint_names[j] for j in actuated
+               if kinematics.joint_names[j] not in articulations.joint_names]
     if missing:
         raise ValueError(f"{stage_name}: the articulations have no value of joints {missing}; wire the kinematics "
                          "node the articulate node read")

@@ -310,7 +310,8 @@ def _add_robot(spec: mujoco.MjSpec, body, name: str, linked, k: int, transform: 
             limited = kind != "continuous" and bool(np.isfinite(low) and np.isfinite(high))
             link_body.add_joint(name=f"{name}/{kinematics.joint_names[j]}", type=_JOINT_TYPES[kind],
                                 axis=kinematics.joint_axes[j].tolist(), ref=float(linked.joint_values[k, j]),
-                                limited=mujoco.mjtLimited.mjLIMITED_TRUE if limited else mujoco.mjtLimited.mjLIMITED_FALSE,
+                                limited=(mujoco.mjtLimited.mjLIMITED_TRUE if limited
+                                         else mujoco.mjtLimited.mjLIMITED_FALSE),
                                 range=[float(low), float(high)] if limited else [0.0, 0.0])
             leader = int(kinematics.joint_mimic[j])
             if leader >= 0:

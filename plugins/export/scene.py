@@ -29,7 +29,8 @@ Files of the bundle (all coordinates in the scan's world frame, metres):
     own but the kinematic tree below it: a node ``<instance>/<link>`` per link, the child of its
     parent link's node (the root link's of the instance node), whose matrix is the link's frame in
     its parent's at the fitted configuration, so its world matrix is the fit's link frame; each
-    link's mesh is stored once (``<model>/<link>``) and shared by the instances. glTF's Y-up convention is *not* applied: node matrices equal ``T``
+    link's mesh is stored once (``<model>/<link>``) and shared by the instances. glTF's Y-up
+    convention is *not* applied: node matrices equal ``T``
     exactly, so a Z-up scan shows lying on its side in Y-up viewers.
 ``residual.ply``
     Binary little-endian PLY of every scan point (full resolution) farther than
@@ -279,8 +280,8 @@ def placed_residual_mask(scene: PointCloud, placed: PlacedInstances, distance: f
         if linked is not None and index == linked.model:
             for k, row in enumerate(linked.rows):  # a loop over instances; each posed model is its own
                 transform = placed.registrations.transforms[row]
-                residual &= residual_mask(scene, transform[None], _posed_links(linked, k, transform, spacing,
-                                                                                max_samples, rng), np.zeros(3), distance)
+                posed = _posed_links(linked, k, transform, spacing, max_samples, rng)
+                residual &= residual_mask(scene, transform[None], posed, np.zeros(3), distance)
             continue
         transforms = placed.registrations.transforms[placed.model_index == index]
         if len(transforms):
