@@ -31,6 +31,9 @@ compare:
     ecc: {max_seeds: 300, min_cluster_size: 20}   # 65.4 (16: 63.8; 1000 seeds: 18.8)
     spectral_compat: {min_inliers: 25}            # 73.7 (6: 30.5, 15: 51.6, 20: 66.5); was `pointclm`
     ppf: {min_votes: 150}                         # 70.1 (10: 16.7, 100: 65.4, 250: 49.1)
+    # the learned ones, on the first 5 val scenes (docs/compare_methods_learned.md):
+    consac: {min_gain: 30, min_inliers: 25}       # 57.6 (6 / 6: 31.0)
+    pointclm: {min_inliers: 25}                   # 70.0 (6: 33.0)
   nodes: {}                # replaced for every method, e.g. Table 8: {correspondences: <MRG matching node>}
   not_implemented: {}
   notes:
