@@ -24,12 +24,11 @@ from hydra.utils import get_original_cwd
 from omegaconf import DictConfig, OmegaConf
 
 from .artefacts import FileBundle, Metrics, Registrations
-from .benchmark import run_benchmark_cli
 from .cache import Cache, write_bytes_atomic
 from .config import conf_dir, register_schemas
 from .dag import Pipeline, PipelineError, build_pipeline
 from .models import expand_models
-from .registry import RUN_FILE_FINALISERS, RegistryError
+from .registry import RUN_FILE_FINALISERS, RegistryError, application_for, load_plugins
 from .runner import Interrupted, RunResult, StageError, run_pipeline
 
 log = logging.getLogger("mrg_pipeline")
@@ -398,15 +397,22 @@ def check_output_dir(argv: list[str]) -> None:
         raise UserError(f"cannot write the output dir {value} ({key}): {problem}; choose another with {key}=...")
 
 
-def run_cli(cfg: DictConfig, output_dir: Path) -> float:
-    """The main job: one pipeline run (or, with ``compare`` / ``benchmark`` in the config, those)."""
-    remove_earlier_outputs(output_dir)
-    if cfg.get("compare") is not None:  # +experiment=compare_methods: every estimator (mrg_pipeline/compare.py)
-        from .compare import run_compare_cli
+def command_line_overrides() -> list[str]:
+    """The overrides of the running Hydra app's command line, as typed; [] outside a Hydra app."""
+    try:
+        return list(HydraConfig.get().overrides.task)
+    except Exception:  # not inside a Hydra app (tests compose configs directly)
+        return []
 
-        return run_compare_cli(cfg, output_dir)
-    if cfg.get("benchmark") is not None:  # +experiment=benchmark: a whole split (mrg_pipeline/benchmark.py)
-        return run_benchmark_cli(cfg, output_dir)
+
+def run_cli(cfg: DictConfig, output_dir: Path) -> float:
+    """The main job: one pipeline run, or the application a plugin registered for a section of the
+    config (``benchmark:``, ``compare:``: registry.section_application)."""
+    remove_earlier_outputs(output_dir)
+    load_plugins()
+    application = application_for(cfg)
+    if application is not None:
+        return application(cfg, output_dir)
     result = execute(cfg, output_dir)
     configured = cfg.get("input", {}).get("model_name")
     model_name = str(configured if isinstance(configured, str) else _model_name(result))

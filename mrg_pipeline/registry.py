@@ -199,6 +199,32 @@ def run_file_finaliser(file_name: str) -> Callable:
     return decorate
 
 
+# Applications over the engine: a top-level config section -> f(cfg, output_dir) -> float (the
+# objective a Hydra sweeper maximises). ``python -m mrg_pipeline`` hands a config holding such a
+# section (``benchmark:``, ``compare:``) to its application instead of running one pipeline; a
+# config with several goes to the one of highest priority (a comparison runs benchmarks).
+SECTION_APPLICATIONS: dict[str, tuple[int, Callable[[Any, Path], float]]] = {}
+
+
+def section_application(section: str, *, priority: int = 0) -> Callable:
+    """Decorator: run ``f(cfg, output_dir) -> float`` for configs with a top-level ``section``."""
+
+    def decorate(func: Callable[[Any, Path], float]) -> Callable[[Any, Path], float]:
+        SECTION_APPLICATIONS[section] = (priority, func)
+        return func
+
+    return decorate
+
+
+def application_for(config: Any) -> Callable[[Any, Path], float] | None:
+    """The application registered for a section ``config`` holds (highest priority first), or None."""
+    present = [(priority, section) for section, (priority, _) in SECTION_APPLICATIONS.items()
+               if config.get(section) is not None]
+    if not present:
+        return None
+    return SECTION_APPLICATIONS[max(present)[1]][1]
+
+
 def stage(
     name: str,
     *,

@@ -19,6 +19,7 @@ STAGE_MODULES = (
     "plugins.evaluate",
     "plugins.dataset",
     "plugins.adapt",
+    "plugins.benchmark",
 )
 
 for _module in STAGE_MODULES:

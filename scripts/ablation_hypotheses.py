@@ -30,7 +30,7 @@ from omegaconf import OmegaConf
 from scipy.spatial import cKDTree
 
 from mrg_pipeline.artefacts import GroundTruth, Registrations
-from mrg_pipeline.benchmark import _scene_config, benchmark_config, metrics_subgraph, synthetic_scenes
+from plugins.benchmark.benchmark import benchmark_config, metrics_subgraph, scene_config, synthetic_scenes
 from mrg_pipeline.cache import Cache
 from mrg_pipeline.cli import resolve_cache_dir
 from mrg_pipeline.config import conf_dir, register_schemas
@@ -57,7 +57,7 @@ def scenes_and_outputs(overrides: list[str], nodes: list[str]):
     if bench.max_scenes > 0:
         scenes = scenes[: bench.max_scenes]
     for scene in scenes:
-        scene_cfg = _scene_config(cfg, bench.input_node, scene)
+        scene_cfg = scene_config(cfg, bench.input_node, scene)
         entries, _ = metrics_subgraph(scene_cfg)
         outputs = run_pipeline(build_pipeline(entries), cache, requested=[*nodes, bench.input_node],
                                progress=False).outputs

@@ -20,7 +20,7 @@ import numpy as np
 from hydra import compose, initialize_config_dir
 
 from mrg_pipeline.artefacts import GroundTruth
-from mrg_pipeline.benchmark import _scene_config, benchmark_config, metrics_subgraph, synthetic_scenes
+from plugins.benchmark.benchmark import benchmark_config, metrics_subgraph, scene_config, synthetic_scenes
 from mrg_pipeline.cache import Cache
 from mrg_pipeline.cli import resolve_cache_dir
 from mrg_pipeline.config import conf_dir, register_schemas
@@ -49,7 +49,7 @@ def main(overrides: list[str]) -> None:
         scenes = scenes[: bench.max_scenes]
     print("scene tier overlap unexplained_ratio true_fit bound kept")
     for scene in scenes:
-        entries, _ = metrics_subgraph(_scene_config(cfg, bench.input_node, scene))
+        entries, _ = metrics_subgraph(scene_config(cfg, bench.input_node, scene))
         outputs = run_pipeline(build_pipeline(entries), cache, requested=["filter", "preprocess", bench.input_node],
                                progress=False).outputs
         registrations = outputs["filter"]["registrations"]

@@ -1,12 +1,12 @@
 # @package _global_
 # The method comparison (paper Tables 1/2, Fig. 11, Fig. 12, Table 10): the benchmark of
 # +experiment=benchmark once per estimator, on the same cached correspondences; writes compare.md,
-# compare.json and PNG plots into the run dir (mrg_pipeline/compare.py).
+# compare.json and PNG plots into the run dir (plugins/benchmark/compare.py).
 #
-#   python -m mrg_pipeline.compare +experiment=compare_methods                       # 20 test scenes
-#   python -m mrg_pipeline.compare +experiment=compare_methods benchmark.max_scenes=6 compare.trials=0
-#   python -m mrg_pipeline.compare +experiment=compare_methods benchmark.split=val 'compare.methods=[ecc,ppf]'
-#   python -m mrg_pipeline.compare +experiment=compare_methods compare.trials=15 compare.trial_scenes=100 \
+#   python -m mrg_pipeline +experiment=compare_methods                       # 20 test scenes
+#   python -m mrg_pipeline +experiment=compare_methods benchmark.max_scenes=6 compare.trials=0
+#   python -m mrg_pipeline +experiment=compare_methods benchmark.split=val 'compare.methods=[ecc,ppf]'
+#   python -m mrg_pipeline +experiment=compare_methods compare.trials=15 compare.trial_scenes=100 \
 #       benchmark.dataset.n_scenes=500                                                 # the paper's Fig. 12
 #
 # `python -m mrg_pipeline +experiment=compare_methods ...` runs the same (the CLI dispatches `compare:`).

@@ -3,7 +3,7 @@
 This is how the paper evaluates the methods it compares against (Table 1/2: each method's own
 output; Table 8: MRG's matching followed by each method *instead of* MRG's filtering and
 optimisation): no duplicate suppression, no refinement, no overlap test. It stands where
-``filter_optimize`` stands in the pipeline (``mrg_pipeline.compare`` wires it for the "alone"
+``filter_optimize`` stands in the pipeline (``plugins.benchmark.compare`` wires it for the "alone"
 rows) and only measures what a Registrations artefact reports: the overlap of each placed model
 with the scene (coarse clouds, d_th = overlap_factor x resolution), the RMS distance of those pairs
 and their count.

@@ -313,7 +313,7 @@ def _truth_registry() -> Registry:
 
 @pytest.mark.parametrize("models", [["ur10"], ["ur10", "ur5"]])
 def test_failed_scene_with_named_ground_truth_scores_as_no_predictions(tmp_path, models):
-    from mrg_pipeline.benchmark import _score_as_empty
+    from plugins.benchmark.benchmark import _score_as_empty
 
     config = {"input": {"stage": "reliability_scene"}}
     for name in models:

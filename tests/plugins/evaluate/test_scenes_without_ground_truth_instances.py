@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from mrg_pipeline.artefacts import GroundTruth, Registrations
-from mrg_pipeline.benchmark import _strict, markdown_table, summarise
+from plugins.benchmark.benchmark import _strict, markdown_table, summarise
 from mrg_pipeline.geometry import make_transform, yaw_rotation
 from plugins.evaluate.metrics import MODES, EvaluateConfig, aggregate, evaluate
 

@@ -1,8 +1,8 @@
 """The benchmark: the configured pipeline over every scene of a test split, scored per tier.
 
 ``python -m mrg_pipeline +experiment=benchmark`` (the CLI calls :func:`run_benchmark_cli` when the
-config has a ``benchmark:`` section) or, equivalently, ``python -m mrg_pipeline.benchmark
-+experiment=benchmark`` composes the usual pipeline config
+config has a ``benchmark:`` section: the hook this package registers, plugins/benchmark/__init__.py)
+composes the usual pipeline config
 plus a top-level ``benchmark:`` section (:class:`BenchmarkConfig`, defaults in
 ``conf/experiment/benchmark.yaml``), then:
 
@@ -43,11 +43,12 @@ from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 from tqdm.auto import tqdm
 
-from .artefacts import GroundTruth, Metrics, Registrations
-from .cache import Cache, write_bytes_atomic
-from .dag import Pipeline, PipelineError, build_pipeline
-from .registry import load_plugins
-from .runner import RunResult, StageError, run_pipeline
+from mrg_pipeline.artefacts import GroundTruth, Metrics, Registrations
+from mrg_pipeline.cache import Cache, write_bytes_atomic
+from mrg_pipeline.cli import command_line_overrides, resolve_cache_dir
+from mrg_pipeline.dag import Pipeline, PipelineError, build_pipeline
+from mrg_pipeline.registry import load_plugins
+from mrg_pipeline.runner import RunResult, StageError, run_pipeline
 
 log = logging.getLogger(__name__)
 
@@ -185,7 +186,8 @@ def _method_seconds(pipeline: Pipeline, result: RunResult, targets: list[str]) -
 
 # --- one scene --------------------------------------------------------------------------------
 
-def _scene_config(cfg: DictConfig, node: str, scene: BenchmarkScene) -> DictConfig:
+def scene_config(cfg: DictConfig, node: str, scene: BenchmarkScene) -> DictConfig:
+    """``cfg`` with its input node ``node`` pointed at ``scene`` (a deep copy; ``cfg`` is unchanged)."""
     scene_cfg = copy.deepcopy(cfg)  # DictConfig.copy() is shallow: it would share the input node
     for name, value in scene.fields.items():
         OmegaConf.update(scene_cfg, f"{node}.{name}", value, merge=False)
@@ -247,7 +249,7 @@ def _score_as_empty(pipeline: Pipeline, cache: Cache, node: str, metrics_node: s
 
 def _run_scene(cfg: DictConfig, bench: BenchmarkConfig, cache: Cache, scene: BenchmarkScene) -> dict:
     tick = time.perf_counter()
-    entries, targets = metrics_subgraph(_scene_config(cfg, bench.input_node, scene))
+    entries, targets = metrics_subgraph(scene_config(cfg, bench.input_node, scene))
     pipeline = build_pipeline(entries)
     entry: dict[str, Any] = {"scene_id": scene.scene_id, "tier": scene.tier, **scene.info}
     try:
@@ -403,15 +405,6 @@ def visibility_table(rows: dict[str, dict]) -> str:
     return "\n".join(lines)
 
 
-def _overrides() -> list[str]:
-    try:
-        from hydra.core.hydra_config import HydraConfig
-
-        return list(HydraConfig.get().overrides.task)
-    except Exception:  # not inside a Hydra app (tests compose configs directly)
-        return []
-
-
 def _pipeline_description(cfg: DictConfig, node: str) -> dict:
     """The resolved config of every node the metrics depend on (what was benchmarked), less the source node."""
     entries, _ = metrics_subgraph(cfg)
@@ -426,8 +419,6 @@ def run_benchmark(cfg: DictConfig, output_dir: str | Path) -> dict:
     cfg: the composed Hydra config (pipeline nodes, ``cache``, ``progress`` and ``benchmark``).
     Returns the benchmark.json document (``tiers``: per-tier summaries, ``overall``, ``scenes``).
     """
-    from .cli import resolve_cache_dir
-
     started = time.perf_counter()
     bench = benchmark_config(cfg.get("benchmark"))
     output_dir = Path(output_dir)
@@ -485,8 +476,8 @@ def run_benchmark(cfg: DictConfig, output_dir: str | Path) -> dict:
     document = _strict({
         "dataset": dataset,
         "split": bench.split,
-        "overrides": _overrides(),
-        "pipeline": _pipeline_description(_scene_config(cfg, node, scenes[0]), node),
+        "overrides": command_line_overrides(),
+        "pipeline": _pipeline_description(scene_config(cfg, node, scenes[0]), node),
         "tiers": tiers,
         "overall": overall,
         "failed_scenes": failed,
@@ -528,11 +519,9 @@ def run_benchmark_cli(cfg: DictConfig, output_dir: str | Path) -> float:
 
 
 def main() -> None:
-    """``python -m mrg_pipeline.benchmark +experiment=benchmark ...``: the benchmark without the CLI hook."""
-    from .cli import hydra_app
-    from .config import register_schemas
+    """``python -m plugins.benchmark.benchmark +experiment=benchmark ...``: the benchmark without the CLI hook."""
+    from mrg_pipeline.cli import hydra_app
 
-    register_schemas()
     hydra_app(run_benchmark_cli, "benchmark")()
 
 

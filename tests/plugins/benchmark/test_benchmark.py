@@ -12,7 +12,7 @@ import pytest
 from hydra import compose, initialize_config_dir
 from omegaconf import open_dict
 
-from mrg_pipeline.benchmark import (
+from plugins.benchmark.benchmark import (
     benchmark_config, markdown_table, run_benchmark, run_benchmark_cli, scan2cad_scenes, scan2cad_tier, summarise,
 )
 from mrg_pipeline.config import conf_dir, register_schemas
@@ -87,7 +87,7 @@ def test_theta_sweep_reruns_only_filter_and_evaluate(warm, tmp_path):
     root, _ = warm
     shutil.copytree(root / "cache", tmp_path / "cache")
     cfg = _compose(tmp_path / "cache", ["filter.theta=0.7"])
-    from mrg_pipeline.benchmark import metrics_subgraph
+    from plugins.benchmark.benchmark import metrics_subgraph
 
     # every node but the sources (input, kinematics), filter, articulate and evaluate
     upstream = len(metrics_subgraph(cfg)[0]) - 5
@@ -136,7 +136,7 @@ def test_table_renders_undefined_means_as_dashes():
 
 
 def test_metrics_subgraph_follows_fan_in_ports(tmp_path):
-    from mrg_pipeline.benchmark import metrics_subgraph
+    from plugins.benchmark.benchmark import metrics_subgraph
 
     register_schemas()
     with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
@@ -148,7 +148,7 @@ def test_metrics_subgraph_follows_fan_in_ports(tmp_path):
 
 
 def test_visible_points_counts_occupied_centimetre_voxels_per_instance():
-    from mrg_pipeline.benchmark import visible_points
+    from plugins.benchmark.benchmark import visible_points
 
     dense = np.zeros((50, 3)) + [0.0051, 0.0051, 0.0051]          # 50 points in one 1 cm voxel
     spread = np.column_stack([np.arange(7) * 0.01 + 0.005, np.zeros(7) + 0.005, np.zeros(7) + 0.005])
@@ -158,7 +158,7 @@ def test_visible_points_counts_occupied_centimetre_voxels_per_instance():
 
 
 def test_visibility_table_rows_and_empty_buckets():
-    from mrg_pipeline.benchmark import visibility_table
+    from plugins.benchmark.benchmark import visibility_table
 
     row = {**{f"n_gt_visible_{i}": float(i == 2) * 4 for i in range(5)},
            **{f"recall_visible_{i}": (0.75 if i == 2 else float("nan")) for i in range(5)}}

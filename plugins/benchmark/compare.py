@@ -1,11 +1,11 @@
 """The method comparison: the benchmark once per estimator on the same correspondences.
 
-``python -m mrg_pipeline +experiment=compare_methods`` (the CLI dispatches ``compare:`` configs
-to :func:`run_compare_cli`; ``python -m mrg_pipeline.compare`` is the same) composes the usual
+``python -m mrg_pipeline +experiment=compare_methods`` (the CLI hands ``compare:`` configs to
+:func:`run_compare_cli`, the hook this package registers) composes the usual
 benchmark config (``conf/experiment/benchmark.yaml``) plus a top-level ``compare:`` section
 (:class:`CompareConfig`, defaults in ``conf/experiment/compare_methods.yaml``), then:
 
-1. runs :func:`mrg_pipeline.benchmark.run_benchmark` once per method and variant, with the
+1. runs :func:`plugins.benchmark.benchmark.run_benchmark` once per method and variant, with the
    ``estimator`` node replaced by ``conf/estimator/<method>.yaml`` (plus ``compare.overrides``)
    and, for the ``alone`` variant, the ``filter`` node replaced by ``direct_registrations`` (the
    estimator's own output, as the paper evaluates its baselines; ``filtered`` keeps
@@ -13,7 +13,7 @@ benchmark config (``conf/experiment/benchmark.yaml``) plus a top-level ``compare
    cache computes the correspondences of each scene once and every method reuses them;
 2. writes the paper's Table 1/2 layout (MR, MP, MF, seconds per scene) as ``compare.md`` and
    ``compare.json``, with rows for methods listed as not implemented and a note per method;
-3. plots (PNG, matplotlib Agg): MR/MP/MF against the number of instances per method (paper
+3. plots (PNG, matplotlib Agg; plugins/benchmark/figures.py): MR/MP/MF against the number of instances per method (paper
    Fig. 11), mean and standard deviation of MR over ``compare.trials`` seeds on
    ``compare.trial_scenes`` scenes (Fig. 12), MR/MP/MF against the filter's theta on
    ``compare.theta_scenes`` scenes (Table 10, also as a markdown table).
@@ -40,13 +40,18 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-from .cache import Cache, write_bytes_atomic
+from mrg_pipeline.cache import Cache, write_bytes_atomic
+from mrg_pipeline.cli import command_line_overrides, resolve_cache_dir
+from mrg_pipeline.config import conf_dir
+from mrg_pipeline.dag import build_pipeline
+from mrg_pipeline.registry import load_plugins
+from mrg_pipeline.runner import run_pipeline
+
+from .benchmark import BenchmarkScene, benchmark_config, metrics_subgraph, run_benchmark, scene_config
+from .figures import comparison_figures
 
 log = logging.getLogger(__name__)
 
-# The comparison estimators live in plugins/estimators/; importing them registers their stages
-# (a no-op once plugins/estimators/__init__.py imports them itself).
-ESTIMATOR_MODULES = ("tlinkage", "ransacov", "ecc", "pointclm", "spectral_compat", "consac", "ppf", "direct")
 VARIANTS = ("filtered", "alone")
 DIRECT_STAGE = "direct_registrations"
 
@@ -117,22 +122,10 @@ def compare_config(value: Any) -> CompareConfig:
     return config
 
 
-def register_estimators() -> None:
-    import importlib
-
-    from .registry import load_plugins
-
-    load_plugins()
-    for name in ESTIMATOR_MODULES:
-        importlib.import_module(f"plugins.estimators.{name}")
-
-
 # --- configs ----------------------------------------------------------------------------------
 
 def estimator_node(method: str, overrides: dict | None = None) -> dict:
     """The ``estimator`` node of ``conf/estimator/<method>.yaml`` (its defaults list dropped) plus overrides."""
-    from .config import conf_dir
-
     path = conf_dir() / "estimator" / f"{method}.yaml"
     if not path.is_file():
         known = ", ".join(sorted(p.stem for p in path.parent.glob("*.yaml")))
@@ -189,11 +182,6 @@ def method_config(cfg: DictConfig, compare: CompareConfig, method: str, variant:
 
 def _stage_seconds(cfg: DictConfig, document: dict, nodes: tuple[str, ...]) -> dict[str, float | None]:
     """Mean compute seconds per scene of ``nodes`` (from the cache entries' records), None if unknown."""
-    from .benchmark import BenchmarkScene, _scene_config, benchmark_config, metrics_subgraph
-    from .cli import resolve_cache_dir
-    from .dag import build_pipeline
-    from .runner import run_pipeline
-
     bench = benchmark_config(cfg.get("benchmark"))
     cache = Cache(resolve_cache_dir(cfg.cache.dir), enabled=cfg.cache.enabled, refresh=False)
     if not cfg.cache.enabled:
@@ -204,7 +192,7 @@ def _stage_seconds(cfg: DictConfig, document: dict, nodes: tuple[str, ...]) -> d
         if scene.get("status") != "ok":
             continue
         entry = BenchmarkScene(scene["scene_id"], scene["tier"], fields_of(scene))
-        entries, _ = metrics_subgraph(_scene_config(cfg, bench.input_node, entry))
+        entries, _ = metrics_subgraph(scene_config(cfg, bench.input_node, entry))
         pipeline = build_pipeline(entries)
         wanted = [n for n in nodes if n in pipeline.nodes]
         result = run_pipeline(pipeline, cache, requested=wanted, progress=False)
@@ -227,8 +215,6 @@ def _scene_fields(document: dict):
 
 
 def _run(cfg: DictConfig, directory: Path) -> dict:
-    from .benchmark import run_benchmark
-
     return run_benchmark(cfg, directory)
 
 
@@ -330,70 +316,6 @@ def markdown_tables(rows: list[dict], compare: CompareConfig, theta_rows: list[d
     return "\n".join(lines) + "\n"
 
 
-def _plots(output_dir: Path, rows: list[dict], instance_curves: dict, trial_rows: list[dict],
-           theta_rows: list[dict], compare: CompareConfig) -> list[str]:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    written = []
-    for variant in compare.variants:
-        curves = {m: c for (m, v), c in instance_curves.items() if v == variant}
-        if not curves:
-            continue
-        figure, axes = plt.subplots(1, 3, figsize=(13, 3.8), sharey=True)
-        for axis, metric in zip(axes, ("MR", "MP", "MF")):
-            for method, curve in curves.items():
-                counts = sorted(curve)
-                axis.plot(counts, [100 * curve[c][metric] for c in counts], marker="o", label=label(method))
-            axis.set_xlabel("instances in the scene")
-            axis.set_title(metric)
-            axis.grid(alpha=0.3)
-        axes[0].set_ylabel("%")
-        axes[0].set_ylim(-2, 102)
-        axes[-1].legend(fontsize=8)
-        figure.suptitle("MR/MP/MF against the number of instances ("
-                        + ("estimator + filter_optimize)" if variant == "filtered" else "estimator alone)"))
-        figure.tight_layout()
-        path = output_dir / f"fig11_instances_{variant}.png"
-        figure.savefig(path, dpi=120)
-        plt.close(figure)
-        written.append(path.name)
-    if trial_rows:
-        figure, axis = plt.subplots(figsize=(7, 3.8))
-        names = [label(r["method"]) for r in trial_rows]
-        axis.bar(names, [100 * r["mean"] for r in trial_rows], yerr=[100 * r["std"] for r in trial_rows], capsize=4)
-        axis.set_ylabel("MR (%)")
-        axis.set_ylim(0, 100)
-        axis.set_title(f"MR over {compare.trials} seeds, {compare.trial_scenes} scenes ({compare.trial_variant})")
-        plt.setp(axis.get_xticklabels(), rotation=20, ha="right")
-        figure.tight_layout()
-        path = output_dir / "fig12_trials.png"
-        figure.savefig(path, dpi=120)
-        plt.close(figure)
-        written.append(path.name)
-    if theta_rows:
-        figure, axes = plt.subplots(1, 3, figsize=(13, 3.8), sharey=True)
-        for axis, metric in zip(axes, ("MR", "MP", "MF")):
-            for method in dict.fromkeys(r["method"] for r in theta_rows):
-                points = [(r["theta"], r[metric]) for r in theta_rows if r["method"] == method]
-                axis.plot([p[0] for p in points], [100 * (p[1] or 0.0) for p in points], marker="o",
-                          label=label(method))
-            axis.set_xlabel("theta (filter similarity threshold)")
-            axis.set_title(metric)
-            axis.grid(alpha=0.3)
-        axes[0].set_ylabel("%")
-        axes[0].set_ylim(-2, 102)
-        axes[-1].legend(fontsize=8)
-        figure.tight_layout()
-        path = output_dir / "table10_theta.png"
-        figure.savefig(path, dpi=120)
-        plt.close(figure)
-        written.append(path.name)
-    return written
-
-
 def _strict(value: Any) -> Any:
     if isinstance(value, dict):
         return {str(k): _strict(v) for k, v in value.items()}
@@ -414,9 +336,7 @@ def run_comparison(cfg: DictConfig, output_dir: str | Path) -> dict:
     cfg: the composed config (pipeline nodes, ``cache``, ``benchmark`` and ``compare``).
     Returns the compare.json document (``rows``, ``by_instances``, ``trials``, ``theta``).
     """
-    from .benchmark import _overrides
-
-    register_estimators()
+    load_plugins()
     started = time.perf_counter()
     compare = compare_config(cfg.get("compare"))
     output_dir = Path(output_dir)
@@ -462,8 +382,8 @@ def run_comparison(cfg: DictConfig, output_dir: str | Path) -> dict:
     dataset = first["dataset"]
     n_scenes = int(first["overall"].get("n_scenes") or 0)
     tables = markdown_tables(rows, compare, theta_rows, trial_rows)
-    plots = _plots(output_dir, rows, curves, trial_rows, theta_rows, compare) if compare.plots else []
-    command = "python -m mrg_pipeline.compare " + " ".join(_overrides())
+    plots = comparison_figures(output_dir, rows, curves, trial_rows, theta_rows, compare, label) if compare.plots else []
+    command = "python -m mrg_pipeline " + " ".join(command_line_overrides())
     document = _strict({
         "dataset": {k: dataset.get(k) for k in ("source", "root", "key", "split")},
         "n_scenes": n_scenes, "command": command.strip(), "compare": dataclasses.asdict(compare), "rows": rows,
@@ -495,13 +415,9 @@ def run_compare_cli(cfg: DictConfig, output_dir: str | Path) -> float:
 
 
 def main() -> None:
-    """``python -m mrg_pipeline.compare +experiment=compare_methods ...``."""
-    from .cli import hydra_app
-    from .config import register_schemas
-    from .registry import load_plugins
+    """``python -m plugins.benchmark.compare +experiment=compare_methods ...``: the comparison without the CLI hook."""
+    from mrg_pipeline.cli import hydra_app
 
-    register_estimators()
-    register_schemas(load_plugins())  # explicit registry: stores the estimators' schemas whatever ran before
     hydra_app(run_compare_cli, "comparison")()
 
 

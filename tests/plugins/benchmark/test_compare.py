@@ -10,19 +10,18 @@ import pytest
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf, open_dict
 
-from mrg_pipeline.compare import (
-    by_instances, compare_config, estimator_node, markdown_tables, method_config, register_estimators, run_comparison,
+from plugins.benchmark.compare import (
+    by_instances, compare_config, estimator_node, markdown_tables, method_config, run_comparison,
 )
 from mrg_pipeline.config import conf_dir, register_schemas
-from mrg_pipeline.registry import REGISTRY
+from mrg_pipeline.registry import REGISTRY, load_plugins
 
 ALL_METHODS = ["sequential_ransac", "tlinkage", "ransacov", "ecc", "spectral_compat", "pointclm", "consac", "ppf"]
 
 
 def _register():
-    # Until plugins/estimators/__init__.py imports the comparison estimators, they register here; the
-    # explicit registry makes register_schemas store their schemas even if it already ran.
-    register_estimators()
+    # The explicit registry makes register_schemas store every schema even if it already ran.
+    load_plugins()
     register_schemas(REGISTRY)
 
 
@@ -117,7 +116,7 @@ def test_the_main_command_dispatches_compare_configs(tmp_path, monkeypatch):
     """`python -m mrg_pipeline +experiment=compare_methods` runs the comparison, not one pipeline."""
     import sys
 
-    import mrg_pipeline.compare as compare_module
+    import plugins.benchmark.compare as compare_module
     from mrg_pipeline import cli
 
     seen = {}
