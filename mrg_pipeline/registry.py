@@ -13,11 +13,15 @@ of one stage; a config that says ``stage: name`` gets the highest version.
 
 from __future__ import annotations
 
+import ast
 import dataclasses
+import functools
 import hashlib
 import importlib
+import importlib.util
 import inspect
 import logging
+import sys
 from dataclasses import dataclass, field
 from importlib.metadata import entry_points
 from pathlib import Path
@@ -95,14 +99,22 @@ class StageSpec:
 
     @property
     def code_hash(self) -> str:
-        """sha256 over the source of the stage's package (every .py file beside its module) and of
-        the engine modules stages compute with (artefacts, geometry).
+        """sha256 over the source of the stage's package (every .py file beside its module), of
+        every module of the same top-level package those files import, transitively (read from
+        their import statements, lazy ones included), and of the engine modules stages compute
+        with (artefacts, geometry).
 
         Part of the cache key, so editing a stage's code, or a helper it imports from its own
-        package or the geometric core, invalidates its cached results even when its author forgot
-        to bump ``version``.
+        package, a shared library or the geometric core, invalidates its cached results even when
+        its author forgot to bump ``version``; ``code_dependencies`` adds code it runs without
+        importing it.
         """
         return _code_hash(self.func.__module__, self.code_dependencies)
+
+    @property
+    def code_files(self) -> list[Path]:
+        """The source files :attr:`code_hash` covers, in the order it reads them."""
+        return _code_files(self.func.__module__, self.code_dependencies)
 
 
 # Engine modules whose code can change a stage's numbers.
@@ -114,12 +126,19 @@ def _code_hash(module_name: str, dependencies: tuple[str, ...] = ()) -> str:
     cache_key = module_name + "|" + ",".join(dependencies)
     if cache_key not in _CODE_HASHES:
         digest = hashlib.sha256()
-        paths = [*_package_sources(module_name), *(p for d in dependencies for p in _package_sources(d))]
-        for path in [*paths, *(_module_file(m) for m in SHARED_CODE)]:
+        for path in _code_files(module_name, dependencies):
             digest.update(str(path.name).encode())
             digest.update(path.read_bytes() if path.is_file() else module_name.encode())
         _CODE_HASHES[cache_key] = digest.hexdigest()
     return _CODE_HASHES[cache_key]
+
+
+def _code_files(module_name: str, dependencies: tuple[str, ...] = ()) -> list[Path]:
+    own = [(name, path) for d in (module_name, *dependencies) for name, path in _package_modules(d)]
+    paths = [path for _, path in own]
+    imported = _imported_closure([name for name, _ in own], module_name.split(".")[0])
+    paths += sorted({_module_path(name) for name in imported} - set(paths) - {None})
+    return [*paths, *(_module_file(m) for m in SHARED_CODE)]
 
 
 def _module_file(module_name: str) -> Path:
@@ -127,14 +146,83 @@ def _module_file(module_name: str) -> Path:
     return Path(inspect.getsourcefile(module) or module_name)
 
 
-def _package_sources(module_name: str) -> list[Path]:
-    """The stage module's own file plus its siblings (a stage family's package)."""
+def _package_modules(module_name: str) -> list[tuple[str, Path]]:
+    """The stage module's own file plus its siblings (a stage family's package), with their
+    module names."""
     own = _module_file(module_name)
     if not own.is_file():
-        return [own]
-    if own.name == "__init__.py" or (own.parent.joinpath("__init__.py").is_file() and own.parent.name != "plugins"):
-        return sorted(own.parent.rglob("*.py"))
-    return [own]
+        return [(module_name, own)]
+    is_package = own.name == "__init__.py"
+    if is_package or (own.parent.joinpath("__init__.py").is_file() and own.parent.name != "plugins"):
+        package = module_name if is_package else module_name.rpartition(".")[0]
+        modules = []
+        for path in sorted(own.parent.rglob("*.py")):
+            parts = list(path.relative_to(own.parent).with_suffix("").parts)
+            if parts[-1] == "__init__":
+                parts.pop()
+            modules.append((".".join([package, *parts]), path))
+        return modules
+    return [(module_name, own)]
+
+
+def _package_sources(module_name: str) -> list[Path]:
+    return [path for _, path in _package_modules(module_name)]
+
+
+@functools.lru_cache(maxsize=None)
+def _module_path(module_name: str) -> Path | None:
+    """The source file of ``module_name`` (``a/b.py`` or ``a/b/__init__.py`` under its top-level
+    package's folder) if there is one, else None. Found on disk, nothing imported: a stage's
+    key must not load torch because a module it names does."""
+    top, _, rest = module_name.partition(".")
+    root = sys.modules.get(top)
+    if root is None or not getattr(root, "__path__", None):
+        return None
+    base = Path(list(root.__path__)[0]).joinpath(*rest.split(".")) if rest else Path(list(root.__path__)[0])
+    for path in (base.with_suffix(".py") if rest else None, base / "__init__.py"):
+        if path is not None and path.is_file():
+            return path
+    return None
+
+
+@functools.lru_cache(maxsize=None)
+def _imports_of(module_name: str, namespace: str) -> frozenset[str]:
+    """The modules of ``namespace`` (a top-level package) that ``module_name``'s import
+    statements load: each module named and its parent packages, the top-level package itself
+    left out (it imports every stage family)."""
+    path = _module_path(module_name)
+    if path is None:
+        return frozenset()
+    package = module_name if path.name == "__init__.py" else module_name.rpartition(".")[0]
+    found = set()
+    for node in ast.walk(ast.parse(path.read_bytes(), str(path))):
+        if isinstance(node, ast.Import):
+            candidates = [alias.name for alias in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = importlib.util.resolve_name("." * node.level + (node.module or ""), package) if node.level \
+                else node.module or ""
+            candidates = [base, *(f"{base}.{alias.name}" for alias in node.names)]
+        else:
+            continue
+        for name in candidates:
+            parts = name.split(".")
+            if parts[0] != namespace or _module_path(name) is None:
+                continue
+            # Importing a.b.c runs a/b/__init__.py too.
+            found.update(".".join(parts[:end]) for end in range(2, len(parts) + 1))
+    return frozenset(found)
+
+
+def _imported_closure(modules: list[str], namespace: str) -> set[str]:
+    """Every module of ``namespace`` that ``modules`` import, directly or through each other."""
+    seen, stack = set(), list(modules)
+    while stack:
+        name = stack.pop()
+        if name in seen:
+            continue
+        seen.add(name)
+        stack.extend(_imports_of(name, namespace) - seen)
+    return seen - set(modules)
 
 
 class Registry:
@@ -243,8 +331,9 @@ def stage(
     source_files: names of config fields that hold paths of files the stage reads;
         their content hashes enter the cache key (for source stages).
     optional_inputs: input ports that may be left unwired (the stage gets None).
-    code_dependencies: modules or packages outside the stage's own package whose code can change
-        its result; their source enters the code hash (the cache key).
+    code_dependencies: modules or packages whose code can change the result although the stage's
+        package does not import them (what it imports is found by itself); their source enters
+        the code hash (the cache key).
     fan_in: input ports wired to a list of sources (``[a.port, b.port]``; a single source is a list
         of one); the stage gets a list of artefacts in wiring order. How a run with several models
         gathers every model's result into one export (see mrg_pipeline/models.py).

@@ -29,7 +29,7 @@ from mrg_pipeline.geometry import rotation_error_deg, transform_points, world_to
 from mrg_pipeline.runner import run_pipeline
 from plugins.evaluate.metrics import EvaluateConfig
 from plugins.filter.filter_optimize import FilterOptimizeConfig, max_unexplained_at, unexplained_ratio
-from plugins.preprocess import cloud_ops as ops
+from plugins.lib import clouds as ops
 
 LOW_OVERLAP = 0.1
 

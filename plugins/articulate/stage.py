@@ -87,8 +87,7 @@ class KinematicsConfig:
     robot: Optional[str] = None
 
 
-@stage("load_kinematics", version="1", inputs={}, outputs={"kinematics": KinematicModel}, config=KinematicsConfig,
-       code_dependencies=("plugins.io",))
+@stage("load_kinematics", version="1", inputs={}, outputs={"kinematics": KinematicModel}, config=KinematicsConfig)
 def load_kinematics(config: KinematicsConfig) -> dict:
     """The kinematic model of a URDF model file: links, joints, link meshes and surface samples."""
     from plugins.io.readers import model_name_from_path

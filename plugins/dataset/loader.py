@@ -26,6 +26,8 @@ from typing import Iterator
 import numpy as np
 
 from mrg_pipeline.cache import write_atomic
+from plugins.lib import meshes
+from plugins.lib.voxels import first_in_voxel
 from plugins.dataset.synthetic.format import SPLITS, read_index, read_scene_file
 
 # Bump when what the loader derives from a scene file changes (stale derived files are then ignored).
@@ -70,32 +72,17 @@ def voxel_downsample(points: np.ndarray, voxel_size: float, *columns: np.ndarray
     """
     if voxel_size <= 0 or len(points) == 0:
         return (points, *columns)
-    cells = np.floor(points / voxel_size).astype(np.int64)
-    cells -= cells.min(axis=0)
-    extent = cells.max(axis=0) + 1
-    # One int64 key per voxel (row-major), so np.unique works on a 1-d array (much faster than axis=0).
-    keys = (cells[:, 0] * extent[1] + cells[:, 1]) * extent[2] + cells[:, 2]
-    _, first = np.unique(keys, return_index=True)
+    first = first_in_voxel(points, voxel_size, anchor="origin")
     return (points[first], *(column[first] for column in columns))
 
 
 def sample_mesh_surface(vertices: np.ndarray, faces: np.ndarray, count: int, seed: int = 0) -> np.ndarray:
-    """(count, 3) float64 area-uniform random points on a triangle mesh; a mesh without faces
-    (a model given as points) returns its vertices."""
+    """(count, 3) float64 area-uniform random points on a triangle mesh (plugins.lib.meshes, drawn
+    from ``seed``); a mesh without faces (a model given as points) returns its vertices."""
     vertices = np.asarray(vertices, np.float64)
     if len(faces) == 0:
         return vertices.copy()
-    triangles = vertices[faces]                                      # (F, 3, 3)
-    areas = 0.5 * np.linalg.norm(np.cross(triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0]), axis=1)
-    if not areas.sum() > 0:
-        raise ValueError("model mesh has zero surface area; it cannot be sampled")
-    rng = np.random.default_rng(seed)
-    chosen = rng.choice(len(faces), size=count, p=areas / areas.sum())
-    u, v = rng.random((2, count))
-    flip = u + v > 1  # reflect into the triangle: uniform barycentric coordinates
-    u, v = np.where(flip, 1 - u, u), np.where(flip, 1 - v, v)
-    a, b, c = triangles[chosen, 0], triangles[chosen, 1], triangles[chosen, 2]
-    return a + u[:, None] * (b - a) + v[:, None] * (c - a)
+    return meshes.sample_mesh_surface(vertices, faces, count, np.random.default_rng(seed))
 
 
 class SceneDataset:

@@ -92,7 +92,6 @@ def scene_for(problem: common.Problem, config: ConsacConfig):
     outputs={"hypotheses": InstanceHypotheses},
     config=ConsacConfig,
     source_files=("checkpoint",),
-    code_dependencies=("plugins.preprocess.cloud_ops",),
 )
 def consac(config: ConsacConfig, correspondences: Correspondences, source: PointCloud, target: PointCloud) -> dict:
     """Instance hypotheses by CONSAC: sequential minimal-sample search with learned, state-conditioned weights.

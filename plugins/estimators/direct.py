@@ -19,7 +19,7 @@ from scipy.spatial import cKDTree
 from mrg_pipeline.artefacts import InstanceHypotheses, PointCloud, Registrations
 from mrg_pipeline.geometry import world_to_local
 from mrg_pipeline.registry import non_key, stage
-from plugins.preprocess import cloud_ops as ops
+from plugins.lib import clouds as ops
 
 NAME = "direct_registrations"
 
@@ -41,7 +41,6 @@ class DirectRegistrationsConfig:
     inputs={"hypotheses": InstanceHypotheses, "model": PointCloud, "scene": PointCloud},
     outputs={"registrations": Registrations},
     config=DirectRegistrationsConfig,
-    code_dependencies=("plugins.preprocess.cloud_ops",),
 )
 def direct_registrations(config: DirectRegistrationsConfig, hypotheses: InstanceHypotheses, model: PointCloud,
                          scene: PointCloud) -> dict:

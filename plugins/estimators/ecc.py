@@ -107,7 +107,6 @@ def merge_clusters(transforms: np.ndarray, problem: common.Problem, factor: floa
     inputs={"correspondences": Correspondences, "source": PointCloud, "target": PointCloud},
     outputs={"hypotheses": InstanceHypotheses},
     config=ECCConfig,
-    code_dependencies=("plugins.preprocess.cloud_ops",),
 )
 def ecc(config: ECCConfig, correspondences: Correspondences, source: PointCloud, target: PointCloud) -> dict:
     """Instance hypotheses by distance-invariance clustering of the correspondences (ECC-style).

@@ -17,7 +17,7 @@ from scipy.spatial import cKDTree
 
 from mrg_pipeline.artefacts import Correspondences, InstanceHypotheses, PointCloud
 from mrg_pipeline.geometry import kabsch, local_to_world, model_diameter, pairwise_add
-from plugins.preprocess import cloud_ops as ops
+from plugins.lib import clouds as ops
 
 from . import sampling
 

@@ -106,7 +106,6 @@ def embed(net, src: np.ndarray, tgt: np.ndarray, compatibility: np.ndarray, diam
     outputs={"hypotheses": InstanceHypotheses},
     config=PointCLMConfig,
     source_files=("checkpoint",),
-    code_dependencies=("plugins.preprocess.cloud_ops",),
 )
 def pointclm(config: PointCLMConfig, correspondences: Correspondences, source: PointCloud, target: PointCloud) -> dict:
     """Instance hypotheses by learned-embedding pruning, eigengap spectral clustering and a RANSAC per cluster.

@@ -33,7 +33,7 @@ from scipy.spatial import cKDTree
 from mrg_pipeline.artefacts import Correspondences, InstanceHypotheses, PointCloud
 from mrg_pipeline.geometry import make_transform, model_diameter, rotation_error_deg
 from mrg_pipeline.registry import non_key, stage
-from plugins.preprocess import cloud_ops as ops
+from plugins.lib import clouds as ops
 
 from . import multi_common as common
 
@@ -232,7 +232,6 @@ def cluster_poses(poses: np.ndarray, votes: np.ndarray, centre: np.ndarray, dist
     outputs={"hypotheses": InstanceHypotheses},
     config=PPFConfig,
     optional_inputs=("correspondences",),
-    code_dependencies=("plugins.preprocess.cloud_ops",),
 )
 def ppf(config: PPFConfig, source: PointCloud, target: PointCloud, correspondences: Correspondences | None = None) -> dict:
     """Instance hypotheses by point pair feature voting and pose clustering (Drost et al. 2010).

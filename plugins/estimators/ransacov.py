@@ -83,7 +83,6 @@ def greedy_max_coverage(cover: np.ndarray, min_gain: int, max_sets: int) -> tupl
     inputs={"correspondences": Correspondences, "source": PointCloud, "target": PointCloud},
     outputs={"hypotheses": InstanceHypotheses},
     config=RansaCovConfig,
-    code_dependencies=("plugins.preprocess.cloud_ops",),
 )
 def ransacov(config: RansaCovConfig, correspondences: Correspondences, source: PointCloud, target: PointCloud) -> dict:
     """Instance hypotheses by RansaCov: greedy maximum coverage of consensus sets.

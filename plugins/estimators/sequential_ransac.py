@@ -16,7 +16,7 @@ from scipy.spatial import cKDTree
 from mrg_pipeline.artefacts import Correspondences, InstanceHypotheses, PointCloud
 from mrg_pipeline.geometry import local_to_world, model_diameter, transform_points
 from mrg_pipeline.registry import non_key, stage
-from plugins.preprocess import cloud_ops as ops
+from plugins.lib import clouds as ops
 
 from . import sampling
 
@@ -83,7 +83,6 @@ def _check(config: SequentialRansacConfig, correspondences, source: PointCloud, 
     inputs={"correspondences": Correspondences, "source": PointCloud, "target": PointCloud},
     outputs={"hypotheses": InstanceHypotheses},
     config=SequentialRansacConfig,
-    code_dependencies=("plugins.preprocess.cloud_ops",),  # shared helpers: their code changes results
 )
 def sequential_ransac(
     config: SequentialRansacConfig, correspondences: Correspondences, source: PointCloud, target: PointCloud

@@ -138,7 +138,6 @@ def fit_clusters(problem: common.Problem, kept: np.ndarray, labels: np.ndarray, 
     inputs={"correspondences": Correspondences, "source": PointCloud, "target": PointCloud},
     outputs={"hypotheses": InstanceHypotheses},
     config=SpectralCompatConfig,
-    code_dependencies=("plugins.preprocess.cloud_ops",),
 )
 def spectral_compat(config: SpectralCompatConfig, correspondences: Correspondences, source: PointCloud,
                     target: PointCloud) -> dict:

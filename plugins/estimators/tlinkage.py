@@ -148,7 +148,6 @@ def tanimoto_linkage(preferences: np.ndarray) -> np.ndarray:
     inputs={"correspondences": Correspondences, "source": PointCloud, "target": PointCloud},
     outputs={"hypotheses": InstanceHypotheses},
     config=TLinkageConfig,
-    code_dependencies=("plugins.preprocess.cloud_ops",),
 )
 def tlinkage(config: TLinkageConfig, correspondences: Correspondences, source: PointCloud, target: PointCloud) -> dict:
     """Instance hypotheses by T-linkage: preference vectors over sampled motions, Tanimoto linkage.

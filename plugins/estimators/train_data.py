@@ -116,7 +116,7 @@ def _problem_of(cfg, fields: dict, cache, inlier_factor: float) -> TrainingProbl
     from mrg_pipeline.dag import build_pipeline
     from mrg_pipeline.geometry import model_diameter, world_to_local
     from mrg_pipeline.runner import run_pipeline
-    from plugins.preprocess import cloud_ops as ops
+    from plugins.lib import clouds as ops
 
     scene_cfg = copy.deepcopy(cfg)
     for name, value in fields.items():

@@ -14,7 +14,7 @@ from scipy.spatial import cKDTree
 
 from mrg_pipeline.artefacts import Correspondences, Features, PointCloud
 from mrg_pipeline.registry import non_key, stage
-from plugins.preprocess import cloud_ops as ops
+from plugins.lib import clouds as ops
 
 MODES = ("mutual", "target_to_source")
 
@@ -154,7 +154,6 @@ def _normals_of(cloud: PointCloud, resolution: float, config: FpfhConfig, worker
     inputs={"source": PointCloud, "target": PointCloud},
     outputs={"correspondences": Correspondences, "source_features": Features, "target_features": Features},
     config=FpfhConfig,
-    code_dependencies=("plugins.preprocess.cloud_ops",),  # shared helpers: their code changes results
 )
 def fpfh_matching(config: FpfhConfig, source: PointCloud, target: PointCloud) -> dict:
     """FPFH on source (model_coarse, N points) and target (scene_coarse, M points), then matching.

@@ -32,7 +32,7 @@ from mrg_pipeline.geometry import (
     invert_transform, kabsch, local_to_world, make_transform, model_diameter, pairwise_add, transform_points, world_to_local,
 )
 from mrg_pipeline.registry import non_key, stage
-from plugins.preprocess import cloud_ops as ops
+from plugins.lib import clouds as ops
 
 ICP_METHODS = ("point_to_plane", "point_to_point", "none")
 ICP_PAIRS = ("final_scene_to_model", "scene_to_model", "model_to_scene")
@@ -401,7 +401,6 @@ def _icp_scene_to_model(transform_fine: np.ndarray, model_tree: cKDTree, model_f
             "model_fine": PointCloud, "scene_fine": PointCloud},
     outputs={"registrations": Registrations},
     config=FilterOptimizeConfig,
-    code_dependencies=("plugins.preprocess.cloud_ops",),  # shared helpers: their code changes results
 )
 def filter_optimize(config: FilterOptimizeConfig, hypotheses: InstanceHypotheses, model: PointCloud, scene: PointCloud,
                     model_fine: PointCloud, scene_fine: PointCloud) -> dict:

@@ -21,7 +21,7 @@ import numpy as np
 from mrg_pipeline.artefacts import PointCloud, Registrations
 from mrg_pipeline.geometry import world_to_local
 from mrg_pipeline.registry import non_key, stage
-from plugins.preprocess import cloud_ops as ops
+from plugins.lib import clouds as ops
 
 from .filter_optimize import _Overlap
 

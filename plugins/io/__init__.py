@@ -41,7 +41,6 @@ class InputConfig:
     outputs={"scene": PointCloud, "model": TriangleMesh, "ground_truth": GroundTruth},
     config=InputConfig,
     source_files=("scene", "model", "ground_truth"),
-    code_dependencies=("plugins.synth",),
 )
 def load_inputs(config: InputConfig) -> dict:
     """Read the scan and the model (or build the demo cell), in metres, with ground truth if known."""
@@ -110,7 +109,6 @@ class ModelConfig:
     outputs={"model": TriangleMesh},
     config=ModelConfig,
     source_files=("path",),
-    code_dependencies=("plugins.synth",),
 )
 def load_model(config: ModelConfig) -> dict:
     """Read one CAD model, in metres: a source node per model in runs with several models."""

@@ -27,6 +27,8 @@ import torch.nn.functional as F
 from scipy.spatial import cKDTree
 from torch import nn
 
+from plugins.lib.voxels import majority_labels, voxel_grid, voxel_means
+
 SHADOW_DISTANCE = 1e6
 # Rows per chunk of the (M, K, .) work at inference: a (256, 24, 32) gather, the (256, 24, 15)
 # influences and the (256, 15, 32) kernel responses stay in the L2 cache; whole-level tensors
@@ -54,20 +56,9 @@ def grid_subsample(points: np.ndarray, voxel: float, labels: np.ndarray | None =
         raise ValueError(f"grid_subsample voxel must be > 0, got {voxel}")
     if len(points) == 0:
         return np.zeros((0, 3), np.float32), None if labels is None else np.zeros(0, np.int64), np.zeros(0, np.int64)
-    cells = np.floor(points / voxel).astype(np.int64)
-    cells -= cells.min(axis=0)
-    extent = cells.max(axis=0) + 1
-    keys = (cells[:, 0] * extent[1] + cells[:, 1]) * extent[2] + cells[:, 2]
-    _, inverse, counts = np.unique(keys, return_inverse=True, return_counts=True)
-    inverse = inverse.reshape(-1)
-    voxels = len(counts)
-    centres = np.stack([np.bincount(inverse, points[:, d], voxels) for d in range(3)], axis=1) / counts[:, None]
-    out_labels = None
-    if labels is not None:
-        values, label_index = np.unique(np.asarray(labels).reshape(-1), return_inverse=True)
-        table = np.zeros((voxels, len(values)), np.int64)
-        np.add.at(table, (inverse, label_index.reshape(-1)), 1)
-        out_labels = values[table.argmax(axis=1)].astype(np.int64)  # argmax takes the first (smaller) on ties
+    inverse, counts = voxel_grid(points, voxel, anchor="origin")
+    centres = voxel_means(points, inverse, counts)
+    out_labels = None if labels is None else majority_labels(labels, inverse, len(counts)).astype(np.int64)
     return centres.astype(np.float32), out_labels, inverse.astype(np.int64)
 
 

@@ -14,7 +14,8 @@ from scipy.spatial import cKDTree
 from mrg_pipeline.artefacts import PointCloud, TriangleMesh
 from mrg_pipeline.registry import non_key, stage
 
-from . import cloud_ops as ops
+from plugins.lib import clouds as ops
+from plugins.lib import meshes
 
 ORIENTATIONS = ("centroid", "viewpoint", "none")
 
@@ -161,16 +162,16 @@ def _scene(config: PreprocessConfig, scene: PointCloud, rng: np.random.Generator
 def _model(config: PreprocessConfig, model: TriangleMesh, rng: np.random.Generator) -> tuple[PointCloud, PointCloud]:
     vertices = model.vertices.astype(np.float64)
     has_faces = len(model.faces) > 0
-    faces = ops.surface_faces(vertices, model.faces)  # degenerate faces neither get samples nor orient normals
+    faces = meshes.surface_faces(vertices, model.faces)  # degenerate faces neither get samples nor orient normals
     if has_faces:
         if len(faces) == 0:
             raise ValueError(
                 f"preprocess: all {len(model.faces)} faces of the model mesh are degenerate (zero area), so it has no "
                 "surface to sample; repair the model mesh or give the model as a point cloud")
         fine_spacing = config.fine_voxel_size if config.fine_voxel_size > 0 else config.voxel_size / 4
-        area = ops.mesh_area(vertices, faces)
+        area = meshes.mesh_area(vertices, faces)
         count = int(np.clip(area / fine_spacing**2 * config.model_samples_per_voxel_area, 1000, config.max_model_samples))
-        samples = ops.sample_mesh_surface(vertices, faces, count, rng)
+        samples = meshes.sample_mesh_surface(vertices, faces, count, rng)
     else:
         samples = vertices[ops.finite_rows(vertices)]
         samples = samples[ops.unique_rows(samples)]  # duplicated model points, as for the scene

@@ -133,7 +133,7 @@ def arm_model(spec: RobotSpec) -> ArmModel:
     from scipy.spatial import cKDTree
 
     from .catalogue import CATALOGUE
-    from .scanner import sample_surface
+    from plugins.lib.meshes import sample_mesh_surface
 
     path = resolve_urdf(spec)
     if not path.is_file():
@@ -191,7 +191,7 @@ def arm_model(spec: RobotSpec) -> ArmModel:
     index = {name: i for i, name in enumerate(links)}
     node_link = np.array([index.get(_owning_link(scene, node, index), 0) for node in nodes])
     rng = np.random.default_rng(0)
-    samples = [sample_surface(v, f, _CONTACT_SAMPLES, rng) for v, f in zip(verts, faces)]
+    samples = [sample_mesh_surface(v, f, _CONTACT_SAMPLES, rng) for v, f in zip(verts, faces)]
     model = ArmModel(spec.name, names, limits, home, wrist, fixed, urdf, nodes, verts, faces,
                      np.concatenate(samples), np.repeat(np.arange(len(nodes)), _CONTACT_SAMPLES),
                      np.zeros((len(nodes), len(nodes)), bool))

@@ -21,6 +21,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from plugins.lib.meshes import sample_mesh_surface, triangle_areas
+from plugins.lib.voxels import first_in_voxel
+
 from .cell import LABEL_BACKGROUND, CellLayout
 
 __all__ = [
@@ -28,7 +31,6 @@ __all__ = [
     "ScanResult",
     "scan_cell",
     "place_stations",
-    "sample_surface",
     "visible_fraction",
 ]
 
@@ -124,33 +126,6 @@ class ScanResult:
     visible_fraction: np.ndarray
 
 
-def triangle_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(F,) float64 area of each triangle of (V,3) ``vertices`` and (F,3) ``faces``."""
-    tri = vertices[faces]
-    return 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
-
-
-def sample_surface(
-    vertices: np.ndarray, faces: np.ndarray, n: int, rng: np.random.Generator
-) -> np.ndarray:
-    """Area-uniform random points on a triangle mesh.
-
-    Args:
-        vertices: (V,3) float64. faces: (F,3) int64. n: number of samples.
-
-    Returns:
-        (n,3) float64 points on the surface.
-    """
-    tri = vertices[faces]
-    area = triangle_areas(vertices, faces)
-    idx = rng.choice(len(faces), size=n, p=area / area.sum())
-    u, v = rng.random(n), rng.random(n)
-    flip = u + v > 1  # fold the unit square onto the triangle to stay uniform
-    u, v = np.where(flip, 1 - u, u), np.where(flip, 1 - v, v)
-    t = tri[idx]
-    return t[:, 0] + u[:, None] * (t[:, 1] - t[:, 0]) + v[:, None] * (t[:, 2] - t[:, 0])
-
-
 def visible_fraction(
     points: np.ndarray,
     labels: np.ndarray,
@@ -174,7 +149,7 @@ def visible_fraction(
     if J == 0:
         return out
     # one sample set per model, main target first (the only draw without extra models)
-    samples = [sample_surface(v, f, n_samples, rng) for v, f in layout.models]
+    samples = [sample_mesh_surface(v, f, n_samples, rng) for v, f in layout.models]
     for j in range(J):
         pj = points[labels == j]
         if len(pj) == 0:
@@ -400,7 +375,7 @@ def _sample_cell(layout: CellLayout, cfg: ScannerConfig, rng: np.random.Generato
         count = int(rng.poisson(area * cfg.surface_density_per_m2))
         if count == 0 or area <= 0:
             continue
-        pts.append(sample_surface(vertices, faces, count, rng))
+        pts.append(sample_mesh_surface(vertices, faces, count, rng))
         labs.append(np.full(count, label, np.int32))
     points = np.concatenate(pts) if pts else np.zeros((0, 3))
     points = (points + rng.normal(0.0, cfg.range_noise_sigma_m, points.shape)).astype(np.float32)
@@ -422,7 +397,7 @@ def _with_view_screens(layout: CellLayout, stations: np.ndarray, cfg: ScannerCon
     panels = []
     for j, T in enumerate(layout.instance_poses):
         robot = meshes[names.index(f"instance_{j}")]
-        heights = np.sort(sample_surface(robot[0], robot[1], 2000, rng)[:, 2])
+        heights = np.sort(sample_mesh_surface(robot[0], robot[1], 2000, rng)[:, 2])
         radius = float(layout.instance_radii[j])
         for origin in stations:
             if rng.random() >= cfg.view_screen_probability:
@@ -451,12 +426,7 @@ def _with_view_screens(layout: CellLayout, stations: np.ndarray, cfg: ScannerCon
 
 def _first_per_voxel(points: np.ndarray, voxel: float) -> np.ndarray:
     """(K,) int64 sorted indices of the first point (N, 3) in each occupied voxel of edge ``voxel``."""
-    cells = np.floor(points / voxel).astype(np.int64)
-    cells -= cells.min(axis=0)
-    extent = cells.max(axis=0) + 1
-    keys = (cells[:, 0] * extent[1] + cells[:, 1]) * extent[2] + cells[:, 2]
-    _, first = np.unique(keys, return_index=True)
-    return np.sort(first)
+    return np.sort(first_in_voxel(points, voxel, anchor="origin"))
 
 
 def scan_cell(layout: CellLayout, cfg: ScannerConfig, rng: np.random.Generator) -> ScanResult:

@@ -136,3 +136,11 @@ def test_the_scan_sees_imports_of_every_kind(tmp_path):
     assert cycles(graph) == [["mrg_pipeline.a", "mrg_pipeline.b"]]
     assert cycles(unit_graph(graph)) == [["mrg_pipeline.a", "mrg_pipeline.b"]]
     assert unit_graph({"plugins.x.a": {"plugins.x.b"}, "plugins.x.b": {"plugins.x.a"}}) == {"plugins.x": set()}
+
+
+def test_the_library_imports_no_stage_package():
+    """plugins/lib sits between the engine and the stages: it imports the engine and itself only."""
+    graph = import_graph()
+    library = {name: sorted(t for t in targets if t.startswith("plugins.") and unit(t) != "plugins.lib")
+               for name, targets in graph.items() if unit(name) == "plugins.lib"}
+    assert library and {name: targets for name, targets in library.items() if targets} == {}

@@ -78,3 +78,63 @@ def test_resolved_key_fields_enter_the_key_as_their_resolution():
     assert key_fields(Config) == ["mode", "size"]
     assert key_values(Config(), {"mode": "auto", "size": 3, "workers": 2}) == {"mode": "fast", "size": 3}
     assert key_values(Config(mode="slow"), {"mode": "slow", "size": 3, "workers": 2}) == {"mode": "slow", "size": 3}
+
+
+def _write_family(root, helper_body: str) -> None:
+    """A throwaway top-level package: a stage family importing a library lazily, and a bystander."""
+    files = {
+        "toyfamilies/__init__.py": "",
+        "toyfamilies/lib/__init__.py": "",
+        "toyfamilies/lib/helpers.py": helper_body,
+        "toyfamilies/lib/unused.py": "X = 1\n",
+        "toyfamilies/smooth/__init__.py": "from . import stage  # noqa: F401\n",
+        "toyfamilies/smooth/stage.py": (
+            "from dataclasses import dataclass\n"
+            "from mrg_pipeline.artefacts import PointCloud\n"
+            "from mrg_pipeline.registry import Registry, stage\n"
+            "REGISTRY = Registry()\n"
+            "@dataclass\n"
+            "class Config:\n"
+            "    width: float = 1.0\n"
+            "@stage('smooth', version='1', inputs={}, outputs={'cloud': PointCloud}, config=Config, registry=REGISTRY)\n"
+            "def smooth(config):\n"
+            "    from toyfamilies.lib.helpers import blur  # a lazy import counts too\n"
+            "    return {'cloud': blur()}\n"),
+    }
+    for name, text in files.items():
+        path = root / name
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(text)
+
+
+def test_the_code_hash_covers_the_library_modules_a_stage_imports(tmp_path, monkeypatch):
+    """No code_dependencies list: editing a library module the stage's package imports (even
+    inside a function) changes its code hash; editing a library module it does not import, or
+    hashing itself, imports nothing new."""
+    import importlib
+    import sys
+
+    from mrg_pipeline import registry as engine
+
+    def fresh_hash() -> str:
+        engine._CODE_HASHES.clear()
+        engine._imports_of.cache_clear()
+        engine._module_path.cache_clear()
+        for name in [m for m in sys.modules if m.split(".")[0] == "toyfamilies"]:
+            del sys.modules[name]
+        importlib.invalidate_caches()
+        module = importlib.import_module("toyfamilies.smooth.stage")
+        return module.REGISTRY.get("smooth").code_hash
+
+    _write_family(tmp_path, "def blur():\n    return None\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    first = fresh_hash()
+    assert "toyfamilies.lib.helpers" not in sys.modules  # found on disk, not imported
+    spec = sys.modules["toyfamilies.smooth.stage"].REGISTRY.get("smooth")
+    assert {p.relative_to(tmp_path).as_posix() for p in spec.code_files if tmp_path in p.parents} == {
+        "toyfamilies/smooth/__init__.py", "toyfamilies/smooth/stage.py",
+        "toyfamilies/lib/__init__.py", "toyfamilies/lib/helpers.py"}
+    (tmp_path / "toyfamilies/lib/unused.py").write_text("X = 2\n")
+    assert fresh_hash() == first
+    (tmp_path / "toyfamilies/lib/helpers.py").write_text("def blur():\n    return 0\n")
+    assert fresh_hash() != first

@@ -36,7 +36,6 @@ class DatasetSceneConfig:
     source_files=("scene_file",),
     # The generator lives in this package and calls plugins.synth: the dataset key reuses this
     # stage's code hash, so an edit to either regenerates the dataset.
-    code_dependencies=("plugins.synth",),
 )
 def load_dataset_scene(config: DatasetSceneConfig) -> dict:
     """Read ``<root>/<split>/<scene_id>.mcap``: the scan (N points, world frame, metres, per-point

@@ -13,7 +13,7 @@ import numpy as np
 
 from mrg_pipeline.geometry import make_transform
 from plugins.io.urdf import posed_mesh
-from plugins.preprocess.cloud_ops import estimate_normals, orient_towards_point
+from plugins.lib.clouds import estimate_normals, orient_towards_point
 
 # The UR10 home pose the model file is at (plugins/synth/robots.py's mid-task pose).
 UR10_HOME = {"shoulder_pan_joint": 0.3, "shoulder_lift_joint": -1.5, "elbow_joint": 0.8,

@@ -17,7 +17,7 @@ from scipy.spatial.transform import Rotation
 from mrg_pipeline.artefacts import InstanceHypotheses, PointCloud
 from mrg_pipeline.geometry import make_transform, yaw_rotation
 from plugins.filter.filter_optimize import FilterOptimizeConfig, filter_optimize
-from plugins.preprocess import cloud_ops as ops
+from plugins.lib import clouds as ops
 from plugins.preprocess.preprocess import PreprocessConfig, preprocess
 
 from ..conftest import robot_like_mesh

@@ -14,7 +14,8 @@ import trimesh
 from mrg_pipeline.artefacts import PointCloud, TriangleMesh
 from plugins.io import InputConfig, load_inputs
 from plugins.io.readers import InputError, read_model, read_scene
-from plugins.preprocess import cloud_ops as ops
+from plugins.lib import clouds as ops
+from plugins.lib import meshes
 
 MESH_SUFFIXES = [".stl", ".obj", ".ply", ".off", ".glb"]
 
@@ -52,7 +53,7 @@ def test_degenerate_and_duplicate_faces_are_dropped(tmp_path, suffix, caplog):
     assert _digest(path) == before
     # The clean box survives whole, so the model still has all of its surface, counted once.
     assert len(mesh.faces) == 12
-    area = ops.mesh_area(mesh.vertices, mesh.faces)
+    area = meshes.mesh_area(mesh.vertices, mesh.faces)
     assert area == pytest.approx(box.area, rel=1e-6)  # STL, PLY and glTF store float32
     assert "dropped 3 degenerate and 5 duplicated faces" in caplog.text and str(path) in caplog.text
 
@@ -95,7 +96,7 @@ def test_broken_mesh_still_loads_and_samples(tmp_path):
     o3d.io.write_point_cloud(str(tmp_path / "scan.ply"), scan)
     model = load_inputs(InputConfig(scene=str(tmp_path / "scan.ply"), model=str(tmp_path / "model.stl")))["model"]
     assert isinstance(model, TriangleMesh) and len(model.faces) == 12
-    samples = ops.sample_mesh_surface(model.vertices, model.faces, 2000, np.random.default_rng(0))
+    samples = meshes.sample_mesh_surface(model.vertices, model.faces, 2000, np.random.default_rng(0))
     assert np.isfinite(samples).all()
 
 

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from mrg_pipeline.artefacts import PointCloud, TriangleMesh
-from plugins.preprocess import cloud_ops as ops
+from plugins.lib import clouds as ops
+from plugins.lib import meshes
 from plugins.preprocess.preprocess import PreprocessConfig, preprocess
 
 # Small enough for a fraction of a second per preprocess run on the toy scene.
@@ -74,7 +75,7 @@ def test_duplicate_points_give_the_same_clouds(small_scene, toy_mesh, clean_outp
 
 def test_duplicated_model_cloud(toy_mesh, small_scene):
     rng = np.random.default_rng(0)
-    samples = ops.sample_mesh_surface(toy_mesh.vertices, toy_mesh.faces, 20000, rng)
+    samples = meshes.sample_mesh_surface(toy_mesh.vertices, toy_mesh.faces, 20000, rng)
     config = PreprocessConfig(**FAST)
     clean = preprocess(config, scene=small_scene, model=TriangleMesh(samples))
     out = preprocess(config, scene=small_scene, model=TriangleMesh(np.repeat(samples, 2, axis=0)))
@@ -103,10 +104,10 @@ def test_degenerate_model_faces_get_no_samples(toy_mesh, small_scene):
     faces = np.vstack([toy_mesh.faces, [[extra, extra + 1, extra + 2], [0, 0, 1], [5, 5, 5]]])
     broken = TriangleMesh(vertices, faces, name="toy_arm")
     rng = np.random.default_rng(0)
-    samples = ops.sample_mesh_surface(broken.vertices, broken.faces, 5000, rng)
+    samples = meshes.sample_mesh_surface(broken.vertices, broken.faces, 5000, rng)
     assert np.isfinite(samples).all()
-    clean_area = ops.mesh_area(toy_mesh.vertices, toy_mesh.faces)
-    assert ops.mesh_area(broken.vertices, broken.faces) == pytest.approx(clean_area)
+    clean_area = meshes.mesh_area(toy_mesh.vertices, toy_mesh.faces)
+    assert meshes.mesh_area(broken.vertices, broken.faces) == pytest.approx(clean_area)
     # The degenerate faces sit on a line y = z = 0 beside the arm: no sample may land on it.
     on_line = (np.abs(samples[:, 1]) < 1e-9) & (np.abs(samples[:, 2]) < 1e-9)
     assert not on_line.any()
@@ -121,11 +122,11 @@ def test_all_degenerate_model_faces_are_a_clear_error(small_scene):
     with pytest.raises(ValueError, match="all 2 faces of the model mesh are degenerate"):
         preprocess(PreprocessConfig(**FAST), scene=small_scene, model=line)
     with pytest.raises(ValueError, match="zero surface area"):
-        ops.sample_mesh_surface(line.vertices, line.faces, 10, np.random.default_rng(0))
+        meshes.sample_mesh_surface(line.vertices, line.faces, 10, np.random.default_rng(0))
 
 
 def test_non_finite_model_vertices_do_not_poison_the_sampling():
     vertices = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [np.nan, 0, 0]])
     faces = np.array([[0, 1, 2], [0, 1, 3]])
-    samples = ops.sample_mesh_surface(vertices, faces, 500, np.random.default_rng(0))
-    assert np.isfinite(samples).all() and ops.mesh_area(vertices, faces) == pytest.approx(0.5)
+    samples = meshes.sample_mesh_surface(vertices, faces, 500, np.random.default_rng(0))
+    assert np.isfinite(samples).all() and meshes.mesh_area(vertices, faces) == pytest.approx(0.5)

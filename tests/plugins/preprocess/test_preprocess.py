@@ -7,7 +7,8 @@ import pytest
 from scipy.spatial import cKDTree
 
 from mrg_pipeline.artefacts import PointCloud, TriangleMesh
-from plugins.preprocess import cloud_ops as ops
+from plugins.lib import clouds as ops
+from plugins.lib import meshes
 from plugins.preprocess.preprocess import PreprocessConfig, preprocess
 
 
@@ -81,7 +82,7 @@ def test_normals_point_outwards_on_a_sphere():
 
 def test_model_point_cloud_without_faces(toy_scene, toy_mesh):
     rng = np.random.default_rng(0)
-    cloud_model = TriangleMesh(ops.sample_mesh_surface(toy_mesh.vertices, toy_mesh.faces, 60000, rng))
+    cloud_model = TriangleMesh(meshes.sample_mesh_surface(toy_mesh.vertices, toy_mesh.faces, 60000, rng))
     out = preprocess(PreprocessConfig(), scene=toy_scene, model=cloud_model)
     assert len(out["model_coarse"]) > 300 and out["model_coarse"].normals is not None
 

@@ -11,7 +11,8 @@ from plugins.synth.catalogue import CATALOGUE
 from plugins.synth.cell import CellConfig, build_cell
 from plugins.synth.demo import DemoConfig, make_demo_scene
 from plugins.synth.robots import load_robot, resolve_urdf
-from plugins.synth.scanner import ScannerConfig, sample_surface
+from plugins.lib.meshes import sample_mesh_surface
+from plugins.synth.scanner import ScannerConfig
 
 BARE = dict(n_welding_tables=0, n_fixtures=0, n_car_bodies=0, n_cabinets=0, n_cable_trays=0, n_pallets=0)
 
@@ -40,8 +41,8 @@ def test_posed_instances_are_scanned_in_their_own_configuration():
             continue
         local = (points - T[:3, 3]) @ T[:3, :3]            # into the base frame
         rng = np.random.default_rng(0)
-        posed = cKDTree(sample_surface(*arm.mesh(q), 20000, rng)).query(local)[0]
-        rigid = cKDTree(sample_surface(home, scene.model_faces, 20000, rng)).query(local)[0]
+        posed = cKDTree(sample_mesh_surface(*arm.mesh(q), 20000, rng)).query(local)[0]
+        rigid = cKDTree(sample_mesh_surface(home, scene.model_faces, 20000, rng)).query(local)[0]
         assert np.median(posed) < 0.02
         gains.append(np.percentile(rigid, 90) - np.percentile(posed, 90))
     assert gains and max(gains) > 0.02                     # the home mesh does not explain the far links

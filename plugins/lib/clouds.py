@@ -10,6 +10,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .voxels import majority_labels, voxel_grid, voxel_means
+
 
 def finite_rows(*arrays: np.ndarray | None) -> np.ndarray:
     """(N,) bool: rows where every given float array is finite (None arrays are ignored)."""
@@ -37,27 +39,12 @@ def voxel_downsample(
     points = np.asarray(points, dtype=np.float64)
     if voxel_size <= 0 or len(points) == 0:
         return points.copy(), None if colors is None else colors.copy(), None if labels is None else labels.copy()
-    cells = np.floor((points - points.min(axis=0)) / voxel_size).astype(np.int64)
-    extent = cells.max(axis=0) + 1
-    keys = (cells[:, 0] * extent[1] + cells[:, 1]) * extent[2] + cells[:, 2]
-    _, inverse, counts = np.unique(keys, return_inverse=True, return_counts=True)
-    inverse = inverse.reshape(-1)
-    voxels = len(counts)
-    centroids = np.stack([np.bincount(inverse, points[:, d], voxels) for d in range(3)], axis=1) / counts[:, None]
+    inverse, counts = voxel_grid(points, voxel_size, anchor="min")
+    centroids = voxel_means(points, inverse, counts)
     out_colors = None
     if colors is not None:
-        summed = np.stack([np.bincount(inverse, colors[:, d].astype(np.float64), voxels) for d in range(3)], axis=1)
-        out_colors = np.clip(np.rint(summed / counts[:, None]), 0, 255).astype(np.uint8)
-    out_labels = None
-    if labels is not None:
-        values, label_index = np.unique(np.asarray(labels).reshape(-1), return_inverse=True)
-        pair = inverse * len(values) + label_index.reshape(-1)
-        pair_keys, pair_counts = np.unique(pair, return_counts=True)
-        pair_voxel, pair_label = np.divmod(pair_keys, len(values))
-        # Sort by voxel, then by descending count: the first row of each voxel is its majority label.
-        order = np.lexsort((pair_label, -pair_counts, pair_voxel))
-        first = np.r_[True, pair_voxel[order][1:] != pair_voxel[order][:-1]]
-        out_labels = values[pair_label[order][first]]
+        out_colors = np.clip(np.rint(voxel_means(colors.astype(np.float64), inverse, counts)), 0, 255).astype(np.uint8)
+    out_labels = None if labels is None else majority_labels(labels, inverse, len(counts))
     return centroids, out_colors, out_labels
 
 
@@ -227,45 +214,3 @@ def fit_horizontal_plane(
             normal, offset = refit, -float(refit @ centre)
     mask = np.abs(points @ normal + offset) < distance
     return normal, float(offset), mask
-
-
-def triangle_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(F,) float64 area (m^2) of every face; 0 for degenerate faces and for faces with a non-finite corner."""
-    triangles = np.asarray(vertices, np.float64)[np.asarray(faces, np.int64).reshape(-1, 3)]
-    with np.errstate(invalid="ignore"):
-        areas = 0.5 * np.linalg.norm(np.cross(triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0]),
-                                     axis=1)
-    return np.where(np.isfinite(areas), areas, 0.0)
-
-
-def surface_faces(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """The faces with a positive finite area (a mesh may still hold degenerate ones when it did not
-    come through the io readers, which drop them)."""
-    faces = np.asarray(faces).reshape(-1, 3)
-    return faces[triangle_areas(vertices, faces) > 0]
-
-
-def sample_mesh_surface(vertices: np.ndarray, faces: np.ndarray, count: int, rng: np.random.Generator) -> np.ndarray:
-    """``count`` points uniformly over the mesh surface (area-weighted triangles, uniform barycentrics).
-
-    Degenerate faces get no samples. Returns (count, 3) float64 in the vertices' frame.
-    """
-    faces = np.asarray(faces).reshape(-1, 3)
-    triangles = np.asarray(vertices, np.float64)[faces]
-    areas = triangle_areas(vertices, faces)
-    total = areas.sum()
-    if not total > 0:
-        raise ValueError("model mesh has zero surface area (every face is degenerate); repair the model mesh "
-                         "or give the model as a point cloud")
-    chosen = rng.choice(len(faces), size=count, p=areas / total)
-    u, v = rng.random(count), rng.random(count)
-    # Reflect samples from the far half of the unit square back into the triangle.
-    outside = u + v > 1
-    u, v = np.where(outside, 1 - u, u), np.where(outside, 1 - v, v)
-    t = triangles[chosen]
-    return t[:, 0] + u[:, None] * (t[:, 1] - t[:, 0]) + v[:, None] * (t[:, 2] - t[:, 0])
-
-
-def mesh_area(vertices: np.ndarray, faces: np.ndarray) -> float:
-    """Total surface area (m^2) of a triangle mesh (degenerate faces add nothing)."""
-    return float(triangle_areas(vertices, faces).sum())

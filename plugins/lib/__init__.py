@@ -1,0 +1,11 @@
+"""The geometry library the stages share; it registers no stage and imports no stage package.
+
+    clouds.py   point clouds: voxel downsampling, duplicates, resolution and noise, outliers,
+                normals and their orientation, the floor plane
+    meshes.py   triangle meshes: face areas, area-uniform surface sampling
+    voxels.py   voxel grids: each point's voxel, per-voxel means, majority labels
+
+Stages import what they use (``from plugins.lib import clouds``); the engine puts the source of
+every library module a stage imports into that stage's cache key, so editing a helper
+invalidates exactly the results computed with it.
+"""
