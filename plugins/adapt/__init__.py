@@ -3,5 +3,3 @@
 A package of its own (not plugins/mrg) so that its code enters only its own stages' cache keys:
 editing the adaptation does not invalidate cached ``mrg_matching`` results.
 """
-
-from . import adapt  # noqa: F401  (register the stages)

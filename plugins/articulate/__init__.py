@@ -5,7 +5,3 @@
 URDF's limits (plugins/articulate/fit.py), and passes instances it cannot fit through on their
 rigid pose, saying why.
 """
-
-from .stage import ArticulateConfig, KinematicsConfig, articulate, load_kinematics
-
-__all__ = ["ArticulateConfig", "KinematicsConfig", "articulate", "load_kinematics"]

@@ -6,8 +6,6 @@ benchmark files, and a training-sample loader.
     scan2cad/    source stage ``load_scan2cad_pair`` for PointCLM's ``dataNNNNN.npz`` files
     loader.py    numpy training samples (scene points, labels, model points, poses)
 
-Importing this package registers the two source stages; the generator and the loader are
-imported on use.
+The two source stages register through plugins/__init__.py's STAGE_MODULES; the generator and
+the loader are imported on use.
 """
-
-from . import scan2cad, synthetic  # noqa: F401  (register load_scan2cad_pair, load_dataset_scene)

@@ -2,6 +2,3 @@
 scoring they share; ``sequential_ransac`` is the learning-free default, the others are the
 paper's comparison methods (T-linkage, RansaCov, ECC, PointCLM with its learned embedding and its
 learning-free variant ``spectral_compat``, CONSAC's learned sampler, PPF voting, direct)."""
-
-from . import sequential_ransac  # noqa: F401  (each import registers its stage)
-from . import consac, direct, ecc, pointclm, ppf, ransacov, spectral_compat, tlinkage, union  # noqa: F401,E401

@@ -3,5 +3,3 @@
 ``export_scene`` (instances.json/csv, scene.glb, residual.ply), ``export_sim`` (scene.xml MJCF,
 model.stl, scene.mcap for Foxglove) and ``report`` (top.png, perspective.png, report.md).
 """
-
-from . import report, scene, sim  # noqa: F401  (register the stages)

@@ -1,4 +1,2 @@
 """Instance filtering and optimisation: ``filter_optimize`` (paper Section 3.4) per model, and
 ``resolve_models``, which gathers several models' instances and resolves conflicts between them."""
-
-from . import filter_optimize, resolve_models  # noqa: F401,E401  (each import registers its stage)

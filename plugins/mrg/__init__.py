@@ -5,8 +5,6 @@ ift (instance-focused transformer), ihg (Algorithm 1), fine_matching (Eq. 11, Si
 loss, model (MRGNet), train (training loop), stage (the ``mrg_weights`` and ``mrg_matching``
 pipeline stages), training_stage (``train_mrg``: training as a cached pipeline node).
 
-Importing the package registers the stages and imports no torch; the network modules import it
-themselves.
+The stages register through plugins/__init__.py's STAGE_MODULES; importing them imports no torch
+(the network modules import it themselves).
 """
-
-from . import stage, training_stage  # noqa: F401  (register the stages)

@@ -138,9 +138,43 @@ def test_the_scan_sees_imports_of_every_kind(tmp_path):
     assert unit_graph({"plugins.x.a": {"plugins.x.b"}, "plugins.x.b": {"plugins.x.a"}}) == {"plugins.x": set()}
 
 
-def test_the_library_imports_no_stage_package():
-    """plugins/lib sits between the engine and the stages: it imports the engine and itself only."""
+LIBRARIES = ("plugins.lib", "plugins.synth")
+
+
+def test_the_libraries_import_no_stage_package():
+    """plugins/lib and plugins/synth sit between the engine and the stages: they import the engine
+    and the libraries only, and register nothing."""
     graph = import_graph()
-    library = {name: sorted(t for t in targets if t.startswith("plugins.") and unit(t) != "plugins.lib")
-               for name, targets in graph.items() if unit(name) == "plugins.lib"}
+    library = {name: sorted(t for t in targets if t.startswith("plugins.") and unit(t) not in LIBRARIES)
+               for name, targets in graph.items() if unit(name) in LIBRARIES}
     assert library and {name: targets for name, targets in library.items() if targets} == {}
+    assert not {name for name in registering_modules() if unit(name) in LIBRARIES}
+
+
+REGISTERING_DECORATORS = {"stage", "section_application", "run_file_finaliser"}
+
+
+def registering_modules() -> set[str]:
+    """The plugin modules whose top level applies @stage, @section_application or @run_file_finaliser."""
+    found = set()
+    for name, path in project_modules().items():
+        if not name.startswith("plugins"):
+            continue
+        for node in ast.parse(path.read_text()).body:
+            for decorator in getattr(node, "decorator_list", []):
+                call = decorator.func if isinstance(decorator, ast.Call) else decorator
+                if getattr(call, "id", getattr(call, "attr", None)) in REGISTERING_DECORATORS:
+                    found.add(name)
+    return found
+
+
+def test_one_registration_list():
+    """plugins/__init__.py's STAGE_MODULES names exactly the modules that register something, and no
+    family package's __init__ imports one of them (registration is that list, nothing else)."""
+    import plugins
+
+    assert sorted(plugins.STAGE_MODULES) == sorted(registering_modules())
+    graph = import_graph()
+    inits = {name: sorted(graph[name] & set(plugins.STAGE_MODULES)) for name, path in project_modules().items()
+             if path.name == "__init__.py" and name not in ("plugins", *plugins.STAGE_MODULES)}
+    assert {name: targets for name, targets in inits.items() if targets} == {}

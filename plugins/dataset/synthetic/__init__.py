@@ -3,5 +3,3 @@ their on-disk format (``format``) and the source stage that feeds one scene to t
 (``stage``). The package is the unit of the dataset's code hash: keep helpers that cannot change
 a generated scene (loaders, benchmarks) outside it.
 """
-
-from . import stage  # noqa: F401  (registers load_dataset_scene)

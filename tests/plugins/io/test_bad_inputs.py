@@ -12,7 +12,7 @@ import pytest
 import trimesh
 
 from mrg_pipeline.artefacts import PointCloud, TriangleMesh
-from plugins.io import InputConfig, load_inputs
+from plugins.io.inputs import InputConfig, load_inputs
 from plugins.io.readers import InputError, read_model, read_scene
 from plugins.lib import clouds as ops
 from plugins.lib import meshes

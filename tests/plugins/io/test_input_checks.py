@@ -12,7 +12,7 @@ import open3d as o3d
 import pytest
 import trimesh
 
-from plugins.io import InputConfig, load_inputs
+from plugins.io.inputs import InputConfig, load_inputs
 from plugins.io.checks import MIN_MODEL_SPANS, point_spacing
 from plugins.io.readers import InputError
 

@@ -10,7 +10,7 @@ import open3d as o3d
 import pytest
 import trimesh
 
-from plugins.io import InputConfig, load_inputs
+from plugins.io.inputs import InputConfig, load_inputs
 from plugins.io.readers import InputError, read_model, read_poses, read_scene
 
 
@@ -200,7 +200,7 @@ def test_laz(tmp_path):
 
 
 def test_load_model_reads_one_model_per_node(tmp_path):
-    from plugins.io import ModelConfig, load_model
+    from plugins.io.inputs import ModelConfig, load_model
 
     path = tmp_path / "bracket arm.stl"
     _box_mesh(path, scale=1000.0)

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from plugins.io import InputConfig, load_inputs
+from plugins.io.inputs import InputConfig, load_inputs
 from plugins.io.readers import InputError, read_scene
 
 DATA = Path(__file__).resolve().parents[2] / "data"

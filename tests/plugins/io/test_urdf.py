@@ -7,7 +7,7 @@ import pytest
 import trimesh
 
 from mrg_pipeline.codecs import read_artefacts, write_artefacts
-from plugins.io import InputConfig, load_inputs
+from plugins.io.inputs import InputConfig, load_inputs
 from plugins.io.readers import InputError, read_model
 from plugins.io.urdf import UrdfConfig, link_transforms, mesh_files, posed_mesh, read_urdf_kinematics
 
