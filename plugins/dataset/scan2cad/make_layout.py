@@ -82,12 +82,12 @@ def topk_correspondences(scan_ft: np.ndarray, shape_ft: np.ndarray, count: int, 
 
 def surface_samples(vertices: np.ndarray, faces: np.ndarray, count: int, seed: int) -> np.ndarray:
     """(count, 3) float64 uniform samples of a mesh's surface (its vertices if it has no faces)."""
-    from plugins.preprocess import cloud_ops as ops
+    from plugins.lib import meshes
 
     rng = np.random.default_rng(seed)
     if len(faces) == 0:
         return vertices[rng.choice(len(vertices), count, replace=len(vertices) < count)].astype(np.float64)
-    return ops.sample_mesh_surface(vertices, faces, count, rng)
+    return meshes.sample_mesh_surface(vertices, faces, count, rng)
 
 
 def _save_atomic(path: Path, save, suffix: str) -> None:

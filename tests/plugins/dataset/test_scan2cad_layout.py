@@ -72,7 +72,7 @@ def test_files_are_laid_out_as_pointclms_scripts_write_them(layout):
 def test_benchmark_runs_end_to_end_on_the_layout(layout):
     from hydra import compose, initialize_config_dir
 
-    from mrg_pipeline.benchmark import run_benchmark
+    from plugins.benchmark.benchmark import run_benchmark
     from mrg_pipeline.config import conf_dir, register_schemas
 
     out, files, base = layout
