@@ -9,6 +9,7 @@ import subprocess
 import sys
 import textwrap
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,40 +19,19 @@ from mrg_pipeline.codecs import read_artefacts
 from mrg_pipeline.dag import build_pipeline
 from mrg_pipeline.runner import run_pipeline
 
+HERE = Path(__file__).resolve().parent
+
 SCRIPT = textwrap.dedent('''
-    import json, sys, time
-    from dataclasses import dataclass
-    from pathlib import Path
-    import numpy as np
-    from mrg_pipeline.artefacts import PointCloud
+    import json, sys
+    sys.path.insert(0, sys.argv[4])
     from mrg_pipeline.cache import Cache
     from mrg_pipeline.dag import build_pipeline
-    from mrg_pipeline.registry import Registry, non_key, stage
+    from mrg_pipeline.registry import Registry
     from mrg_pipeline.runner import run_pipeline
+    from slow_stages import register
 
     registry = Registry()
-
-    @dataclass
-    class MakeConfig:
-        count: int = 200000
-
-    @stage("make", version="1", inputs={}, outputs={"cloud": PointCloud}, config=MakeConfig, registry=registry)
-    def make(config):
-        return {"cloud": PointCloud(np.random.default_rng(0).normal(size=(config.count, 3)))}
-
-    @dataclass
-    class SlowConfig:
-        pause: float = non_key(0.0)
-        marker: str = non_key("")
-
-    @stage("slow", version="1", inputs={"cloud": PointCloud}, outputs={"cloud": PointCloud}, config=SlowConfig,
-           registry=registry)
-    def slow(config, cloud):
-        if config.marker:
-            Path(config.marker).write_text("started")
-        time.sleep(config.pause)
-        return {"cloud": PointCloud(cloud.points * 2.0)}
-
+    register(registry, count=200000)
     cache_dir, pause, marker = sys.argv[1], float(sys.argv[2]), sys.argv[3]
     config = {"make": {"stage": "make"},
               "slow": {"stage": "slow", "inputs": {"cloud": "make.cloud"}, "pause": pause, "marker": marker}}
@@ -63,7 +43,7 @@ SCRIPT = textwrap.dedent('''
 def _start(tmp_path, pause, marker=""):
     script = tmp_path / "run.py"
     script.write_text(SCRIPT)
-    return subprocess.Popen([sys.executable, str(script), str(tmp_path / "cache"), str(pause), marker],
+    return subprocess.Popen([sys.executable, str(script), str(tmp_path / "cache"), str(pause), marker, str(HERE)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 

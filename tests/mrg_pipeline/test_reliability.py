@@ -44,40 +44,17 @@ def _cli(args, cwd, timeout=120, **env):
 # The real CLI entry point over a two-node toy pipeline (its config in a private conf dir), so
 # that SIGINT arrives while a stage runs, as a user's Ctrl-C does.
 SLOW_CLI = textwrap.dedent('''
-    import sys, time
-    from dataclasses import dataclass
-    from pathlib import Path
-    import numpy as np
-    from mrg_pipeline.artefacts import PointCloud
-    from mrg_pipeline.registry import non_key, stage
+    import sys
+    sys.path.insert(0, {here!r})
+    from slow_stages import register
 
-    @dataclass
-    class MakeConfig:
-        count: int = 1000
-
-    @stage("reliability_make", version="1", inputs={}, outputs={"cloud": PointCloud}, config=MakeConfig)
-    def make(config):
-        return {"cloud": PointCloud(np.random.default_rng(0).normal(size=(config.count, 3)))}
-
-    @dataclass
-    class SlowConfig:
-        pause: float = non_key(0.0)
-        marker: str = non_key("")
-
-    @stage("reliability_slow", version="1", inputs={"cloud": PointCloud}, outputs={"cloud": PointCloud},
-           config=SlowConfig)
-    def slow(config, cloud):
-        if config.marker:
-            Path(config.marker).write_text("started")
-        time.sleep(config.pause)
-        return {"cloud": PointCloud(cloud.points * 2.0)}
-
+    register(prefix="reliability_")
     # Only the stages above: importing every plugin (torch, open3d) would take most of the test's time.
     import mrg_pipeline.registry
     mrg_pipeline.registry._LOADED = True
     from mrg_pipeline.cli import main
     main()
-''')
+''').format(here=str(Path(__file__).resolve().parent))
 
 
 def _slow_cli(tmp_path: Path, pause: float, marker: Path | None = None, args=()) -> subprocess.Popen:
