@@ -266,7 +266,7 @@ def _touched(call: dict, truth: GroundTruth, model_points: np.ndarray, target_or
 
 
 def ihg_study(overrides: list[str]) -> None:
-    from plugins.mrg.stage import MRGMatchingConfig, mrg_matching
+    from plugins.mrg.matching import mrg_matching, MRGMatchingConfig
 
     thresholds = EvaluateConfig()
     rows: dict[tuple[int, bool], dict] = {}

@@ -107,7 +107,7 @@ def differences(checkpoint: str) -> str:
     """The markdown table (and the lines under it) for ``checkpoint``."""
     from plugins.mrg.config import MRGConfig
     from plugins.mrg.model import checkpoint_config, read_checkpoint
-    from plugins.mrg.stage import INFERENCE_FIELDS, MRGMatchingConfig
+    from plugins.mrg.matching import INFERENCE_FIELDS, MRGMatchingConfig
 
     state = read_checkpoint(checkpoint, "checkpoint")
     trained = checkpoint_config(state, checkpoint, "checkpoint")
@@ -158,7 +158,7 @@ def differences(checkpoint: str) -> str:
 
 
 def main(argv: list[str]) -> int:
-    from plugins.mrg.stage import DEFAULT_CHECKPOINT
+    from plugins.mrg.weights import DEFAULT_CHECKPOINT
 
     print(differences(argv[0] if argv else DEFAULT_CHECKPOINT), end="")
     return 0

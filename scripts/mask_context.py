@@ -30,7 +30,8 @@ def mask_figures(checkpoint: str, points: np.ndarray, labels: np.ndarray, vertic
     from mrg_pipeline.artefacts import PointCloud, TriangleMesh
     from mrg_pipeline.geometry import world_to_local
     from plugins.mrg.data import cloud_inputs, pair_batch
-    from plugins.mrg.stage import MRGMatchingConfig, load_model
+    from plugins.mrg.matching import MRGMatchingConfig
+    from plugins.mrg.weights import load_model
     from plugins.preprocess.preprocess import PreprocessConfig, preprocess
 
     clouds = preprocess(PreprocessConfig(), PointCloud(points.astype(np.float32), labels=labels.astype(np.int32)),

@@ -3,7 +3,7 @@
 # no putative-correspondence node (conf/config.yaml); scene.mcap draws the network's matches.
 # checkpoint: a file written by `python -m plugins.mrg.train` (its model.pt). By default the network
 # `+experiment=adapt` stored for this model file's content (runs/adapted/<sha256>/model.pt, from the
-# directory the run starts in), else the shipped one (plugins/mrg/stage.py adapted_checkpoint).
+# directory the run starts in), else the shipped one (plugins/mrg/weights.py adapted_checkpoint).
 defaults:
   - /schema/mrg_matching@_here_
   - _self_

@@ -40,7 +40,7 @@ from plugins.io.urdf import UrdfConfig
 from plugins.synth.cell import CellConfig
 from plugins.synth.scanner import ScannerConfig
 
-from plugins.mrg.stage import ADAPTED_STORE, DEFAULT_CHECKPOINT, adapted_path, weights_from_checkpoint
+from plugins.mrg.weights import adapted_path, ADAPTED_STORE, DEFAULT_CHECKPOINT, weights_from_checkpoint
 
 log = logging.getLogger(__name__)
 

@@ -2,8 +2,9 @@
 
 Modules: config (MRGConfig), backbone (KPConv pyramid), data (input builder + ground truth),
 ift (instance-focused transformer), ihg (Algorithm 1), fine_matching (Eq. 11, Sinkhorn, SVD),
-loss, model (MRGNet), train (training loop), stage (the ``mrg_weights`` and ``mrg_matching``
-pipeline stages), training_stage (``train_mrg``: training as a cached pipeline node).
+loss, model (MRGNet), train (training loop), matching (the ``mrg_matching`` stage), weights (the
+checkpoints, the ``mrg_weights`` stage), runtime (threads and precision), orientations (the model's
+mountings tried), training_stage (``train_mrg``: training as a cached pipeline node).
 
 The stages register through plugins/__init__.py's STAGE_MODULES; importing them imports no torch
 (the network modules import it themselves).

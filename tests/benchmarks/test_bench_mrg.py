@@ -37,9 +37,10 @@ def _parts(config, source, target) -> dict:
 
     from plugins.mrg.data import build_inputs
     from plugins.mrg.ihg import generate_hypotheses
-    from plugins.mrg.stage import INFERENCE_FIELDS, load_model
+    from plugins.mrg.matching import INFERENCE_FIELDS
+    from plugins.mrg.weights import load_model
 
-    from plugins.mrg.stage import resolve_precision, resolve_threads
+    from plugins.mrg.runtime import resolve_precision, resolve_threads
 
     model, trained = load_model(config.checkpoint, precision=resolve_precision(config.precision))
     cfg = dataclasses.replace(trained, **{name: getattr(config, name) for name in INFERENCE_FIELDS})
@@ -78,7 +79,8 @@ def _parts(config, source, target) -> dict:
 @pytest.mark.parametrize("threads", [0, 1, 2])
 def test_mrg_matching_demo_cell(benchmark, demo_clouds, threads, precision):
     """threads 0 (auto) is the default; a fixed 2 is faster only on an otherwise idle machine."""
-    from plugins.mrg.stage import MRGMatchingConfig, mrg_matching, resolve_threads
+    from plugins.mrg.matching import mrg_matching, MRGMatchingConfig
+    from plugins.mrg.runtime import resolve_threads
 
     source, target = demo_clouds
     config = MRGMatchingConfig(threads=threads, precision=precision)

@@ -1,4 +1,4 @@
-"""+experiment=adapt: the adapted network's store and lookup (plugins/mrg/stage.py adapted_checkpoint),
+"""+experiment=adapt: the adapted network's store and lookup (plugins/mrg/weights.py adapted_checkpoint),
 the adapt_mrg and store_adapted stages (plugins/adapt), resuming a killed adaptation."""
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from plugins.adapt.adapt import AdaptConfig, StoreAdaptedConfig, _better, _mix, 
 from plugins.dataset.synthetic.generate import tiny_dataset_config
 from plugins.mrg.config import config_to_dict
 from plugins.mrg.model import MRGNet
-from plugins.mrg.stage import DEFAULT_CHECKPOINT, adapted_checkpoint, adapted_path, weights_from_checkpoint
+from plugins.mrg.weights import adapted_checkpoint, adapted_path, DEFAULT_CHECKPOINT, weights_from_checkpoint
 
 from .conftest import tiny_config
 

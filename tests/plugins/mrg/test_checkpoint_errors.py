@@ -11,10 +11,10 @@ import pytest
 import torch
 
 from mrg_pipeline.artefacts import PointCloud
-from plugins.mrg import stage as mrg_stage
+from plugins.mrg import weights as mrg_weights_module
 from plugins.mrg.config import config_to_dict
 from plugins.mrg.model import CheckpointError, MRGNet
-from plugins.mrg.stage import MRGMatchingConfig, mrg_matching
+from plugins.mrg.matching import mrg_matching, MRGMatchingConfig
 from plugins.mrg import train as train_module
 from plugins.mrg.train import TrainConfig, train
 
@@ -32,7 +32,7 @@ def _save(path, weights_cfg, config: dict | None = None, **extra):
 def _load_error(path) -> str:
     before = hashlib.sha256(path.read_bytes()).hexdigest()
     with pytest.raises(CheckpointError) as error:
-        mrg_stage.load_model(str(path))
+        mrg_weights_module.load_model(str(path))
     assert hashlib.sha256(path.read_bytes()).hexdigest() == before  # a checkpoint is never rewritten
     message = str(error.value)
     assert str(path) in message and "mrg_matching.checkpoint" in message

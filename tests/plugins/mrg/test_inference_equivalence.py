@@ -22,7 +22,8 @@ from plugins.mrg.config import EMBEDDINGS
 from plugins.mrg.fine_matching import log_optimal_transport
 from plugins.mrg.ift import InstanceFocusedTransformer, PairEmbedding
 from plugins.mrg.model import MRGNet
-from plugins.mrg.stage import DEFAULT_CHECKPOINT, MRGMatchingConfig, load_model
+from plugins.mrg.matching import MRGMatchingConfig
+from plugins.mrg.weights import DEFAULT_CHECKPOINT, load_model
 
 from .conftest import tiny_config
 
@@ -192,7 +193,7 @@ def test_sinkhorn_scaling_matches_the_log_domain(spread):
 def test_stage_results_are_those_of_the_reference_paths(toy_preprocessed, monkeypatch, small_chunks):
     """End to end through mrg_matching: the stage (inference mode) against the same stage with the
     network's forward run in the reference paths."""
-    from plugins.mrg.stage import mrg_matching
+    from plugins.mrg.matching import mrg_matching
 
     config = MRGMatchingConfig(k=8, num_correspondences=16, threads=1, precision="float32")
     model, scene = toy_preprocessed["model_coarse"], toy_preprocessed["scene_coarse"]
@@ -231,7 +232,7 @@ def test_bfloat16_blocks_find_the_instances_float32_finds(toy_preprocessed, toy_
     the toy scene with the shipped network, every instance that a float32 hypothesis poses within
     5 cm / 5 degrees, a bfloat16 one poses as well, as closely to within 1 cm / 1 degree. The
     conversion copies only the blocks and leaves the float32 model as it was."""
-    from plugins.mrg.stage import mrg_matching
+    from plugins.mrg.matching import mrg_matching
 
     model, scene = toy_preprocessed["model_coarse"], toy_preprocessed["scene_coarse"]
     best = {}

@@ -11,10 +11,11 @@ import torch
 from mrg_pipeline.artefacts import Correspondences, InstanceHypotheses, NetworkWeights, PointCloud
 from mrg_pipeline.geometry import world_to_local
 from mrg_pipeline.registry import REGISTRY, key_fields, load_plugins
-from plugins.mrg import stage as mrg_stage
+from plugins.mrg import matching, orientations, runtime
+from plugins.mrg import weights as mrg_weights_module
 from plugins.mrg.config import config_to_dict
 from plugins.mrg.model import MRGNet
-from plugins.mrg.stage import MRGMatchingConfig, mrg_matching
+from plugins.mrg.matching import mrg_matching, MRGMatchingConfig
 
 from .conftest import tiny_config
 
@@ -104,14 +105,14 @@ def test_unset_architecture_switches_take_the_networks_own(checkpoint, toy_prepr
 
 
 def test_model_is_loaded_once(checkpoint):
-    first, _ = mrg_stage.load_model(checkpoint)
-    second, _ = mrg_stage.load_model(checkpoint)
+    first, _ = mrg_weights_module.load_model(checkpoint)
+    second, _ = mrg_weights_module.load_model(checkpoint)
     assert first is second
 
 
 def test_inference_fields_exist_in_the_network_config():
     names = {f.name for f in dataclasses.fields(tiny_config())}
-    assert set(mrg_stage.INFERENCE_FIELDS) <= names and set(mrg_stage.SWITCH_FIELDS) <= names
+    assert set(matching.INFERENCE_FIELDS) <= names and set(matching.SWITCH_FIELDS) <= names
 
 
 def test_experiment_mrg_drops_fpfh_and_draws_the_networks_matches(tmp_path):
@@ -131,25 +132,25 @@ def test_experiment_mrg_drops_fpfh_and_draws_the_networks_matches(tmp_path):
 
 
 def test_precision_and_threads_settings():
-    assert mrg_stage.resolve_precision("float32") == "float32"
-    assert mrg_stage.resolve_precision("bfloat16") == "bfloat16"
-    assert mrg_stage.resolve_precision("auto", device="cuda") == "float32"
-    assert mrg_stage.resolve_precision("auto") in ("float32", "bfloat16")
+    assert runtime.resolve_precision("float32") == "float32"
+    assert runtime.resolve_precision("bfloat16") == "bfloat16"
+    assert runtime.resolve_precision("auto", device="cuda") == "float32"
+    assert runtime.resolve_precision("auto") in ("float32", "bfloat16")
     with pytest.raises(ValueError, match="mrg_matching.precision"):
-        mrg_stage.resolve_precision("fp16")
-    assert mrg_stage.resolve_threads(3) == 3
+        runtime.resolve_precision("fp16")
+    assert runtime.resolve_threads(3) == 3
     import os
 
-    assert 1 <= mrg_stage.resolve_threads(0, sample_seconds=0.02) <= (os.cpu_count() or 1)
+    assert 1 <= runtime.resolve_threads(0, sample_seconds=0.02) <= (os.cpu_count() or 1)
     assert "precision" in key_fields(MRGMatchingConfig)  # float32 and bfloat16 results are cached apart
 
 
 def test_auto_threads_use_the_cpus_other_processes_leave_idle():
-    assert mrg_stage.threads_for_idle(0.05, cpus=2, machine_cpus=2) == 2
-    assert mrg_stage.threads_for_idle(1.0, cpus=2, machine_cpus=2) == 1     # another job holds a core
-    assert mrg_stage.threads_for_idle(0.5, cpus=2, machine_cpus=2) == 1     # half a core busy: not idle
-    assert mrg_stage.threads_for_idle(2.0, cpus=2, machine_cpus=2) == 1     # never 0
-    assert mrg_stage.threads_for_idle(2.0, cpus=4, machine_cpus=8) == 4     # busy CPUs outside our affinity
+    assert runtime.threads_for_idle(0.05, cpus=2, machine_cpus=2) == 2
+    assert runtime.threads_for_idle(1.0, cpus=2, machine_cpus=2) == 1     # another job holds a core
+    assert runtime.threads_for_idle(0.5, cpus=2, machine_cpus=2) == 1     # half a core busy: not idle
+    assert runtime.threads_for_idle(2.0, cpus=2, machine_cpus=2) == 1     # never 0
+    assert runtime.threads_for_idle(2.0, cpus=4, machine_cpus=8) == 4     # busy CPUs outside our affinity
 
 
 def test_auto_threads_count_other_processes_not_the_stages_own_input_building(monkeypatch):
@@ -164,9 +165,9 @@ def test_auto_threads_count_other_processes_not_the_stages_own_input_building(mo
         """Threads after a 1 s window in which all CPUs ran busy_ticks, of which this process own_ticks."""
         ticks = iter([(1000.0, 100.0), (1000.0 + busy_ticks, 100.0 + own_ticks)])
         clock = iter([50.0, 51.0])
-        monkeypatch.setattr(mrg_stage, "_cpu_ticks", lambda: next(ticks))
+        monkeypatch.setattr(runtime, "_cpu_ticks", lambda: next(ticks))
         monkeypatch.setattr(time, "monotonic", lambda: next(clock))
-        probe = mrg_stage.IdleCpuProbe()
+        probe = runtime.IdleCpuProbe()
         return probe.threads()
 
     assert probe_with(busy_ticks=2 * hz, own_ticks=2 * hz) == 2       # both CPUs busy, all with our inputs
@@ -184,7 +185,7 @@ def test_the_key_holds_the_checkpoint_content_not_its_path(compose_config, check
 
     copy = tmp_path / "elsewhere" / "copy.pt"
     copy.parent.mkdir()
-    shutil.copyfile(mrg_stage.DEFAULT_CHECKPOINT, copy)
+    shutil.copyfile(mrg_weights_module.DEFAULT_CHECKPOINT, copy)
     keys = {name: compute_keys(build_pipeline(compose_config(overrides)))["estimator"]
             for name, overrides in {"default": [], "copy": [f"estimator.checkpoint={copy}"],
                                     "other": [f"estimator.checkpoint={checkpoint}"]}.items()}
@@ -203,7 +204,7 @@ def test_the_key_holds_the_precision_auto_resolves_to(compose_config, monkeypatc
 
     keys = {}
     for machine in ("float32", "bfloat16"):
-        monkeypatch.setattr(mrg_stage, "resolve_precision",
+        monkeypatch.setattr(runtime, "resolve_precision",
                             lambda precision, device="cpu", machine=machine: machine if precision == "auto" else precision)
         keys[machine] = key("auto")
         assert keys[machine] == key(machine)
@@ -214,16 +215,16 @@ def test_the_key_holds_the_precision_auto_resolves_to(compose_config, monkeypatc
 
 
 def test_model_orientations_turn_each_model_axis_up():
-    rotations = mrg_stage.model_orientations("axes")
+    rotations = orientations.model_orientations("axes")
     assert rotations.shape == (6, 3, 3)
     assert np.array_equal(rotations[0], np.eye(3))  # upright first
     model_axes = [(0, 0, 1), (0, 0, -1), (0, 1, 0), (0, -1, 0), (1, 0, 0), (-1, 0, 0)]
     for rotation, axis in zip(rotations, model_axes):
         assert np.allclose(rotation @ rotation.T, np.eye(3)) and np.isclose(np.linalg.det(rotation), 1.0)
         assert np.allclose(rotation @ np.asarray(axis, float), (0.0, 0.0, 1.0))
-    assert np.array_equal(mrg_stage.model_orientations("upright"), np.eye(3)[None])
+    assert np.array_equal(orientations.model_orientations("upright"), np.eye(3)[None])
     with pytest.raises(ValueError, match="mrg_matching.orientations"):
-        mrg_stage.model_orientations("any")
+        orientations.model_orientations("any")
 
 
 def test_axes_orientations_find_robots_whose_model_file_has_another_up_axis(toy_mesh, toy_scene, toy_poses,

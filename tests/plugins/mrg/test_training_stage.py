@@ -19,7 +19,8 @@ from mrg_pipeline.runner import run_pipeline
 from plugins.mrg import training_stage
 from plugins.mrg.config import TrainConfig, config_to_dict
 from plugins.mrg.model import CheckpointError, MRGNet
-from plugins.mrg.stage import MRGMatchingConfig, MRGWeightsConfig, mrg_matching, mrg_weights
+from plugins.mrg.matching import mrg_matching, MRGMatchingConfig
+from plugins.mrg.weights import mrg_weights, MRGWeightsConfig
 
 from .conftest import tiny_config
 

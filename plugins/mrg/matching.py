@@ -1,0 +1,203 @@
+"""``mrg_matching``: the MRG network as a pipeline stage.
+
+source (the CAD model's coarse cloud, ``preprocess.model_coarse``), target (the scan's coarse
+cloud, ``preprocess.scene_coarse``) and optionally weights -> hypotheses (one pose per candidate
+instance, for ``filter_optimize``) and correspondences (the dense matches they came from). Without
+a wired ``weights`` port it reads ``checkpoint`` itself (weights.py); runtime.py picks its threads
+and precision, orientations.py the model's mountings it tries.
+
+torch is imported when the stage runs, not when the plugins are loaded, so listing stages or
+running learning-free pipelines does not pay for it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Optional
+
+import numpy as np
+
+from mrg_pipeline.artefacts import Correspondences, InstanceHypotheses, NetworkWeights, PointCloud
+from mrg_pipeline.geometry import local_to_world
+from mrg_pipeline.registry import non_key, resolved_key, stage
+
+from . import runtime
+from .config import ARCHITECTURE_FIELDS, MRGConfig, check_config
+from .orientations import model_orientations
+from .weights import DEFAULT_CHECKPOINT, load_model, model_from_weights
+
+_DEFAULTS = MRGConfig()
+
+
+def _precision_in_key(config: "MRGMatchingConfig") -> str:
+    return runtime.resolve_precision(config.precision, config.device)
+
+
+@dataclass
+class MRGMatchingConfig:
+    # Trained weights (train.py writes them; its config is stored inside), used when the weights
+    # port is not wired. The key holds the file's content hash, not its path (the default path is
+    # absolute: two clones, or a copied checkpoint, share cache entries), so retraining
+    # invalidates cached results and moving the file does not. With weights wired (an
+    # ``mrg_weights`` or ``train_mrg`` node) leave it "".
+    checkpoint: str = non_key(DEFAULT_CHECKPOINT)
+    # Inference-time settings (the checkpoint's values are replaced by these):
+    k: int = _DEFAULTS.k                                    # superpoint k-NN of IFT, mask and IHG
+    tau: float = _DEFAULTS.tau                              # mask confidence threshold
+    use_ihg: bool = _DEFAULTS.use_ihg                       # False: plain top-N_l (paper Table 7)
+    # N_l seeds of IHG. The network trains with 128; at inference more seeds reach the robots the
+    # network is less sure of (unseen arms, single-station scans) for little more fine matching,
+    # and the filter drops the extra hypotheses that are wrong (chosen on the val splits).
+    num_correspondences: int = 256
+    grow_fraction: float = _DEFAULTS.grow_fraction
+    expand_k: int = _DEFAULTS.expand_k
+    max_candidate_points: int = _DEFAULTS.max_candidate_points
+    sinkhorn_iterations: int = _DEFAULTS.sinkhorn_iterations
+    correspondence_threshold: float = _DEFAULTS.correspondence_threshold
+    inlier_threshold: float = _DEFAULTS.inlier_threshold
+    refine_iterations: int = _DEFAULTS.refine_iterations
+    # Architecture switches: null takes the network's own (what the checkpoint was trained with);
+    # a value states what the network must be (an ablation row trains its own), and a network
+    # trained otherwise is an error naming the field rather than silently other weights.
+    use_ift: Optional[bool] = None
+    use_ram: Optional[bool] = None
+    use_nmm: Optional[bool] = None
+    embedding_ram: Optional[str] = None
+    embedding_nmm: Optional[str] = None
+    # The best num_hypotheses poses by score go to filter_optimize (one per IHG seed at most).
+    num_hypotheses: int = 256
+    # The network learnt robots that stand upright as their CAD model does in its base frame (z up,
+    # the URDF convention), turned only about the vertical. A model file whose up is another axis,
+    # or a robot hung from a wall or ceiling, is not found: on the demo cell the model tilted by 20°
+    # still finds 4/4, by 45° or 90° none. "axes" also runs the network with the model's other five
+    # axes (-z, +y, -y, +x, -x) turned up, and keeps the hypotheses and correspondences of every
+    # orientation whose best score reaches half the best of all: six network runs per scene.
+    orientations: str = "upright"
+    # Arithmetic of the transformer blocks (most of the network's time): float32, bfloat16, or
+    # auto = bfloat16 where the CPU computes it natively (AVX512-BF16 or AMX: faster there, and
+    # the benchmark's robots are found as with float32), float32 elsewhere (emulated bfloat16
+    # would be slower) and on a GPU. The key holds the resolved precision (the two give slightly
+    # different numbers), so machines sharing a cache with and without bfloat16 keep both apart.
+    precision: str = resolved_key("auto", _precision_in_key)
+    device: str = non_key("cpu")
+    # torch threads; 0 = auto: one per CPU that other processes leave idle (measured while the stage
+    # builds the network's inputs, IdleCpuProbe). Two OpenMP threads on a CPU shared with another
+    # busy job are slower than one (they spin against it), so a fixed 2 is for an idle machine.
+    threads: int = non_key(0)
+    workers: int = non_key(2)
+
+
+INFERENCE_FIELDS = ("k", "tau", "use_ihg", "num_correspondences", "grow_fraction", "expand_k", "max_candidate_points",
+                    "sinkhorn_iterations", "correspondence_threshold", "inlier_threshold", "refine_iterations")
+SWITCH_FIELDS = ("use_ift", "use_ram", "use_nmm", "embedding_ram", "embedding_nmm")
+assert set(SWITCH_FIELDS) <= set(ARCHITECTURE_FIELDS)
+
+
+def _check(config: MRGMatchingConfig) -> None:
+    model_orientations(config.orientations)
+    if config.num_hypotheses < 1:
+        raise ValueError(f"mrg_matching.num_hypotheses must be >= 1, got {config.num_hypotheses}")
+    if config.threads < 0:
+        raise ValueError(f"mrg_matching.threads must be >= 1, or 0 for auto, got {config.threads}")
+
+
+@stage(
+    "mrg_matching",
+    version="1",
+    inputs={"source": PointCloud, "target": PointCloud, "weights": NetworkWeights},
+    outputs={"hypotheses": InstanceHypotheses, "correspondences": Correspondences},
+    config=MRGMatchingConfig,
+    source_files=("checkpoint",),
+    optional_inputs=("weights",),
+)
+def mrg_matching(config: MRGMatchingConfig, source: PointCloud, target: PointCloud,
+                 weights: NetworkWeights | None = None) -> dict:
+    """The MRG network (backbone, instance-focused transformer, IHG, fine matching, weighted SVD).
+
+    hypotheses: (H, 4, 4) world-frame model -> scene poses (x_scene = R x_model + t, origins
+        applied), one per candidate instance that had >= min_correspondences dense matches, best
+        ``num_hypotheses`` by score; score = summed confidence of the dense correspondences (of all
+        candidates) within inlier_threshold of the pose, inlier_counts = their number.
+    correspondences: dense matches of all candidates, rows of ``source`` / ``target``; score is
+        the optimal-transport assignment probability in [0, 1] (best over candidates).
+    """
+    import torch
+
+    from .data import cloud_inputs, pair_batch, to_device
+
+    _check(config)
+    precision = runtime.resolve_precision(config.precision, config.device)
+    if weights is not None:
+        model, trained = model_from_weights(weights, "mrg_matching.weights", config.device, precision)
+        origin = f"weights '{weights.metadata.get('source', 'input')}'"
+    elif config.checkpoint:
+        model, trained = load_model(config.checkpoint, config.device, precision)
+        origin = f"checkpoint '{config.checkpoint}'"
+    else:
+        raise ValueError("mrg_matching: no network: wire its weights input (an mrg_weights or train_mrg node) "
+                         "or set mrg_matching.checkpoint to a model.pt")
+    for name in SWITCH_FIELDS:
+        if getattr(config, name) is not None and getattr(config, name) != getattr(trained, name):
+            raise ValueError(
+                f"mrg_matching.{name}={getattr(config, name)!r} but the {origin} was trained "
+                f"with {name}={getattr(trained, name)!r}; set the field to match or use a network trained so"
+            )
+    cfg = dataclasses.replace(trained, **{name: getattr(config, name) for name in INFERENCE_FIELDS})
+    check_config(cfg, "mrg_matching")
+
+    threads = torch.get_num_threads()
+    probe = runtime.IdleCpuProbe() if config.threads == 0 else None
+    runs = []
+    try:
+        # The scan's inputs are built once and paired with the model in each orientation.
+        target_inputs = cloud_inputs(target.points, cfg, None, config.workers)
+        for rotation in model_orientations(config.orientations):
+            source_inputs = cloud_inputs(source.points.astype(np.float64) @ rotation.T, cfg, None, config.workers)
+            batch = to_device(pair_batch(source_inputs, target_inputs), config.device)
+            if not runs:  # the first network run: the inputs have been built, the probe has sampled
+                torch.set_num_threads(config.threads or probe.threads())
+            with torch.inference_mode():  # no autograd bookkeeping; the modules take their inference paths
+                out = model(batch, cfg)
+            runs.append(_run_outputs(out, batch, rotation))
+    finally:
+        torch.set_num_threads(threads)
+
+    # Orientations that found nothing comparable to the best one add only false matches.
+    best = max(run["scores"].max(initial=0.0) for run in runs)
+    kept = [run for run in runs if run["scores"].max(initial=0.0) >= 0.5 * best]
+    scores = np.concatenate([run["scores"] for run in kept])
+    order = np.argsort(-scores, kind="stable")[: config.num_hypotheses]
+    local = np.concatenate([run["transforms"] for run in kept])[order]
+    transforms = local_to_world(local, source.origin, target.origin)
+    inlier_counts = np.concatenate([run["inlier_counts"] for run in kept])[order]
+    hypotheses = InstanceHypotheses(transforms.reshape(-1, 4, 4), scores[order], inlier_counts)
+
+    src_rows = np.concatenate([run["src_rows"] for run in kept])
+    tgt_rows = np.concatenate([run["tgt_rows"] for run in kept])
+    score = np.concatenate([run["corr_scores"] for run in kept])
+    # Two dense points can share their nearest input row (and orientations can repeat a match):
+    # keep one pair per row pair, best score first.
+    key = src_rows * (len(target) + 1) + tgt_rows
+    order = np.lexsort((-score, key))
+    first = np.r_[True, key[order][1:] != key[order][:-1]] if len(key) else np.zeros(0, bool)
+    pick = order[first]
+    correspondences = Correspondences(src_rows[pick], tgt_rows[pick], np.clip(score[pick], 0.0, 1.0))
+    return {"hypotheses": hypotheses, "correspondences": correspondences}
+
+
+def _run_outputs(out: dict, batch: dict, rotation: np.ndarray) -> dict:
+    """One network run as numpy: transforms (H, 4, 4) local model -> local scene with the model's
+    ``rotation`` folded in (so they apply to the unrotated model), scores (H,), inlier_counts (H,),
+    and the dense matches as input rows src_rows / tgt_rows (C,) with corr_scores (C,) float32."""
+    turn = np.eye(4)
+    turn[:3, :3] = rotation
+    corr = out["correspondences"]
+    return {
+        "transforms": out["transforms"].double().cpu().numpy().reshape(-1, 4, 4) @ turn,
+        "scores": out["scores"].double().cpu().numpy(),
+        "inlier_counts": out["inlier_counts"].cpu().numpy(),
+        "src_rows": batch["src"]["input_index"].cpu().numpy()[corr["src"].cpu().numpy()],
+        "tgt_rows": batch["tgt"]["input_index"].cpu().numpy()[corr["tgt"].cpu().numpy()],
+        "corr_scores": corr["score"].cpu().numpy().astype(np.float32),
+    }
