@@ -21,7 +21,7 @@ from hydra import compose, initialize_config_dir
 from scipy.spatial import cKDTree
 
 from mrg_pipeline.artefacts import GroundTruth
-from mrg_pipeline.benchmark import _scene_config, benchmark_config, metrics_subgraph, synthetic_scenes
+from plugins.benchmark.benchmark import benchmark_config, metrics_subgraph, scene_config, synthetic_scenes
 from mrg_pipeline.cache import Cache
 from mrg_pipeline.cli import resolve_cache_dir
 from mrg_pipeline.config import conf_dir, register_schemas
@@ -60,7 +60,7 @@ def main(out: str, overrides: list[str]) -> None:
     with open(out, "w") as table:
         table.write("scene tier j te_pipe re_pipe te_oracle re_oracle d_pipe_oracle ex ey ez ox oy oz npts\n")
         for scene in scenes:
-            entries, _ = metrics_subgraph(_scene_config(cfg, bench.input_node, scene))
+            entries, _ = metrics_subgraph(scene_config(cfg, bench.input_node, scene))
             outputs = run_pipeline(build_pipeline(entries), cache, requested=["filter", "preprocess", bench.input_node],
                                    progress=False).outputs
             found = outputs["filter"]["registrations"].transforms

@@ -205,7 +205,7 @@ def run(overrides: list[str], max_scenes: int, min_link_points: int, min_surface
     from hydra import compose, initialize_config_dir
 
     from mrg_pipeline.artefacts import Articulations, GroundTruth, KinematicModel, Metrics, PointCloud
-    from mrg_pipeline.benchmark import _scene_config, benchmark_config, metrics_subgraph, synthetic_scenes
+    from plugins.benchmark.benchmark import benchmark_config, metrics_subgraph, scene_config, synthetic_scenes
     from mrg_pipeline.cache import Cache
     from mrg_pipeline.cli import resolve_cache_dir
     from mrg_pipeline.config import conf_dir, register_schemas
@@ -228,7 +228,7 @@ def run(overrides: list[str], max_scenes: int, min_link_points: int, min_surface
     scene_metrics: dict[str, list] = {}
     for benchmark_scene in scenes:
         record = records[benchmark_scene.scene_id]
-        entries, _ = metrics_subgraph(_scene_config(cfg, bench.input_node, benchmark_scene))
+        entries, _ = metrics_subgraph(scene_config(cfg, bench.input_node, benchmark_scene))
         pipeline = build_pipeline(entries)
         result = run_pipeline(pipeline, cache, requested=["evaluate", "articulate"], progress=False)
 

@@ -18,7 +18,7 @@ import trimesh
 from mrg_pipeline.artefacts import InstanceHypotheses, PointCloud
 from mrg_pipeline.geometry import make_transform, yaw_rotation
 from plugins.filter.filter_optimize import FilterOptimizeConfig, filter_optimize, max_unexplained_at
-from plugins.io import InputConfig, load_inputs
+from plugins.io.inputs import InputConfig, load_inputs
 from plugins.preprocess.preprocess import PreprocessConfig, preprocess
 
 from ..conftest import SCENE_ORIGIN, make_scene, robot_like_mesh
