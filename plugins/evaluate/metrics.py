@@ -232,11 +232,15 @@ def bucket_counts(values: np.ndarray, recalled: np.ndarray, edges, name: str) ->
 
     values: (G,) float, the quantity bucketed (visible fraction, visible points); recalled: (G,)
     bool, whether each ground-truth instance was hit. Every bucket gets both keys (0 when empty),
-    so the scenes of a benchmark sum key by key.
+    so the scenes of a benchmark sum key by key. An instance whose value is unknown (NaN, as in
+    ground truth that carries no visibility, e.g. Scan2CAD's) is in no bucket rather than in the
+    last one, where NaN would sort.
     """
     values, recalled = np.asarray(values, np.float64).reshape(-1), np.asarray(recalled, bool).reshape(-1)
     if len(values) != len(recalled):
         raise ValueError(f"bucket_counts: {len(values)} values for {len(recalled)} instances")
+    known = np.isfinite(values)
+    values, recalled = values[known], recalled[known]
     index = bucket_index(values, edges)
     counts = np.bincount(index, minlength=len(edges) + 1)
     hits = np.bincount(index, weights=recalled.astype(np.float64), minlength=len(edges) + 1)

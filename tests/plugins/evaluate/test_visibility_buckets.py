@@ -63,3 +63,14 @@ def test_other_bucket_names_pool_too():
     assert result["recall_visible_3"] == 1.0  # the visible-fraction buckets are still there
     with pytest.raises(ValueError, match="bucket_counts: 2 values for 3 instances"):
         bucket_counts([1, 2], [True, True, False], (300,), "x")
+
+
+def test_an_unknown_visibility_is_in_no_bucket():
+    # NaN sorts past every edge: without the mask an instance of unknown visibility would count
+    # as a well-visible robot (Scan2CAD ground truth has no visible fraction).
+    counts = bucket_counts(np.array([np.nan, 0.02, np.nan]), np.array([False, True, True]),
+                           VISIBILITY_EDGES, "visible")
+    n = len(VISIBILITY_EDGES) + 1
+    assert sum(counts[f"n_gt_visible_{i}"] for i in range(n)) == 1
+    assert counts["n_gt_visible_0"] == 1 and counts["recalled_visible_0"] == 1
+    assert counts[f"n_gt_visible_{n - 1}"] == 0
