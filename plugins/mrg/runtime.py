@@ -14,11 +14,28 @@ def resolve_precision(precision: str, device: str = "cpu") -> str:
         return precision
     if not str(device).startswith("cpu"):
         return "float32"
+    return "bfloat16" if native_bfloat16() else "float32"
+
+
+def native_bfloat16(cpuinfo: str = "/proc/cpuinfo") -> bool:
+    """Whether this CPU computes bfloat16 natively (AVX512-BF16 or AMX tiles).
+
+    The precision is part of the estimator's cache key, so it is resolved on every run, cached or
+    not: the kernel's CPU flags answer without importing torch (seconds of a fully cached run);
+    torch's own check answers where there is no /proc/cpuinfo.
+    """
+    try:
+        with open(cpuinfo, encoding="ascii", errors="replace") as handle:
+            for line in handle:
+                if line.startswith("flags"):
+                    flags = set(line.split(":", 1)[-1].split())
+                    return bool(flags & {"avx512_bf16", "amx_tile"})
+    except OSError:
+        pass
     import torch
 
-    native = getattr(torch.cpu, "_is_avx512_bf16_supported", lambda: False)() or \
-        getattr(torch.cpu, "_is_amx_tile_supported", lambda: False)()
-    return "bfloat16" if native else "float32"
+    return bool(getattr(torch.cpu, "_is_avx512_bf16_supported", lambda: False)()
+                or getattr(torch.cpu, "_is_amx_tile_supported", lambda: False)())
 
 
 def resolve_threads(threads: int, sample_seconds: float = 0.1) -> int:

@@ -248,3 +248,20 @@ def test_axes_orientations_find_robots_whose_model_file_has_another_up_axis(toy_
         found[orientations] = ((te < 0.05) & (re < 5.0)).any(axis=0)
     assert not found["upright"].any()
     assert found["axes"].any()
+
+
+def test_native_bfloat16_reads_the_cpu_flags(tmp_path):
+    flags = tmp_path / "cpuinfo"
+    flags.write_text("processor\t: 0\nflags\t\t: fpu sse2 avx2 avx512f\n")
+    assert runtime.native_bfloat16(str(flags)) is False
+    flags.write_text("processor\t: 0\nflags\t\t: fpu avx512f avx512_bf16\n")
+    assert runtime.native_bfloat16(str(flags)) is True
+    flags.write_text("processor\t: 0\nflags\t\t: fpu amx_bf16 amx_tile\n")
+    assert runtime.native_bfloat16(str(flags)) is True
+
+
+def test_native_bfloat16_agrees_with_torch_on_this_machine():
+    import torch
+
+    expected = torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported()
+    assert runtime.native_bfloat16() == bool(expected)
