@@ -31,7 +31,7 @@ import time
 import numpy as np
 
 from .consac import DEFAULT_CHECKPOINT
-from .train_data import TrainingProblem, load_problems, problems_in
+from .train_data import TrainingProblem, add_trainer_arguments, split_problems
 
 log = logging.getLogger(__name__)
 
@@ -49,8 +49,6 @@ def scene_from(problem: TrainingProblem, max_correspondences: int, rng: np.rando
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--train-scenes", type=int, default=24)
-    parser.add_argument("--val-scenes", type=int, default=10)
     parser.add_argument("--steps", type=int, default=300)
     parser.add_argument("--channels", type=int, default=32)
     parser.add_argument("--blocks", type=int, default=3)
@@ -60,16 +58,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--hypotheses", type=int, default=48, help="S minimal samples per step")
     parser.add_argument("--loss-clamp", type=float, default=0.3)
     parser.add_argument("--max-prob-loss", type=float, default=0.01)
-    parser.add_argument("--max-correspondences", type=int, default=4000)
     parser.add_argument("--subset", type=int, default=1000, help="random correspondences per training scene")
     parser.add_argument("--val-hypotheses", type=int, default=400)
     parser.add_argument("--eval-every", type=int, default=50)
-    parser.add_argument("--threads", type=int, default=1)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--data-dir", default="",
-                        help="a folder of problems load_problems saved (<cache>/baselines_data/<tag>): train on "
-                             "every train_*.npz there, validate on the first --val-scenes val_*.npz")
-    parser.add_argument("--out", default=DEFAULT_CHECKPOINT)
+    add_trainer_arguments(parser, DEFAULT_CHECKPOINT)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
 
@@ -81,12 +73,11 @@ def main(argv: list[str] | None = None) -> int:
     torch.manual_seed(args.seed)
     rng = np.random.default_rng(args.seed)
     def train_set() -> list:
-        return problems_in(args.data_dir, "train") if args.data_dir else load_problems("train", args.train_scenes)
+        return split_problems("train", args.train_scenes, args.data_dir)
 
     train = train_set()
     val = [scene_from(p, args.max_correspondences)
-           for p in (problems_in(args.data_dir, "val")[: args.val_scenes] if args.data_dir
-                     else load_problems("val", args.val_scenes))]
+           for p in split_problems("val", args.val_scenes, args.data_dir)]
     log.info("%d train scenes, %d val scenes", len(train), len(val))
     net = SamplerNet(SamplerConfig(channels=args.channels, blocks=args.blocks)).eval()
     optimizer = torch.optim.Adam(net.parameters(), lr=args.lr, eps=1e-4, weight_decay=1e-4)

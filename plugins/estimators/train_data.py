@@ -191,6 +191,28 @@ def problems_in(folder: str | Path, split: str) -> list[TrainingProblem]:
     return [TrainingProblem.load(path) for path in paths]
 
 
+def split_problems(split: str, n_scenes: int, data_dir: str = "") -> list[TrainingProblem]:
+    """The training problems of a trainer's ``split``: from ``data_dir`` when given (every train
+    problem there, the first ``n_scenes`` val problems), else computed by ``load_problems``."""
+    if not data_dir:
+        return load_problems(split, n_scenes)
+    problems = problems_in(data_dir, split)
+    return problems if split == "train" else problems[:n_scenes]
+
+
+def add_trainer_arguments(parser, default_out: str) -> None:
+    """The command-line options every baseline trainer shares (data, threads, seed, output)."""
+    parser.add_argument("--train-scenes", type=int, default=24)
+    parser.add_argument("--val-scenes", type=int, default=10)
+    parser.add_argument("--max-correspondences", type=int, default=4000)
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--data-dir", default="",
+                        help="a folder of problems load_problems saved (<cache>/baselines_data/<tag>): train on "
+                             "every train_*.npz there, validate on the first --val-scenes val_*.npz")
+    parser.add_argument("--out", default=default_out)
+
+
 if __name__ == "__main__":  # python -m plugins.estimators.train_data train 30 [offset stride]
     import sys
 

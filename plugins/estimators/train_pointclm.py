@@ -25,7 +25,7 @@ import numpy as np
 
 from . import multi_common as common
 from .pointclm import DEFAULT_CHECKPOINT
-from .train_data import TrainingProblem, load_problems, problems_in
+from .train_data import TrainingProblem, add_trainer_arguments, split_problems
 
 log = logging.getLogger(__name__)
 
@@ -43,8 +43,6 @@ def prepared(problem: TrainingProblem, max_correspondences: int, compat_factor: 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--train-scenes", type=int, default=24)
-    parser.add_argument("--val-scenes", type=int, default=10)
     parser.add_argument("--steps", type=int, default=600)
     parser.add_argument("--channels", type=int, default=64)
     parser.add_argument("--layers", type=int, default=4)
@@ -53,19 +51,13 @@ def main(argv: list[str] | None = None) -> int:
                         help="sgd: the published SGD (lr 1e-2, momentum 0.9); adam trains in fewer steps")
     parser.add_argument("--margin-positive", type=float, default=0.1)
     parser.add_argument("--margin-negative", type=float, default=1.4)
-    parser.add_argument("--max-correspondences", type=int, default=4000)
     parser.add_argument("--subset", type=int, default=1000)
     parser.add_argument("--compat-factor", type=float, default=1.5)
     parser.add_argument("--near-factor", type=float, default=2.0)
     parser.add_argument("--eval-every", type=int, default=100)
     parser.add_argument("--keep", choices=("best", "last"), default="best",
                         help="best: the checkpoint with the lowest val loss; last: the final step's")
-    parser.add_argument("--threads", type=int, default=1)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--data-dir", default="",
-                        help="a folder of problems load_problems saved (<cache>/baselines_data/<tag>): train on "
-                             "every train_*.npz there, validate on the first --val-scenes val_*.npz")
-    parser.add_argument("--out", default=DEFAULT_CHECKPOINT)
+    add_trainer_arguments(parser, DEFAULT_CHECKPOINT)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
 
@@ -77,14 +69,13 @@ def main(argv: list[str] | None = None) -> int:
     torch.manual_seed(args.seed)
     rng = np.random.default_rng(args.seed)
     def train_set() -> list:
-        problems = problems_in(args.data_dir, "train") if args.data_dir else load_problems("train", args.train_scenes)
+        problems = split_problems("train", args.train_scenes, args.data_dir)
         items = [prepared(p, args.max_correspondences, args.compat_factor, args.near_factor) for p in problems]
         return [item for item in items if (np.bincount(item[2][item[2] >= 0]) >= 10).any()]
 
     train = train_set()
     val = [prepared(p, args.max_correspondences, args.compat_factor, args.near_factor)
-           for p in (problems_in(args.data_dir, "val")[: args.val_scenes] if args.data_dir
-                     else load_problems("val", args.val_scenes))]
+           for p in split_problems("val", args.val_scenes, args.data_dir)]
     log.info("%d train scenes with an instance of >= 10 inliers, %d val scenes", len(train), len(val))
     net = EmbeddingNet(EmbeddingConfig(channels=args.channels, layers=args.layers))
     if args.optimizer == "sgd":

@@ -57,7 +57,9 @@ def test_training_writes_a_loadable_checkpoint(planted_motions, tmp_path, monkey
     from plugins.estimators import train_consac
 
     training = planted_training_problem(planted_motions)
-    monkeypatch.setattr(train_consac, "load_problems", lambda split, count: [training])
+    from plugins.estimators import train_data
+
+    monkeypatch.setattr(train_data, "load_problems", lambda split, count: [training])
     out = tmp_path / "consac.pt"
     assert train_consac.main(["--steps", "3", "--eval-every", "3", "--channels", "8", "--blocks", "1",
                               "--samples", "2", "--instances", "2", "--hypotheses", "16", "--val-hypotheses", "16",

@@ -82,7 +82,9 @@ def test_training_writes_a_loadable_checkpoint(planted_motions, tmp_path, monkey
     from plugins.estimators import train_pointclm
 
     training = planted_training_problem(planted_motions)
-    monkeypatch.setattr(train_pointclm, "load_problems", lambda split, count: [training])
+    from plugins.estimators import train_data
+
+    monkeypatch.setattr(train_data, "load_problems", lambda split, count: [training])
     out = tmp_path / "pointclm.pt"
     assert train_pointclm.main(["--steps", "4", "--eval-every", "2", "--channels", "16", "--layers", "2",
                                 "--subset", "300", "--out", str(out)]) == 0
