@@ -28,7 +28,7 @@ from mrg_pipeline.artefacts import Correspondences, InstanceHypotheses, PointClo
 from mrg_pipeline.registry import non_key, stage
 
 from . import multi_common as common
-from .spectral_compat import fit_clusters, spectral_embedding
+from .spectral_compat import check_clustering, fit_clusters, spectral_embedding
 
 NAME = "pointclm"
 DEFAULT_CHECKPOINT = str(Path(__file__).resolve().parent / "checkpoints" / "pointclm_ur10.pt")
@@ -69,13 +69,7 @@ class PointCLMConfig:
 
 def _check(config: PointCLMConfig) -> None:
     common.require(NAME, config.affinity in AFFINITIES, f"affinity must be one of {AFFINITIES}, got '{config.affinity}'")
-    for name in ("compat_factor", "sample_radius_factor", "edge_tolerance_factor"):
-        common.require(NAME, getattr(config, name) > 0, f"{name} must be > 0, got {getattr(config, name)}")
-    common.require(NAME, config.max_clusters >= 1, f"max_clusters must be >= 1, got {config.max_clusters}")
-    common.require(NAME, config.min_inliers >= 3, f"min_inliers must be >= 3 (a rigid motion needs 3), "
-                                                  f"got {config.min_inliers}")
-    common.require(NAME, config.max_pruned >= 3 and config.ransac_samples >= 1,
-                   "max_pruned must be >= 3 and ransac_samples >= 1")
+    check_clustering(NAME, config)
 
 
 def load_net(path: str):

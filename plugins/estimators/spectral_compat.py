@@ -68,13 +68,15 @@ class SpectralCompatConfig:
     workers: int = non_key(2)
 
 
-def _check(config: SpectralCompatConfig) -> None:
-    for name in ("compat_factor", "sample_radius_factor", "edge_tolerance_factor"):
-        common.require(NAME, getattr(config, name) > 0, f"{name} must be > 0, got {getattr(config, name)}")
-    common.require(NAME, config.max_clusters >= 1, f"max_clusters must be >= 1, got {config.max_clusters}")
-    common.require(NAME, config.min_inliers >= 3, f"min_inliers must be >= 3 (a rigid motion needs 3), "
+def check_clustering(name: str, config) -> None:
+    """The checks of the pruning, clustering and per-cluster RANSAC fields, in estimator ``name``'s
+    words (this stage and the learned PointCLM share those fields)."""
+    for field in ("compat_factor", "sample_radius_factor", "edge_tolerance_factor"):
+        common.require(name, getattr(config, field) > 0, f"{field} must be > 0, got {getattr(config, field)}")
+    common.require(name, config.max_clusters >= 1, f"max_clusters must be >= 1, got {config.max_clusters}")
+    common.require(name, config.min_inliers >= 3, f"min_inliers must be >= 3 (a rigid motion needs 3), "
                                                   f"got {config.min_inliers}")
-    common.require(NAME, config.max_pruned >= 3 and config.ransac_samples >= 1,
+    common.require(name, config.max_pruned >= 3 and config.ransac_samples >= 1,
                    "max_pruned must be >= 3 and ransac_samples >= 1")
 
 
@@ -147,7 +149,7 @@ def spectral_compat(config: SpectralCompatConfig, correspondences: Correspondenc
     Returns one world-frame motion per cluster with >= min_inliers inliers, scores = geometric
     overlap of the placed model with the scan (in [0, 1]), inlier_counts = its inliers in the cluster.
     """
-    _check(config)
+    check_clustering(NAME, config)
     problem = common.prepare(NAME, correspondences, source, target, config.resolution, config.inlier_factor,
                              config.max_correspondences)
     empty = np.zeros((0, 4, 4))
