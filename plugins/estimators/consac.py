@@ -28,7 +28,6 @@ from . import sampling
 NAME = "consac"
 DEFAULT_CHECKPOINT = str(Path(__file__).resolve().parent / "checkpoints" / "consac_ur10.pt")
 
-_NETS: dict = {}  # checkpoint path + mtime -> network: loaded once per process
 
 
 @dataclass
@@ -68,13 +67,10 @@ def _check(config: ConsacConfig) -> None:
 
 
 def load_net(path: str):
+    from . import checkpoint_io
     from .consac_net import load_checkpoint
 
-    stamp = (str(path), Path(path).stat().st_mtime_ns if Path(path).is_file() else None)
-    if stamp not in _NETS:
-        _NETS.clear()
-        _NETS[stamp] = load_checkpoint(path, f"{NAME}.checkpoint")[0]
-    return _NETS[stamp]
+    return checkpoint_io.cached(NAME, path, lambda file: load_checkpoint(file, f"{NAME}.checkpoint")[0])
 
 
 def scene_for(problem: common.Problem, config: ConsacConfig):

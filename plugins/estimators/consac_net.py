@@ -28,7 +28,7 @@ least ``min_gain`` inliers.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -36,6 +36,7 @@ from scipy.spatial import cKDTree
 from torch import nn
 from torch.nn import functional as F
 
+from . import checkpoint_io
 from . import multi_common as common
 from . import sampling
 
@@ -161,27 +162,10 @@ def rollout(net: SamplerNet, scene: Scene, rng: np.random.Generator, outer: int,
 
 
 def save_checkpoint(path, net: SamplerNet, extra: dict) -> None:
-    import os
-    from pathlib import Path
-
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    torch.save({"kind": "consac_sampler", "architecture": asdict(net.config), "state_dict": net.state_dict(),
-                **extra}, tmp)
-    os.replace(tmp, path)
+    checkpoint_io.save(path, "consac_sampler", net, extra)
 
 
 def load_checkpoint(path: str, field: str) -> tuple[SamplerNet, dict]:
     """(SamplerNet in eval mode, the checkpoint dict). Fails with the field's name on a bad file."""
-    from pathlib import Path
-
-    if not Path(path).is_file():
-        raise ValueError(f"{field}: no checkpoint at '{path}'; train one with "
-                         "`python -m plugins.estimators.train_consac` or point the field at the shipped file")
-    state = torch.load(path, map_location="cpu", weights_only=False)
-    if not isinstance(state, dict) or state.get("kind") != "consac_sampler":
-        raise ValueError(f"{field}: '{path}' is not a CONSAC sampler checkpoint (train_consac writes them)")
-    net = SamplerNet(SamplerConfig(**state["architecture"]))
-    net.load_state_dict(state["state_dict"])
-    return net.eval(), state
+    return checkpoint_io.load(path, field, "consac_sampler", lambda architecture: SamplerNet(SamplerConfig(**architecture)),
+                              "CONSAC sampler", "plugins.estimators.train_consac")

@@ -34,7 +34,6 @@ NAME = "pointclm"
 DEFAULT_CHECKPOINT = str(Path(__file__).resolve().parent / "checkpoints" / "pointclm_ur10.pt")
 AFFINITIES = ("spatial", "joint")
 
-_NETS: dict = {}  # checkpoint path + mtime -> network: loaded once per process
 
 
 @dataclass
@@ -73,13 +72,10 @@ def _check(config: PointCLMConfig) -> None:
 
 
 def load_net(path: str):
+    from . import checkpoint_io
     from .pointclm_net import load_checkpoint
 
-    stamp = (str(path), Path(path).stat().st_mtime_ns if Path(path).is_file() else None)
-    if stamp not in _NETS:
-        _NETS.clear()
-        _NETS[stamp] = load_checkpoint(path, f"{NAME}.checkpoint")[0]
-    return _NETS[stamp]
+    return checkpoint_io.cached(NAME, path, lambda file: load_checkpoint(file, f"{NAME}.checkpoint")[0])
 
 
 def embed(net, src: np.ndarray, tgt: np.ndarray, compatibility: np.ndarray, diameter: float) -> np.ndarray:

@@ -19,12 +19,14 @@ scene positions minus their mean, both divided by the model's diameter.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 import torch
 from torch import nn
 from torch.nn import functional as F
+
+from . import checkpoint_io
 
 
 @dataclass
@@ -114,27 +116,10 @@ def hardest_triplet_loss(embedding: torch.Tensor, labels: torch.Tensor, margin_p
 
 
 def save_checkpoint(path, net: EmbeddingNet, extra: dict) -> None:
-    import os
-    from pathlib import Path
-
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    torch.save({"kind": "pointclm_embedding", "architecture": asdict(net.config),
-                "state_dict": net.state_dict(), **extra}, tmp)
-    os.replace(tmp, path)
+    checkpoint_io.save(path, "pointclm_embedding", net, extra)
 
 
 def load_checkpoint(path: str, field: str) -> tuple[EmbeddingNet, dict]:
     """(EmbeddingNet in eval mode, the checkpoint dict). Fails with the field's name on a bad file."""
-    from pathlib import Path
-
-    if not Path(path).is_file():
-        raise ValueError(f"{field}: no checkpoint at '{path}'; train one with "
-                         "`python -m plugins.estimators.train_pointclm` or point the field at the shipped file")
-    state = torch.load(path, map_location="cpu", weights_only=False)
-    if not isinstance(state, dict) or state.get("kind") != "pointclm_embedding":
-        raise ValueError(f"{field}: '{path}' is not a PointCLM embedding checkpoint (train_pointclm writes them)")
-    net = EmbeddingNet(EmbeddingConfig(**state["architecture"]))
-    net.load_state_dict(state["state_dict"])
-    return net.eval(), state
+    return checkpoint_io.load(path, field, "pointclm_embedding", lambda architecture: EmbeddingNet(EmbeddingConfig(**architecture)),
+                              "PointCLM embedding", "plugins.estimators.train_pointclm")
