@@ -99,15 +99,16 @@ class StageSpec:
 
     @property
     def code_hash(self) -> str:
-        """sha256 over the source of the stage's package (every .py file beside its module), of
-        every module of the same top-level package those files import, transitively (read from
-        their import statements, lazy ones included), and of the engine modules stages compute
-        with (artefacts, geometry).
+        """sha256 over the source of the stage's module and of every module it imports,
+        transitively (read from the import statements, lazy ones included): those of its own
+        top-level package (``plugins``) and the engine modules stages compute with (artefacts,
+        geometry). Modules and packages named in ``code_dependencies`` are covered whole, with
+        what they import.
 
         Part of the cache key, so editing a stage's code, or a helper it imports from its own
         package, a shared library or the geometric core, invalidates its cached results even when
-        its author forgot to bump ``version``; ``code_dependencies`` adds code it runs without
-        importing it.
+        its author forgot to bump ``version``; editing a module it does not import (a training
+        script beside an inference stage) leaves them valid.
         """
         return _code_hash(self.func.__module__, self.code_dependencies)
 
@@ -117,7 +118,10 @@ class StageSpec:
         return _code_files(self.func.__module__, self.code_dependencies)
 
 
-# Engine modules whose code can change a stage's numbers.
+# Engine modules whose code can change a stage's numbers; a stage's key covers those of them it
+# imports. The rest of the engine (registry, runner, cache, codecs, cli) moves results without
+# computing them, and every stage imports the registry: following it would tie every cached
+# result to the engine's bookkeeping.
 SHARED_CODE = ("mrg_pipeline.artefacts", "mrg_pipeline.geometry")
 _CODE_HASHES: dict[str, str] = {}
 
@@ -134,11 +138,19 @@ def _code_hash(module_name: str, dependencies: tuple[str, ...] = ()) -> str:
 
 
 def _code_files(module_name: str, dependencies: tuple[str, ...] = ()) -> list[Path]:
-    own = [(name, path) for d in (module_name, *dependencies) for name, path in _package_modules(d)]
-    paths = [path for _, path in own]
-    imported = _imported_closure([name for name, _ in own], module_name.split(".")[0])
+    """The stage module's file, then the files of ``dependencies`` (a package: every module in
+    it), then what they import transitively (sorted), then the engine modules of
+    :data:`SHARED_CODE` among those imports."""
+    own = [(module_name, _module_file(module_name))]
+    own += [pair for d in dependencies for pair in _package_modules(d)]
+    paths = list(dict.fromkeys(path for _, path in own))
+    namespace = module_name.split(".")[0]
+    imported = _imported_closure([name for name, _ in own], (namespace, "mrg_pipeline"))
+    engine = [name for name in SHARED_CODE if name in imported]
+    imported = {name for name in imported if name.split(".")[0] == namespace}
+    imported |= _parent_packages(module_name)
     paths += sorted({_module_path(name) for name in imported} - set(paths) - {None})
-    return [*paths, *(_module_file(m) for m in SHARED_CODE)]
+    return [*paths, *(_module_file(m) for m in engine)]
 
 
 def _module_file(module_name: str) -> Path:
@@ -147,26 +159,25 @@ def _module_file(module_name: str) -> Path:
 
 
 def _package_modules(module_name: str) -> list[tuple[str, Path]]:
-    """The stage module's own file plus its siblings (a stage family's package), with their
-    module names."""
-    own = _module_file(module_name)
-    if not own.is_file():
+    """``module_name``'s file, or for a package every module in it, with their module names;
+    found on disk where it can be (naming the generator of a dataset must not run it)."""
+    own = _module_path(module_name) or _module_file(module_name)
+    if own.name != "__init__.py":
         return [(module_name, own)]
-    is_package = own.name == "__init__.py"
-    if is_package or (own.parent.joinpath("__init__.py").is_file() and own.parent.name != "plugins"):
-        package = module_name if is_package else module_name.rpartition(".")[0]
-        modules = []
-        for path in sorted(own.parent.rglob("*.py")):
-            parts = list(path.relative_to(own.parent).with_suffix("").parts)
-            if parts[-1] == "__init__":
-                parts.pop()
-            modules.append((".".join([package, *parts]), path))
-        return modules
-    return [(module_name, own)]
+    modules = []
+    for path in sorted(own.parent.rglob("*.py")):
+        parts = list(path.relative_to(own.parent).with_suffix("").parts)
+        if parts[-1] == "__init__":
+            parts.pop()
+        modules.append((".".join([module_name, *parts]), path))
+    return modules
 
 
-def _package_sources(module_name: str) -> list[Path]:
-    return [path for _, path in _package_modules(module_name)]
+def _parent_packages(module_name: str) -> set[str]:
+    """The packages importing ``module_name`` runs, the top-level one left out (it imports every
+    stage family)."""
+    parts = module_name.split(".")
+    return {".".join(parts[:end]) for end in range(2, len(parts))}
 
 
 @functools.lru_cache(maxsize=None)
@@ -186,10 +197,10 @@ def _module_path(module_name: str) -> Path | None:
 
 
 @functools.lru_cache(maxsize=None)
-def _imports_of(module_name: str, namespace: str) -> frozenset[str]:
-    """The modules of ``namespace`` (a top-level package) that ``module_name``'s import
-    statements load: each module named and its parent packages, the top-level package itself
-    left out (it imports every stage family)."""
+def _imports_of(module_name: str, namespaces: tuple[str, ...]) -> frozenset[str]:
+    """The modules of ``namespaces`` (top-level packages) that ``module_name``'s import
+    statements load: each module named and its parent packages, the top-level packages
+    themselves left out (``plugins`` imports every stage family)."""
     path = _module_path(module_name)
     if path is None:
         return frozenset()
@@ -206,22 +217,22 @@ def _imports_of(module_name: str, namespace: str) -> frozenset[str]:
             continue
         for name in candidates:
             parts = name.split(".")
-            if parts[0] != namespace or _module_path(name) is None:
+            if parts[0] not in namespaces or _module_path(name) is None:
                 continue
             # Importing a.b.c runs a/b/__init__.py too.
             found.update(".".join(parts[:end]) for end in range(2, len(parts) + 1))
     return frozenset(found)
 
 
-def _imported_closure(modules: list[str], namespace: str) -> set[str]:
-    """Every module of ``namespace`` that ``modules`` import, directly or through each other."""
+def _imported_closure(modules: list[str], namespaces: tuple[str, ...]) -> set[str]:
+    """Every module of ``namespaces`` that ``modules`` import, directly or through each other."""
     seen, stack = set(), list(modules)
     while stack:
         name = stack.pop()
         if name in seen:
             continue
         seen.add(name)
-        stack.extend(_imports_of(name, namespace) - seen)
+        stack.extend(_imports_of(name, namespaces) - seen)
     return seen - set(modules)
 
 

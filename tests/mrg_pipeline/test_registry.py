@@ -88,6 +88,7 @@ def _write_family(root, helper_body: str) -> None:
         "toyfamilies/lib/helpers.py": helper_body,
         "toyfamilies/lib/unused.py": "X = 1\n",
         "toyfamilies/smooth/__init__.py": "from . import stage  # noqa: F401\n",
+        "toyfamilies/smooth/train.py": "from toyfamilies.lib import unused  # noqa: F401\n",
         "toyfamilies/smooth/stage.py": (
             "from dataclasses import dataclass\n"
             "from mrg_pipeline.artefacts import PointCloud\n"
@@ -108,9 +109,10 @@ def _write_family(root, helper_body: str) -> None:
 
 
 def test_the_code_hash_covers_the_library_modules_a_stage_imports(tmp_path, monkeypatch):
-    """No code_dependencies list: editing a library module the stage's package imports (even
-    inside a function) changes its code hash; editing a library module it does not import, or
-    hashing itself, imports nothing new."""
+    """No code_dependencies list: editing a library module the stage's module imports (even
+    inside a function) changes its code hash; editing a module it does not import (a library
+    module, or a training script beside it in its package) does not, and hashing itself
+    imports nothing new."""
     import importlib
     import sys
 
@@ -135,6 +137,8 @@ def test_the_code_hash_covers_the_library_modules_a_stage_imports(tmp_path, monk
         "toyfamilies/smooth/__init__.py", "toyfamilies/smooth/stage.py",
         "toyfamilies/lib/__init__.py", "toyfamilies/lib/helpers.py"}
     (tmp_path / "toyfamilies/lib/unused.py").write_text("X = 2\n")
+    assert fresh_hash() == first
+    (tmp_path / "toyfamilies/smooth/train.py").write_text("EPOCHS = 3\n")
     assert fresh_hash() == first
     (tmp_path / "toyfamilies/lib/helpers.py").write_text("def blur():\n    return 0\n")
     assert fresh_hash() != first

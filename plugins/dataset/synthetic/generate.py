@@ -6,8 +6,9 @@ So the scenes do not depend on how many are generated: growing ``n_scenes`` (or 
 test split first and the training split later) adds files to the same root and reuses the old ones.
 
 The root is ``<cache dir>/dataset/<key>/`` where ``key`` is the engine's ``stage_key`` over the
-result-affecting config, the format version and the code hash of this package and of
-``plugins.synth``: a config or code change generates a new root, re-running reuses the old one.
+result-affecting config, the format version and the code hash of this module and what it imports
+(``plugins.synth`` included): a config or code change generates a new root, re-running reuses the
+old one.
 A killed generation resumes (scene files are written atomically and carry their own index record).
 """
 
@@ -237,7 +238,8 @@ def key_config(cfg: DatasetConfig) -> dict:
 
 def dataset_key(cfg: DatasetConfig) -> str:
     """sha256 of what defines the scenes: the key config, the format version, the code hash of
-    this package and plugins.synth (through load_dataset_scene's), and the content of user URDFs."""
+    this module and what it imports, plugins.synth included (through load_dataset_scene's), and
+    the content of user URDFs."""
     files = {}
     for path in [cfg.robot, *cfg.robots, *cfg.distractors]:
         if path.endswith(".urdf") or os.sep in path:
