@@ -59,11 +59,17 @@ import math
 import os
 import threading
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-import mujoco
 import numpy as np
 
 from mrg_pipeline.geometry import rotation_to_quaternion
+
+if TYPE_CHECKING:
+    import mujoco
+
+# mujoco (half a second to import) is imported inside the functions that build the world, so that
+# loading the registry (``--help``, listing the stages) does not pay for it.
 
 MODEL_FILE = "model.stl"
 FITTED_KEY = "fitted"
@@ -161,6 +167,8 @@ _WRITER_LOCK = threading.Lock()  # the XML precision is a process-wide setting o
 
 def _xml_precision_switch():
     """libmujoco's (get, set) of the XML writer's number precision, or None where it is missing."""
+    import mujoco
+
     for path in sorted(glob.glob(os.path.join(os.path.dirname(mujoco.__file__), "libmujoco.so*"))
                        + glob.glob(os.path.join(os.path.dirname(mujoco.__file__), "*mujoco*.dylib"))
                        + glob.glob(os.path.join(os.path.dirname(mujoco.__file__), "mujoco.dll"))):
@@ -181,6 +189,8 @@ class _exact_numbers:
     """
 
     def __enter__(self):
+        import mujoco
+
         _WRITER_LOCK.acquire()
         switch = _xml_precision_switch()
         if switch is None:
@@ -214,6 +224,8 @@ def scene_spec(names: list[str], transforms: np.ndarray, colors: np.ndarray, mes
                mesh_index: np.ndarray, heightfield: HeightField | None, floor_z: float | None,
                linked=None) -> mujoco.MjSpec:
     """The world (module docstring) as an uncompiled ``mujoco.MjSpec`` (arguments: :func:`scene_mjcf`)."""
+    import mujoco
+
     spec = mujoco.MjSpec()
     spec.modelname = "mrg_scene"
     spec.comment = (" mrg-pipeline registered scene: one fixed body per instance (pose = instances.json T), "
@@ -278,8 +290,12 @@ def scene_spec(names: list[str], transforms: np.ndarray, colors: np.ndarray, mes
     return spec
 
 
-_JOINT_TYPES = {"revolute": mujoco.mjtJoint.mjJNT_HINGE, "continuous": mujoco.mjtJoint.mjJNT_HINGE,
-                "prismatic": mujoco.mjtJoint.mjJNT_SLIDE}
+def _joint_type(kind: str):
+    """MuJoCo's joint type of a URDF joint type; None for one without a degree of freedom (fixed)."""
+    import mujoco
+
+    return {"revolute": mujoco.mjtJoint.mjJNT_HINGE, "continuous": mujoco.mjtJoint.mjJNT_HINGE,
+            "prismatic": mujoco.mjtJoint.mjJNT_SLIDE}.get(kind)
 
 
 def _pose(frame: np.ndarray) -> dict:
@@ -290,6 +306,8 @@ def _pose(frame: np.ndarray) -> dict:
 def _add_robot(spec: mujoco.MjSpec, body, name: str, linked, k: int, transform: np.ndarray,
                link_mesh: dict[str, str], rgba: list[float]) -> None:
     """Instance ``name``'s link tree below its body (module docstring); ``k`` its row of ``linked``."""
+    import mujoco
+
     kinematics = linked.kinematics
     links = kinematics.link_names
     local = linked.local_transforms(k, transform)
@@ -305,10 +323,11 @@ def _add_robot(spec: mujoco.MjSpec, body, name: str, linked, k: int, transform: 
                                                                      **_pose(local[child]))
         bodies[child] = link_body
         kind = kinematics.joint_types[j]
-        if kind in _JOINT_TYPES:
+        joint_type = _joint_type(kind)
+        if joint_type is not None:
             low, high = kinematics.joint_limits[j]
             limited = kind != "continuous" and bool(np.isfinite(low) and np.isfinite(high))
-            link_body.add_joint(name=f"{name}/{kinematics.joint_names[j]}", type=_JOINT_TYPES[kind],
+            link_body.add_joint(name=f"{name}/{kinematics.joint_names[j]}", type=joint_type,
                                 axis=kinematics.joint_axes[j].tolist(), ref=float(linked.joint_values[k, j]),
                                 limited=(mujoco.mjtLimited.mjLIMITED_TRUE if limited
                                          else mujoco.mjtLimited.mjLIMITED_FALSE),
@@ -325,6 +344,8 @@ def _add_robot(spec: mujoco.MjSpec, body, name: str, linked, k: int, transform: 
 
 
 def _add_link_geom(body, name: str, link: str, link_mesh: dict[str, str], rgba: list[float], offset) -> None:
+    import mujoco
+
     if link in link_mesh:
         extra = {} if np.allclose(offset, np.eye(4), atol=1e-12) else _pose(offset)
         body.add_geom(name=f"{name}/{link}", type=mujoco.mjtGeom.mjGEOM_MESH, meshname=link_mesh[link], rgba=rgba,

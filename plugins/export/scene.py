@@ -51,8 +51,6 @@ from dataclasses import dataclass
 from typing import Any, Optional
 
 import numpy as np
-import trimesh
-from scipy.spatial import cKDTree
 
 from mrg_pipeline.artefacts import Articulations, FileBundle, KinematicModel, PointCloud, Registrations, TriangleMesh
 from mrg_pipeline.geometry import make_transform, rotation_to_euler_xyz_deg, rotation_to_quaternion
@@ -247,6 +245,8 @@ def residual_mask(scene: PointCloud, transforms: np.ndarray, model_local: np.nda
     (N, 3) product plus a query over the points near it. float64 throughout, with the scan
     and model origins folded into one offset, so georeferenced scans keep their precision.
     """
+    from scipy.spatial import cKDTree  # here, not at module level: listing the stages needs no scipy
+
     residual = np.ones(len(scene), dtype=bool)
     if len(transforms) == 0 or len(scene) == 0 or len(model_local) == 0:
         return residual
@@ -338,6 +338,8 @@ def scene_glb(placed: PlacedInstances, residual: PointCloud, max_points: int, rn
               linked: LinkedInstances | None = None) -> bytes:
     """glTF binary with one node per instance (matrix = T, geometry shared per model) and ``residual_scan``;
     ``linked``'s instances get a node per link instead of the model's mesh (module docstring)."""
+    import trimesh  # here, not at module level: a second of imports that listing the stages does not need
+
     scene = trimesh.Scene()
     if linked is not None:
         _add_linked(scene, placed, linked)
@@ -385,8 +387,10 @@ def scene_glb(placed: PlacedInstances, residual: PointCloud, max_points: int, rn
     return scene.export(file_type="glb")
 
 
-def _add_linked(scene: trimesh.Scene, placed: PlacedInstances, linked: LinkedInstances) -> None:
+def _add_linked(scene: "trimesh.Scene", placed: PlacedInstances, linked: LinkedInstances) -> None:
     """The linked instances' nodes: the instance at T, below it its link tree (module docstring)."""
+    import trimesh
+
     if len(linked.rows) == 0:
         return
     kinematics = linked.kinematics

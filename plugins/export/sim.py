@@ -24,7 +24,7 @@ downstream tools rely on, is unchanged. Both name and colour instances alike
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Optional
+from typing import TYPE_CHECKING, Optional
 
 import numpy as np
 
@@ -34,9 +34,11 @@ from mrg_pipeline.registry import stage
 
 from .common import (PlacedInstances, as_list, check_transforms, decimated_link_meshes, export_mesh, gather_instances,
                      instance_colors, linked_instances, stl_bytes)
-from .foxglove_scene import CorrespondenceView, scene_mcap
 from .mjcf import link_file, model_file, residual_heightfield, scene_mjcf
 from .scene import placed_residual_mask
+
+if TYPE_CHECKING:
+    from .foxglove_scene import CorrespondenceView
 
 
 @dataclass
@@ -109,6 +111,9 @@ def export_sim(config: ExportSimConfig, registrations: list[Registrations], scen
     for robots link by link: the articulate stage's articulations with the URDF model's kinematics.
     Returns ``{"files": FileBundle}``.
     """
+    # Here, not at module level: the Foxglove SDK is not needed to load the registry.
+    from .foxglove_scene import scene_mcap
+
     for name in ("residual_distance", "surface_spacing"):
         if not getattr(config, name) > 0:
             raise ValueError(f"export_sim: {name} ({getattr(config, name)}) must be positive metres")
@@ -171,6 +176,8 @@ def export_sim(config: ExportSimConfig, registrations: list[Registrations], scen
 def correspondence_views(config: ExportSimConfig, placed: PlacedInstances, scene: PointCloud,
                          correspondences, sources, targets, rng: np.random.Generator) -> list[CorrespondenceView]:
     """The matches to draw: each set's model points shifted beside the scan, lines to the scan points."""
+    from .foxglove_scene import CorrespondenceView
+
     if correspondences is None:
         return []
     correspondences, sources, targets = as_list(correspondences), as_list(sources or []), as_list(targets or [])
