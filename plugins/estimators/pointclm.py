@@ -28,42 +28,25 @@ from mrg_pipeline.artefacts import Correspondences, InstanceHypotheses, PointClo
 from mrg_pipeline.registry import non_key, stage
 
 from . import multi_common as common
-from .spectral_compat import check_clustering, fit_clusters, spectral_embedding
+from .spectral_compat import ClusteringConfig, check_clustering, fit_clusters, spectral_embedding
 
 NAME = "pointclm"
 DEFAULT_CHECKPOINT = str(Path(__file__).resolve().parent / "checkpoints" / "pointclm_ur10.pt")
 AFFINITIES = ("spatial", "joint")
 
 
-
 @dataclass
-class PointCLMConfig:
+class PointCLMConfig(ClusteringConfig):
     # The embedding network (train_pointclm's output). The key holds the file's content, not its path.
     checkpoint: str = non_key(DEFAULT_CHECKPOINT)
-    resolution: float = 0.0            # metres; 0 = the scene's median NN spacing
-    inlier_factor: float = 2.0         # inlier distance to a motion: inlier_factor x resolution
-    compat_factor: float = 1.5         # compatibility width sigma = compat_factor x resolution
-    near_factor: float = 2.0           # scene pairs closer than this x resolution are not evidence
-    # Pruning (published: s > 0.9, f.f > 0.85, more than 20 partners).
+    # Pruning by compatibility and embedding similarity as well as by degree (published: s > 0.9,
+    # f.f > 0.85, more than 20 partners).
     prune_compat: float = 0.5
     prune_similarity: float = 0.85
-    min_degree: int = 6
-    max_pruned: int = 1500
     affinity: str = "spatial"
-    max_clusters: int = 24
-    kmeans_iterations: int = 50
-    ransac_samples: int = 2000
-    sample_radius_factor: float = 0.5
-    edge_tolerance_factor: float = 1.0
-    min_edge_factor: float = 0.08
-    min_inliers: int = 6
-    refine_iterations: int = 10
-    duplicate_factor: float = 0.05
     # At most this many correspondences (best matching scores) are embedded: the network's
     # attention and the compatibility are (C, C).
     max_correspondences: int = 4000
-    seed: int = 0
-    workers: int = non_key(2)
 
 
 def _check(config: PointCLMConfig) -> None:

@@ -37,7 +37,10 @@ NAME = "spectral_compat"
 
 
 @dataclass
-class SpectralCompatConfig:
+class ClusteringConfig:
+    """The fields this stage and the learned PointCLM share: the scale, the compatibility, the
+    pruning, the eigengap clustering and the RANSAC per cluster (:func:`check_clustering`)."""
+
     # Point spacing (metres) the thresholds scale with; 0 = the scene's measured median NN spacing.
     resolution: float = 0.0
     # Inlier distance of a correspondence to a fitted motion: inlier_factor x resolution.
@@ -62,13 +65,17 @@ class SpectralCompatConfig:
     refine_iterations: int = 10
     # Re-fitted motions closer than this x model diameter (ADD) are one instance.
     duplicate_factor: float = 0.05
-    # At most this many correspondences (the best matching scores) enter the (C, C) matrix.
-    max_correspondences: int = 6000
     seed: int = 0
     workers: int = non_key(2)
 
 
-def check_clustering(name: str, config) -> None:
+@dataclass
+class SpectralCompatConfig(ClusteringConfig):
+    # At most this many correspondences (the best matching scores) enter the (C, C) matrix.
+    max_correspondences: int = 6000
+
+
+def check_clustering(name: str, config: ClusteringConfig) -> None:
     """The checks of the pruning, clustering and per-cluster RANSAC fields, in estimator ``name``'s
     words (this stage and the learned PointCLM share those fields)."""
     for field in ("compat_factor", "sample_radius_factor", "edge_tolerance_factor"):

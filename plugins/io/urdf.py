@@ -19,6 +19,8 @@ from typing import Any, List, Optional
 import numpy as np
 
 from mrg_pipeline.artefacts import KinematicModel
+from plugins.lib.meshes import decimate
+from plugins.lib.urdf import MAX_FACES, data_root, mesh_resolver, scene_triangles
 
 from .readers import InputError
 
@@ -28,9 +30,6 @@ log = logging.getLogger(__name__)
 # the articulated fit's residuals are point-to-plane distances to them.
 DEFAULT_SAMPLES = 8000
 MIN_LINK_SAMPLES = 60
-# Link meshes past this many faces in all are decimated (as plugins/synth/robots.py does for the rigid
-# mesh): scan points cannot resolve finer detail.
-MAX_FACES = 200_000
 # Installed distributions whose robot data `package://` URIs may point into.
 DATA_PACKAGES = ("example-robot-data", "pybullet_data")
 
@@ -76,9 +75,7 @@ def read_urdf_mesh(path: str, package_paths=(), joints: dict | None = None) -> t
     """
     model = read_urdf_kinematics(path, package_paths, joints)
     vertices, faces = posed_mesh(model, model.nominal)
-    from plugins.synth.robots import _decimate
-
-    return _decimate(vertices, faces, MAX_FACES)
+    return decimate(vertices, faces, MAX_FACES)
 
 
 def mesh_files(path: str, package_paths=()) -> list[Path]:
@@ -140,34 +137,16 @@ def _renamed(model: KinematicModel, name: str) -> KinematicModel:
 
 
 def _handler(urdf: Path, package_paths: tuple[str, ...]):
-    """Map a mesh URI of ``urdf`` to a file path (the file may not exist)."""
+    """Map a mesh URI of ``urdf`` to a file path (the file may not exist): ``package://`` under the
+    configured search paths, the URDF's ancestors, then the installed robot data packages."""
     roots = [Path(p).expanduser().resolve() for p in package_paths]
     roots += list(urdf.parents)
-    from plugins.synth.robots import data_root
-
     for package in DATA_PACKAGES:
         try:
             roots.append(data_root(package))
         except ValueError:
             pass
-
-    def resolve(fname: str) -> str:  # yourdfpy passes the URI by this keyword
-        uri = fname
-        if uri.startswith("file://"):
-            uri = uri[len("file://"):]
-        if uri.startswith("package://"):
-            rest = uri[len("package://"):]
-            package = rest.split("/", 1)[0]
-            for root in roots:
-                if (root / rest).exists():
-                    return str(root / rest)
-                if root.name == package and (root.parent / rest).exists():
-                    return str(root.parent / rest)
-            return uri
-        candidate = Path(uri)
-        return str(candidate if candidate.is_absolute() else urdf.parent / candidate)
-
-    return resolve
+    return mesh_resolver(urdf, roots)
 
 
 def _check_meshes(urdf, resolve, path: str) -> None:
@@ -267,33 +246,27 @@ def _kinematic_model(urdf, path: str, nominal: dict, samples: int) -> KinematicM
 
 
 def _link_meshes(urdf, link_index: dict[str, int], path: str):
-    """Every link's visual (else, in the whole URDF, collision) meshes in the link's own frame."""
-    import trimesh
-
+    """Every link's visual (else, in the whole URDF, collision) meshes in the link's own frame,
+    decimated link by link past MAX_FACES faces in all (scan points cannot resolve finer detail)."""
     for scene in (urdf.scene, urdf.collision_scene):
         if scene is None:
             continue
         parents = scene.graph.transforms.parents
-        vertices, faces, owners, offset = [], [], [], 0
+        owner = {}
         for node in scene.graph.nodes_geometry:
             link = parents.get(node)
             while link is not None and link not in link_index:
                 link = parents.get(link)
-            geometry = scene.geometry.get(scene.graph[node][1])
-            if link is None or not isinstance(geometry, trimesh.Trimesh) or len(geometry.faces) == 0:
-                continue
+            owner[node] = link
+
+        def to_link(node: str, scene=scene, owner=owner) -> np.ndarray | None:
             # geometry in the link frame: the link's root-frame pose undone (both at the same q)
-            to_link = np.linalg.inv(scene.graph.get(link)[0]) @ scene.graph[node][0]
-            v = np.asarray(geometry.vertices, np.float64) @ to_link[:3, :3].T + to_link[:3, 3]
-            f = np.asarray(geometry.faces, np.int64)
-            if np.linalg.det(to_link[:3, :3]) < 0:  # mirrored geometry keeps outward normals
-                f = f[:, ::-1]
-            vertices.append(v)
-            faces.append(f + offset)
-            owners.append(np.full(len(v), link_index[link], np.int32))
-            offset += len(v)
-        if faces:
-            vertices, faces, owners = np.concatenate(vertices), np.concatenate(faces), np.concatenate(owners)
+            link = owner[node]
+            return None if link is None else np.linalg.inv(scene.graph.get(link)[0]) @ scene.graph[node][0]
+
+        vertices, faces, nodes, piece = scene_triangles(scene, to_link)
+        if nodes:
+            owners = np.array([link_index[owner[node]] for node in nodes], np.int32)[piece]
             if len(faces) > MAX_FACES:
                 vertices, faces, owners = _decimate_per_link(vertices, faces, owners)
             return vertices, faces, owners
@@ -301,15 +274,13 @@ def _link_meshes(urdf, link_index: dict[str, int], path: str):
 
 
 def _decimate_per_link(vertices, faces, owners):
-    from plugins.synth.robots import _decimate
-
     link_of_face = owners[faces[:, 0]]
     keep = MAX_FACES / len(faces)
     out_v, out_f, out_o, offset = [], [], [], 0
     for link in np.unique(link_of_face):  # a loop over links, not points
         sub = faces[link_of_face == link]
         used, inverse = np.unique(sub, return_inverse=True)
-        v, f = _decimate(vertices[used], inverse.reshape(-1, 3), max(int(len(sub) * keep), 100))
+        v, f = decimate(vertices[used], inverse.reshape(-1, 3), max(int(len(sub) * keep), 100))
         out_v.append(v)
         out_f.append(f + offset)
         out_o.append(np.full(len(v), link, np.int32))

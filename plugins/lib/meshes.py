@@ -1,5 +1,5 @@
-"""Triangle-mesh helpers shared by the stages and the synthetic data: face areas and area-uniform
-surface sampling. Plain numpy arrays in and out: vertices (V, 3) float, faces (F, 3) int."""
+"""Triangle-mesh helpers shared by the stages and the synthetic data: face areas, area-uniform
+surface sampling and decimation. Plain numpy arrays in and out: vertices (V, 3) float, faces (F, 3) int."""
 
 from __future__ import annotations
 
@@ -46,3 +46,21 @@ def sample_mesh_surface(vertices: np.ndarray, faces: np.ndarray, count: int, rng
 def mesh_area(vertices: np.ndarray, faces: np.ndarray) -> float:
     """Total surface area (m^2) of a triangle mesh (degenerate faces add nothing)."""
     return float(triangle_areas(vertices, faces).sum())
+
+
+def decimate(vertices: np.ndarray, faces: np.ndarray, max_faces: int) -> tuple[np.ndarray, np.ndarray]:
+    """The mesh with coincident vertices (1e-6) merged, at most ``max_faces`` faces (quadric
+    decimation), no degenerate faces and no unreferenced vertices.
+
+    Returns (V', 3) float64 vertices and (F', 3) int64 faces."""
+    import open3d as o3d
+
+    mesh = o3d.geometry.TriangleMesh(
+        o3d.utility.Vector3dVector(vertices), o3d.utility.Vector3iVector(faces.astype(np.int32))
+    )
+    mesh = mesh.merge_close_vertices(1e-6)
+    if len(mesh.triangles) > max_faces:
+        mesh = mesh.simplify_quadric_decimation(max_faces)
+    mesh.remove_degenerate_triangles()
+    mesh.remove_unreferenced_vertices()
+    return np.asarray(mesh.vertices, np.float64), np.asarray(mesh.triangles, np.int64)

@@ -13,17 +13,14 @@ distributions (``example-robot-data`` ships a cmeel prefix with
 from __future__ import annotations
 
 import functools
-import io
-import importlib.metadata
-import importlib.util
-import os
-import sys
-import sysconfig
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from plugins.lib.meshes import decimate as _decimate
+from plugins.lib.urdf import MAX_FACES, data_root, expand_xacro, mesh_resolver, scene_triangles
 
 __all__ = [
     "RobotSpec",
@@ -36,10 +33,6 @@ __all__ = [
     "is_builtin",
     "builtin_spec",
 ]
-
-# A robot mesh above this is decimated: ray casting and surface sampling costs
-# grow with triangle count and scan points cannot resolve finer detail anyway.
-MAX_FACES = 200_000
 
 
 @dataclass(frozen=True)
@@ -133,69 +126,6 @@ BUILTIN_ROBOTS: dict[str, RobotSpec] = {
 }
 
 
-def _site_dirs() -> list[Path]:
-    """Directories where distributions may have put data files."""
-    cands: list[str] = []
-    for key in ("purelib", "platlib", "data"):
-        try:
-            cands.append(sysconfig.get_paths()[key])
-        except KeyError:
-            pass
-    cands += [p for p in sys.path if p]
-    cands += [sys.prefix, os.path.join(sys.prefix, "local")]
-    out: list[Path] = []
-    for c in cands:
-        p = Path(c)
-        if p.is_dir() and p not in out:
-            out.append(p)
-    return out
-
-
-@functools.lru_cache(maxsize=None)
-def data_root(package: str) -> Path:
-    """Directory that ``RobotSpec.urdf`` paths of ``package`` are relative to.
-
-    For ``example-robot-data`` this is the ``share`` folder that contains
-    ``example-robot-data/robots`` (also the root of its ``package://`` URIs).
-
-    Raises:
-        ValueError: package unknown or not installed.
-    """
-    if package == "example-robot-data":
-        marker = Path("example-robot-data") / "robots"
-        # The distribution's own file list is authoritative (works for any
-        # install prefix); the directory scan covers editable/odd layouts.
-        try:
-            dist = importlib.metadata.distribution("example-robot-data")
-            for f in dist.files or ():
-                s = str(f).replace("\\", "/")
-                i = s.find("/example-robot-data/robots/")
-                if i >= 0:
-                    share = Path(str(dist.locate_file(s[:i])))
-                    if (share / marker).is_dir():
-                        return share.resolve()
-        except importlib.metadata.PackageNotFoundError:
-            pass
-        for d in _site_dirs():
-            for share in (d / "cmeel.prefix" / "share", d / "share"):
-                if (share / marker).is_dir():
-                    return share.resolve()
-        raise ValueError(
-            "example-robot-data is not installed (pip install example-robot-data)"
-        )
-    if package == "pybullet_data":
-        spec = importlib.util.find_spec("pybullet_data")
-        if spec is not None and spec.submodule_search_locations:
-            return Path(list(spec.submodule_search_locations)[0]).resolve()
-        raise ValueError("pybullet_data is not installed (pip install pybullet)")
-    if package == "rtb-data":
-        spec = importlib.util.find_spec("rtbdata")
-        if spec is not None and spec.submodule_search_locations:
-            return Path(list(spec.submodule_search_locations)[0]).resolve()
-        raise ValueError("rtb-data is not installed (pip install rtb-data)")
-    raise ValueError(f"unknown robot data package {package!r}")
-
-
 def resolve_urdf(spec: RobotSpec) -> Path:
     """Absolute path of the spec's URDF (not checked for existence)."""
     if spec.package is None:
@@ -228,93 +158,7 @@ def _make_filename_handler(urdf_path: Path, package: str | None):
     if package is not None:
         roots.append(data_root(package))
     roots += list(urdf_path.parents)
-    base = urdf_path.parent
-
-    def handler(fname: str) -> str:
-        if fname.startswith("file://"):
-            fname = fname[len("file://") :]
-        if fname.startswith("package://"):
-            rest = fname[len("package://") :]
-            pkg = rest.split("/", 1)[0]
-            for r in roots:
-                if (r / rest).exists():
-                    return str(r / rest)
-                if r.name == pkg and (r.parent / rest).exists():
-                    return str(r.parent / rest)
-            own = urdf_path.parent.parent / rest.split("/", 1)[-1]
-            if own.exists():
-                return str(own)
-            return str(roots[0] / rest) if roots else rest
-        p = Path(fname)
-        return str(p if p.is_absolute() else base / p)
-
-    return handler
-
-
-def _scene_to_arrays(scene) -> tuple[np.ndarray, np.ndarray]:
-    """Concatenate every geometry node of a trimesh scene in its root frame."""
-    import trimesh
-
-    verts, faces, off = [], [], 0
-    for node in scene.graph.nodes_geometry:
-        T, geom_name = scene.graph[node]
-        g = scene.geometry.get(geom_name)
-        if not isinstance(g, trimesh.Trimesh) or len(g.faces) == 0:
-            continue
-        v = np.asarray(g.vertices, dtype=np.float64) @ T[:3, :3].T + T[:3, 3]
-        f = np.asarray(g.faces, dtype=np.int64)
-        if np.linalg.det(T[:3, :3]) < 0:  # mirrored links keep outward normals
-            f = f[:, ::-1]
-        verts.append(v)
-        faces.append(f + off)
-        off += len(v)
-    if not verts:
-        return np.zeros((0, 3)), np.zeros((0, 3), np.int64)
-    return np.concatenate(verts), np.concatenate(faces)
-
-
-def _decimate(
-    v: np.ndarray, f: np.ndarray, max_faces: int
-) -> tuple[np.ndarray, np.ndarray]:
-    import open3d as o3d
-
-    m = o3d.geometry.TriangleMesh(
-        o3d.utility.Vector3dVector(v), o3d.utility.Vector3iVector(f.astype(np.int32))
-    )
-    m = m.merge_close_vertices(1e-6)
-    if len(m.triangles) > max_faces:
-        m = m.simplify_quadric_decimation(max_faces)
-    m.remove_degenerate_triangles()
-    m.remove_unreferenced_vertices()
-    return np.asarray(m.vertices, np.float64), np.asarray(m.triangles, np.int64)
-
-
-def expand_xacro(path: Path) -> io.StringIO:
-    """The URDF a ``.xacro`` file expands to, as a stream for yourdfpy.
-
-    ``$(find PKG)`` resolves to a sibling folder of the file's package (``PKG``, or ``PKG``
-    without ``_support``, as rtb-data names the ROS-Industrial support packages), not through
-    a ROS installation, which this project does not have.
-    """
-    try:
-        import xacro
-        import xacro.substitution_args as substitution
-    except ImportError as error:  # pragma: no cover - xacro is a dependency
-        raise ValueError(f"{path}: reading .xacro files needs the xacro package (pip install xacro)") from error
-    packages = path.resolve().parent.parent.parent
-
-    def find(package: str) -> str:
-        for candidate in (packages / package, packages / package.replace("_support", "")):
-            if candidate.is_dir():
-                return str(candidate)
-        raise ValueError(f"{path}: $(find {package}) names no folder beside {packages}")
-
-    saved = substitution._eval_find
-    substitution._eval_find = find
-    try:
-        return io.StringIO(xacro.process_file(str(path)).toxml())
-    finally:
-        substitution._eval_find = saved
+    return mesh_resolver(urdf_path, roots, renamed_package=True)
 
 
 @functools.lru_cache(maxsize=32)
@@ -371,7 +215,7 @@ def robot_mesh(spec: RobotSpec) -> tuple[np.ndarray, np.ndarray]:
         scenes = scenes[::-1]
     for scene in scenes:
         if scene is not None:
-            v, f = _scene_to_arrays(scene)
+            v, f, _, _ = scene_triangles(scene)
             if len(f):
                 break
     if len(f) == 0:
