@@ -2,7 +2,9 @@
 
     clouds.py   point clouds: voxel downsampling, duplicates, resolution and noise, outliers,
                 normals and their orientation, the floor plane
-    meshes.py   triangle meshes: face areas, area-uniform surface sampling
+    meshes.py   triangle meshes: face areas, area-uniform surface sampling, decimation
+    urdf.py     reading URDFs: the installed robot data packages, mesh URIs, xacro, a loaded
+                model's triangles
     voxels.py   voxel grids: each point's voxel, per-voxel means, majority labels
 
 Stages import what they use (``from plugins.lib import clouds``); the engine puts the source of
