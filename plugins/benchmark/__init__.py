@@ -5,6 +5,8 @@
     compare.py    the benchmark once per estimator or ablation row on the same inputs
                   (``python -m mrg_pipeline +experiment=compare_methods``, ``+experiment=ablation_*``)
     figures.py    the comparison's plots (paper Fig. 11, Fig. 12, Table 10)
+    posed.py      the articulated-robot figures of a benchmark run on a posed split: joint
+                  angle errors, link surfaces (``python -m plugins.benchmark.posed``)
 
 It registers no stage: importing it registers, with the engine's ``section_application`` hook,
 what ``python -m mrg_pipeline`` runs for a config with a ``benchmark:`` or ``compare:`` section.

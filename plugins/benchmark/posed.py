@@ -1,6 +1,6 @@
 """The articulated-robot figures of a benchmark run on a posed split (issue 20).
 
-    python -m plugins.articulate.posed_benchmark +dataset@benchmark.dataset=posed_medium \
+    python -m plugins.benchmark.posed +dataset@benchmark.dataset=posed_medium \
         benchmark.dataset.n_scenes=6 --max-scenes 3 --out articulation.json
 
 runs the benchmark's pipeline (``+experiment=benchmark`` with the given overrides; stages the
@@ -143,7 +143,7 @@ def scene_figures(kinematics, articulations, fitted_registrations, rigid_registr
 
 def _base_joint(kinematics):
     """The actuated joint (index) that turns on the links no joint moves, when there is one."""
-    from .fk import moved_by
+    from plugins.articulate.fk import moved_by
 
     moved = moved_by(kinematics)
     still = ~moved.any(axis=1)
@@ -205,7 +205,7 @@ def run(overrides: list[str], max_scenes: int, min_link_points: int, min_surface
     from hydra import compose, initialize_config_dir
 
     from mrg_pipeline.artefacts import Articulations, GroundTruth, KinematicModel, Metrics, PointCloud
-    from plugins.benchmark.benchmark import benchmark_config, metrics_subgraph, scene_config, synthetic_scenes
+    from .benchmark import benchmark_config, metrics_subgraph, scene_config, synthetic_scenes
     from mrg_pipeline.cache import Cache
     from mrg_pipeline.cli import resolve_cache_dir
     from mrg_pipeline.config import conf_dir, register_schemas

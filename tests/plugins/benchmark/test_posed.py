@@ -1,4 +1,4 @@
-"""plugins.articulate.posed_benchmark: the figures of a fitted instance against its ground truth."""
+"""plugins.benchmark.posed: the figures of a fitted instance against its ground truth."""
 
 from __future__ import annotations
 
@@ -8,10 +8,10 @@ import numpy as np
 
 from mrg_pipeline.artefacts import Articulations, GroundTruth, Metrics, PointCloud, Registrations
 from mrg_pipeline.geometry import make_transform, yaw_rotation
-from plugins.articulate.posed_benchmark import scene_figures, summary
+from plugins.benchmark.posed import scene_figures, summary
 from plugins.io.urdf import link_transforms, read_urdf_kinematics
 
-from .test_base_yaw import ROBOT, SHAPED
+from ..articulate.test_base_yaw import ROBOT, SHAPED
 
 
 def _robot(tmp_path):
