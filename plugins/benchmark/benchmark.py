@@ -35,7 +35,7 @@ import logging
 import math
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 from typing import Any, List
 
 import numpy as np
@@ -411,6 +411,16 @@ def _pipeline_description(cfg: DictConfig, node: str) -> dict:
     return {name: entry for name, entry in entries.items() if name != node}
 
 
+def dataset_line(dataset: dict, cache_setting: str) -> str:
+    """The result page's line naming its dataset as a clone finds it, not where it lies on this
+    machine: a synthetic split by its key under the cache dir as configured (``cache.dir``,
+    which the page's command regenerates or reuses), Scan2CAD pairs by the setting naming their
+    folder."""
+    if dataset["source"] == "synthetic":
+        return f"dataset: `{PurePosixPath(str(cache_setting)) / 'dataset' / dataset['key']}`"
+    return "dataset: the Scan2CAD pairs in `benchmark.scan2cad.root`"
+
+
 # --- entry point ------------------------------------------------------------------------------
 
 def run_benchmark(cfg: DictConfig, output_dir: str | Path) -> dict:
@@ -488,7 +498,7 @@ def run_benchmark(cfg: DictConfig, output_dir: str | Path) -> dict:
     write_bytes_atomic(output_dir / "benchmark.json", json.dumps(document, indent=1, allow_nan=False).encode())
     command = "python -m mrg_pipeline " + " ".join(document["overrides"])
     title = f"{dataset['source']} {bench.split} split, {len(entries)} scene(s)"
-    markdown = (f"# Benchmark: {title}\n\n`{command.strip()}`\n\ndataset: `{dataset['root']}`\n\n{table}\n\n"
+    markdown = (f"# Benchmark: {title}\n\n`{command.strip()}`\n\n{dataset_line(dataset, cache_cfg.dir)}\n\n{table}\n\n"
                 "MR/MP/MF in %: o2o = one-to-one, PointCLM = a prediction is right if it hits any instance "
                 "(paper thresholds RE <= 15 deg, TE <= 0.2 m unless overridden); strict = one-to-one at "
                 "RE <= 2 deg, TE <= 2 cm. RE/TE: mean over one-to-one hits. s/scene: stage compute time "

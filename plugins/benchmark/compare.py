@@ -47,7 +47,7 @@ from mrg_pipeline.dag import build_pipeline
 from mrg_pipeline.registry import load_plugins
 from mrg_pipeline.runner import run_pipeline
 
-from .benchmark import BenchmarkScene, benchmark_config, metrics_subgraph, run_benchmark, scene_config
+from .benchmark import BenchmarkScene, benchmark_config, dataset_line, metrics_subgraph, run_benchmark, scene_config
 from .figures import comparison_figures
 
 log = logging.getLogger(__name__)
@@ -394,7 +394,7 @@ def run_comparison(cfg: DictConfig, output_dir: str | Path) -> dict:
     output_dir.mkdir(parents=True, exist_ok=True)
     write_bytes_atomic(output_dir / "compare.json", json.dumps(document, indent=1, allow_nan=False).encode())
     markdown = (f"# Method comparison: {dataset['source']} {first['split']} split, {n_scenes} scene(s)\n\n"
-                f"`{command.strip()}`\n\ndataset: `{dataset['root']}`\n\n"
+                f"`{command.strip()}`\n\n{dataset_line(dataset, cfg.cache.dir)}\n\n"
                 "Every row consumes the same putative correspondences (the cached output of the `correspondences` "
                 "node), except PPF, which votes on the clouds. MR/MP/MF: one-to-one counting at RE <= 15 deg, "
                 "TE <= 0.2 m (unless overridden), in %. Time: the method's seconds per scene (the estimator stage, plus "

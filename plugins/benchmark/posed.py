@@ -293,7 +293,7 @@ def markdown(result: dict) -> str:
     def pct(value):
         return "-" if value is None else f"{100 * value:.1f}"
 
-    lines = [f"split {result['split']} ({result['root']})",
+    lines = [f"split {result['split']} (dataset {Path(result['root']).name} in the cache dir)",
              f"articulate: {num(result['articulate_seconds_per_instance'])} s per instance",
              "", "| tier | MF (filter) | MF strict (filter) | robots matched | fitted | joints (>= "
              f"{result['min_link_points']} pts) | joint err median deg | p90 | max |"
