@@ -213,6 +213,7 @@ def hydra_app(run, what: str):
             print(f"error: {error}", file=sys.stderr)
             sys.exit(2)
         try:
+            share_config_store()
             register_schemas()
             _app()
         except KeyboardInterrupt as error:  # while Hydra composes the config or sets up the job
@@ -220,6 +221,21 @@ def hydra_app(run, what: str):
             exit_now(130)
 
     return entry
+
+
+def share_config_store() -> None:
+    """Let Hydra's config repositories share its ConfigStore instead of deep-copying it (idempotent).
+
+    Every config repository Hydra creates deep-copies the repository it wraps, and with it the
+    process-wide ConfigStore singleton that holds every stage's schema: once per composition, and
+    once per config group when ``--help`` lists the groups (over a hundred copies, most of
+    ``--help``'s time). The copies only read the store (``ConfigStore.load`` hands out a copy of
+    the node), so sharing the one instance changes no composed config.
+    """
+    from hydra.core.config_store import ConfigStore
+
+    if "__deepcopy__" not in vars(ConfigStore):
+        ConfigStore.__deepcopy__ = lambda self, memo: self  # type: ignore[attr-defined]
 
 
 def exit_now(status: int) -> None:

@@ -79,3 +79,44 @@ def test_config_repositories_share_the_config_store():
     store = ConfigStore.instance()
     assert copy.deepcopy(store) is store
     assert copy.deepcopy({"store": store})["store"] is store
+
+
+_COMPOSE = """
+import sys
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
+from mrg_pipeline.config import conf_dir, register_schemas
+if {shared!r}:
+    from mrg_pipeline.cli import share_config_store
+    share_config_store()
+register_schemas()
+with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+    for overrides in {overrides!r}:
+        print(OmegaConf.to_yaml(compose("config", overrides=overrides)))
+"""
+
+
+def test_sharing_the_config_store_composes_the_same_configs():
+    """The CLI lets Hydra's config repositories share the ConfigStore instead of deep-copying it
+    (most of ``--help``'s time); every composed config must stay what Hydra's own copies give."""
+    overrides = [[], ["+experiment=ablation_ihg"], ["+experiment=benchmark", "filter.theta=0.6"]]
+
+    def composed(shared: bool) -> str:
+        done = subprocess.run([sys.executable, "-c", _COMPOSE.format(shared=shared, overrides=overrides)],
+                              cwd=ROOT, capture_output=True, text=True, timeout=300)
+        assert done.returncode == 0, done.stderr[-2000:]
+        return done.stdout
+
+    shared, copied = composed(True), composed(False)
+    assert "ablation" in shared or "ihg" in shared
+    assert shared == copied
+
+
+def test_shared_config_store_is_not_copied():
+    from hydra.core.config_store import ConfigStore
+
+    from mrg_pipeline.cli import share_config_store
+
+    share_config_store()
+    store = ConfigStore.instance()
+    assert copy.deepcopy(store) is store
