@@ -76,7 +76,7 @@ def load_net(path: str):
 def scene_for(problem: common.Problem, config: ConsacConfig):
     from .consac_net import scene_of
 
-    return scene_of(problem.src, problem.tgt, problem.weights, problem.resolution, problem.diameter,
+    return scene_of(problem.model_corr, problem.scene_corr, problem.weights, problem.resolution, problem.diameter,
                     config.inlier_factor, config.compat_factor, config.near_factor, config.sample_radius_factor,
                     config.edge_tolerance_factor, config.min_edge_factor)
 
@@ -113,7 +113,7 @@ def consac(config: ConsacConfig, correspondences: Correspondences, source: Point
     taken = int(np.argmax(gains < config.min_gain)) if (gains < config.min_gain).any() else len(gains)
     transforms, counts = [], []
     for transform in result.transforms[best, :taken]:
-        refined, inliers = sampling.refine_on_inliers(transform, problem.src, problem.tgt, problem.threshold,
+        refined, inliers = sampling.refine_on_inliers(transform, problem.model_corr, problem.scene_corr, problem.threshold,
                                                       config.refine_iterations)
         if inliers.sum() >= config.min_inliers:
             transforms.append(refined)

@@ -79,8 +79,8 @@ class SamplerNet(nn.Module):
 class Scene:
     """One scene's correspondences as the sampler sees them (local frames, float64 positions)."""
 
-    src: np.ndarray        # (C, 3)
-    tgt: np.ndarray        # (C, 3)
+    model_corr: np.ndarray        # (C, 3)
+    scene_corr: np.ndarray        # (C, 3)
     features: np.ndarray   # (C, FEATURES) float32
     threshold: float       # metres: inlier distance
     radius: float          # metres: partner search radius around an anchor
@@ -89,35 +89,37 @@ class Scene:
     tree: cKDTree
 
 
-def scene_of(src: np.ndarray, tgt: np.ndarray, score: np.ndarray, resolution: float, diameter: float,
+def scene_of(model_corr: np.ndarray, scene_corr: np.ndarray, score: np.ndarray, resolution: float, diameter: float,
              inlier_factor: float = 2.0, compat_factor: float = 1.5, near_factor: float = 2.0,
              sample_radius_factor: float = 0.5, edge_tolerance_factor: float = 1.0,
              min_edge_factor: float = 0.08) -> Scene:
     threshold = inlier_factor * resolution
     sigma = compat_factor * resolution
-    compat = common.compatibility(src, tgt, sigma, diameter + sigma, near_factor * resolution)
-    degree = (compat > 0).sum(axis=1) / max(len(src), 1)
-    features = np.concatenate([(src - src.mean(axis=0)) / diameter, (tgt - tgt.mean(axis=0)) / diameter,
+    compat = common.compatibility(model_corr, scene_corr, sigma, diameter + sigma, near_factor * resolution)
+    degree = (compat > 0).sum(axis=1) / max(len(model_corr), 1)
+    features = np.concatenate([(model_corr - model_corr.mean(axis=0)) / diameter,
+                               (scene_corr - scene_corr.mean(axis=0)) / diameter,
                                score[:, None], degree[:, None] * 10.0], axis=1).astype(np.float32)
-    return Scene(src, tgt, features, threshold, sample_radius_factor * diameter, edge_tolerance_factor * threshold,
-                 min_edge_factor * diameter, cKDTree(tgt))
+    return Scene(model_corr, scene_corr, features, threshold, sample_radius_factor * diameter, edge_tolerance_factor * threshold,
+                 min_edge_factor * diameter, cKDTree(scene_corr))
 
 
 def soft_inliers(transforms: np.ndarray, scene: Scene) -> np.ndarray:
     """(H, C) float32 CONSAC's soft inlier score 1 - sigmoid(beta (d - tau)), tau = threshold, beta = 5 / tau."""
-    moved = np.matmul(transforms[:, :3, :3].astype(np.float32), scene.src.T.astype(np.float32))
+    moved = np.matmul(transforms[:, :3, :3].astype(np.float32), scene.model_corr.T.astype(np.float32))
     moved += transforms[:, :3, 3, None].astype(np.float32)
-    distance = np.sqrt(((moved - scene.tgt.T.astype(np.float32)[None]) ** 2).sum(axis=1))
+    distance = np.sqrt(((moved - scene.scene_corr.T.astype(np.float32)[None]) ** 2).sum(axis=1))
     beta = 5.0 / scene.threshold
     return (1.0 / (1.0 + np.exp(np.clip(beta * (distance - scene.threshold), -50, 50)))).astype(np.float32)
 
 
 def step_hypotheses(rng: np.random.Generator, scene: Scene, weights: np.ndarray, count: int):
     """(transforms (H, 4, 4), anchors (H,)) from ``count`` minimal samples with anchors drawn by ``weights``."""
-    triplets = sampling.local_triplets(rng, scene.tgt, count, scene.radius, scene.tree, weights, scene.src,
+    triplets = sampling.local_triplets(rng, scene.scene_corr, count, scene.radius, scene.tree, weights, scene.model_corr,
                                        scene.tolerance, scene.min_edge)
-    triplets = triplets[sampling.consistent_triplets(triplets, scene.src, scene.tgt, scene.tolerance, scene.min_edge)]
-    return sampling.hypotheses_from_triplets(triplets, scene.src, scene.tgt), triplets[:, 0]
+    triplets = triplets[sampling.consistent_triplets(triplets, scene.model_corr, scene.scene_corr, scene.tolerance,
+                                                     scene.min_edge)]
+    return sampling.hypotheses_from_triplets(triplets, scene.model_corr, scene.scene_corr), triplets[:, 0]
 
 
 @dataclass
@@ -132,7 +134,7 @@ class Rollout:
 def rollout(net: SamplerNet, scene: Scene, rng: np.random.Generator, outer: int, steps: int, hypotheses: int,
             min_prob: float = 1e-8) -> Rollout:
     """P = ``outer`` independent runs of ``steps`` sequential instance searches (no gradient)."""
-    count = len(scene.src)
+    count = len(scene.model_corr)
     state = np.zeros((outer, count), np.float32)
     transforms = np.tile(np.eye(4), (outer, steps, 1, 1))
     gains = np.zeros((outer, steps))

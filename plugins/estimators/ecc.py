@@ -121,7 +121,7 @@ def ecc(config: ECCConfig, correspondences: Correspondences, source: PointCloud,
     if len(problem) < config.min_cluster_size:
         return common.emit(empty, np.zeros(0), problem)
     sigma = config.compat_factor * problem.resolution
-    compatible = common.compatibility(problem.src, problem.tgt, sigma, problem.diameter + sigma,
+    compatible = common.compatibility(problem.model_corr, problem.scene_corr, sigma, problem.diameter + sigma,
                                       config.near_factor * problem.resolution) > 0
     degree = compatible.sum(axis=1)
     order = np.argsort(-degree, kind="stable")

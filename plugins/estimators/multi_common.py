@@ -31,10 +31,10 @@ PROBE_POINTS = 1000
 class Problem:
     """One scene's correspondences in local frames, plus the scales every threshold derives from."""
 
-    source: PointCloud
-    target: PointCloud
-    src: np.ndarray            # (C, 3) model position of each correspondence
-    tgt: np.ndarray            # (C, 3) scene position of each correspondence
+    model: PointCloud
+    scene: PointCloud
+    model_corr: np.ndarray     # (C, 3) model position of each correspondence
+    scene_corr: np.ndarray     # (C, 3) scene position of each correspondence
     weights: np.ndarray        # (C,) matching scores
     index: np.ndarray          # (C,) rows of the original Correspondences kept (see max_correspondences)
     resolution: float          # metres: the scene's point spacing
@@ -46,24 +46,24 @@ class Problem:
     @property
     def scene_tree(self) -> cKDTree:
         if self._scene_tree is None:
-            self._scene_tree = cKDTree(self.target.points.astype(np.float64))
+            self._scene_tree = cKDTree(self.scene.points.astype(np.float64))
         return self._scene_tree
 
     def __len__(self) -> int:
-        return len(self.src)
+        return len(self.model_corr)
 
 
-def check_clouds(name: str, source: PointCloud, target: PointCloud) -> None:
-    if source is None or target is None or len(source) < 3 or len(target) < 3:
+def check_clouds(name: str, model: PointCloud, scene: PointCloud) -> None:
+    if model is None or scene is None or len(model) < 3 or len(scene) < 3:
         raise ValueError(f"{name}: source and target need >= 3 points each (check preprocess)")
 
 
-def check_correspondences(name: str, correspondences: Correspondences, source: PointCloud, target: PointCloud) -> None:
-    check_clouds(name, source, target)
+def check_correspondences(name: str, correspondences: Correspondences, model: PointCloud, scene: PointCloud) -> None:
+    check_clouds(name, model, scene)
     if correspondences is None:
         raise ValueError(f"{name}: needs a correspondences input (wire correspondences.correspondences)")
-    for port, index, cloud in (("source", correspondences.source_index, source),
-                               ("target", correspondences.target_index, target)):
+    for port, index, cloud in (("source", correspondences.source_index, model),
+                               ("target", correspondences.target_index, scene)):
         if len(index) and (index.min() < 0 or index.max() >= len(cloud)):
             raise ValueError(
                 f"{name}: correspondences.{port}_index points outside the {port} cloud ({len(cloud)} points); "
@@ -75,7 +75,7 @@ def require(name: str, condition: bool, message: str) -> None:
         raise ValueError(f"{name}: {message}")
 
 
-def prepare(name: str, correspondences: Correspondences, source: PointCloud, target: PointCloud,
+def prepare(name: str, correspondences: Correspondences, model: PointCloud, scene: PointCloud,
             resolution: float, inlier_factor: float, max_correspondences: int = 0) -> Problem:
     """Check the inputs and build the local-frame :class:`Problem`.
 
@@ -83,19 +83,19 @@ def prepare(name: str, correspondences: Correspondences, source: PointCloud, tar
     many correspondences with the highest matching score (ties by index), bounding the (C, C)
     matrices of the compatibility-based methods.
     """
-    check_correspondences(name, correspondences, source, target)
+    check_correspondences(name, correspondences, model, scene)
     require(name, inlier_factor > 0, f"inlier_factor must be > 0, got {inlier_factor}")
     index = np.arange(len(correspondences))
     if 0 < max_correspondences < len(index):
         index = np.sort(np.argsort(-correspondences.score, kind="stable")[:max_correspondences])
-    model_points = source.points.astype(np.float64)
-    resolution = resolution if resolution > 0 else ops.point_resolution(target.points)
+    model_points = model.points.astype(np.float64)
+    resolution = resolution if resolution > 0 else ops.point_resolution(scene.points)
     diameter = model_diameter(model_points)
     require(name, diameter > 0, "the model's points all coincide; wire preprocess.model_coarse as source")
     return Problem(
-        source=source, target=target,
-        src=model_points[correspondences.source_index[index]],
-        tgt=target.points.astype(np.float64)[correspondences.target_index[index]],
+        model=model, scene=scene,
+        model_corr=model_points[correspondences.source_index[index]],
+        scene_corr=scene.points.astype(np.float64)[correspondences.target_index[index]],
         weights=correspondences.score[index].astype(np.float64), index=index,
         resolution=float(resolution), diameter=float(diameter), threshold=float(inlier_factor * resolution),
         model_points=model_points,
@@ -104,39 +104,40 @@ def prepare(name: str, correspondences: Correspondences, source: PointCloud, tar
 
 # --- matrices ---------------------------------------------------------------------------------
 
-def squared_residuals(transforms: np.ndarray, src: np.ndarray, tgt: np.ndarray) -> np.ndarray:
+def squared_residuals(transforms: np.ndarray, model_corr: np.ndarray, scene_corr: np.ndarray) -> np.ndarray:
     """(H, C) float32 |R_h p_c + t_h - q_c|^2, chunked over hypotheses (bounded memory)."""
     count = len(transforms)
-    out = np.zeros((count, len(src)), np.float32)
-    if count == 0 or len(src) == 0:
+    out = np.zeros((count, len(model_corr)), np.float32)
+    if count == 0 or len(model_corr) == 0:
         return out
-    step = max(1, CHUNK_ENTRIES // (3 * len(src)))
+    step = max(1, CHUNK_ENTRIES // (3 * len(model_corr)))
     for start in range(0, count, step):
         block = transforms[start:start + step]
-        moved = np.einsum("hij,cj->hci", block[:, :3, :3], src) + block[:, None, :3, 3]
-        out[start:start + step] = ((moved - tgt[None]) ** 2).sum(axis=2)
+        moved = np.einsum("hij,cj->hci", block[:, :3, :3], model_corr) + block[:, None, :3, 3]
+        out[start:start + step] = ((moved - scene_corr[None]) ** 2).sum(axis=2)
     return out
 
 
-def length_differences(src: np.ndarray, tgt: np.ndarray, rows: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+def length_differences(model_corr: np.ndarray, scene_corr: np.ndarray,
+                       rows: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Distance invariance between correspondences: (R, C) | |p_i - p_j| - |q_i - q_j| | and (R, C) |q_i - q_j|.
 
     rows: the correspondences i (default: all, a (C, C) matrix). float32.
     """
-    rows = np.arange(len(src)) if rows is None else np.asarray(rows)
-    diff = np.zeros((len(rows), len(src)), np.float32)
-    scene = np.zeros((len(rows), len(src)), np.float32)
-    step = max(1, CHUNK_ENTRIES // max(len(src), 1))
+    rows = np.arange(len(model_corr)) if rows is None else np.asarray(rows)
+    diff = np.zeros((len(rows), len(model_corr)), np.float32)
+    scene = np.zeros((len(rows), len(model_corr)), np.float32)
+    step = max(1, CHUNK_ENTRIES // max(len(model_corr), 1))
     for start in range(0, len(rows), step):
         block = rows[start:start + step]
-        dp = np.linalg.norm(src[block, None] - src[None], axis=2)
-        dq = np.linalg.norm(tgt[block, None] - tgt[None], axis=2)
+        dp = np.linalg.norm(model_corr[block, None] - model_corr[None], axis=2)
+        dq = np.linalg.norm(scene_corr[block, None] - scene_corr[None], axis=2)
         diff[start:start + step] = np.abs(dp - dq)
         scene[start:start + step] = dq
     return diff, scene
 
 
-def compatibility(src: np.ndarray, tgt: np.ndarray, sigma: float, reach: float, near: float = 0.0,
+def compatibility(model_corr: np.ndarray, scene_corr: np.ndarray, sigma: float, reach: float, near: float = 0.0,
                   rows: np.ndarray | None = None) -> np.ndarray:
     """(R, C) float32 soft spatial compatibility max(0, 1 - d^2 / sigma^2) of correspondence pairs.
 
@@ -146,12 +147,12 @@ def compatibility(src: np.ndarray, tgt: np.ndarray, sigma: float, reach: float, 
     about a rigid motion; clutter matched many times to one model point would otherwise form
     large compatible groups) and every pair (i, i).
     """
-    diff, scene = length_differences(src, tgt, rows)
+    diff, scene = length_differences(model_corr, scene_corr, rows)
     value = np.clip(1.0 - (diff / sigma) ** 2, 0.0, None)
     value[scene > reach] = 0.0
     if near > 0:
         value[scene < near] = 0.0
-    rows = np.arange(len(src)) if rows is None else np.asarray(rows)
+    rows = np.arange(len(model_corr)) if rows is None else np.asarray(rows)
     value[np.arange(len(rows)), rows] = 0.0
     return value.astype(np.float32)
 
@@ -167,14 +168,14 @@ def fit_group(members: np.ndarray, problem: Problem, refine_iterations: int,
     inlier mask over the problem's C correspondences).
     """
     members = np.asarray(members, np.int64)
-    transform = kabsch(problem.src[members], problem.tgt[members])
+    transform = kabsch(problem.model_corr[members], problem.scene_corr[members])
     if restrict:
-        local, mask_local = sampling.refine_on_inliers(transform, problem.src[members], problem.tgt[members],
+        local, mask_local = sampling.refine_on_inliers(transform, problem.model_corr[members], problem.scene_corr[members],
                                                        problem.threshold, refine_iterations)
         mask = np.zeros(len(problem), bool)
         mask[members[mask_local]] = True
         return local, mask
-    return sampling.refine_on_inliers(transform, problem.src, problem.tgt, problem.threshold, refine_iterations)
+    return sampling.refine_on_inliers(transform, problem.model_corr, problem.scene_corr, problem.threshold, refine_iterations)
 
 
 def suppress_duplicates(transforms: np.ndarray, support: np.ndarray, problem: Problem, factor: float) -> np.ndarray:
@@ -210,5 +211,5 @@ def emit(local: np.ndarray, counts: np.ndarray, problem: Problem, workers: int =
         return {"hypotheses": InstanceHypotheses(np.zeros((0, 4, 4)), np.zeros(0), np.zeros(0, np.int64))}
     scores = sampling.geometric_overlap(local, probe_points(problem), problem.scene_tree, problem.threshold, workers)
     order = np.lexsort((-counts, -scores))
-    world = local_to_world(local[order], problem.source.origin, problem.target.origin)
+    world = local_to_world(local[order], problem.model.origin, problem.scene.origin)
     return {"hypotheses": InstanceHypotheses(world, scores[order], counts[order])}

@@ -61,13 +61,13 @@ def load_net(path: str):
     return checkpoint_io.cached(NAME, path, lambda file: load_checkpoint(file, f"{NAME}.checkpoint")[0])
 
 
-def embed(net, src: np.ndarray, tgt: np.ndarray, compatibility: np.ndarray, diameter: float) -> np.ndarray:
-    """(C, channels) float32 unit embeddings of the correspondences (src, tgt (C, 3), compatibility (C, C))."""
+def embed(net, model_corr: np.ndarray, scene_corr: np.ndarray, compatibility: np.ndarray, diameter: float) -> np.ndarray:
+    """(C, channels) float32 unit embeddings of the correspondences (model_corr, scene_corr (C, 3), compatibility (C, C))."""
     import torch
 
     from .pointclm_net import normalised_positions
 
-    positions = torch.from_numpy(normalised_positions(src, tgt, diameter))[None]
+    positions = torch.from_numpy(normalised_positions(model_corr, scene_corr, diameter))[None]
     with torch.no_grad():
         return net(positions, torch.from_numpy(compatibility)[None])[0].numpy()
 
@@ -95,9 +95,9 @@ def pointclm(config: PointCLMConfig, correspondences: Correspondences, source: P
         return common.emit(empty, np.zeros(0), problem)
     rng = np.random.default_rng(config.seed)
     sigma = config.compat_factor * problem.resolution
-    compat = common.compatibility(problem.src, problem.tgt, sigma, problem.diameter + sigma,
+    compat = common.compatibility(problem.model_corr, problem.scene_corr, sigma, problem.diameter + sigma,
                                   config.near_factor * problem.resolution)
-    feature = embed(net, problem.src, problem.tgt, compat, problem.diameter)
+    feature = embed(net, problem.model_corr, problem.scene_corr, compat, problem.diameter)
     similarity = feature @ feature.T
     degree = ((compat > config.prune_compat) & (similarity > config.prune_similarity)).sum(axis=1)
     kept = np.flatnonzero(degree > config.min_degree)

@@ -85,9 +85,9 @@ class EmbeddingNet(nn.Module):
         return F.normalize(feat.transpose(1, 2), dim=-1)
 
 
-def normalised_positions(src: np.ndarray, tgt: np.ndarray, diameter: float) -> np.ndarray:
+def normalised_positions(model_corr: np.ndarray, scene_corr: np.ndarray, diameter: float) -> np.ndarray:
     """(C, 6) float32: model and scene positions, each centred on its mean, divided by the model diameter."""
-    return np.concatenate([(src - src.mean(axis=0)) / diameter, (tgt - tgt.mean(axis=0)) / diameter],
+    return np.concatenate([(model_corr - model_corr.mean(axis=0)) / diameter, (scene_corr - scene_corr.mean(axis=0)) / diameter],
                           axis=1).astype(np.float32)
 
 

@@ -66,9 +66,9 @@ class PPFConfig:
     workers: int = non_key(2)
 
 
-def _check(config: PPFConfig, source: PointCloud, target: PointCloud) -> None:
-    common.check_clouds(NAME, source, target)
-    if source.normals is None or target.normals is None:
+def _check(config: PPFConfig, model: PointCloud, scene: PointCloud) -> None:
+    common.check_clouds(NAME, model, scene)
+    if model.normals is None or scene.normals is None:
         raise ValueError(f"{NAME}: point pair features need normals on source and target; wire the clouds of "
                          "preprocess (preprocess.model_coarse / preprocess.scene_coarse), which estimates them")
     for name in ("distance_step_factor", "cluster_distance_factor", "cluster_angle_deg"):
@@ -247,7 +247,7 @@ def ppf(config: PPFConfig, source: PointCloud, target: PointCloud, correspondenc
     diameter = model_diameter(model_points)
     common.require(NAME, diameter > 0, "the model's points all coincide; wire preprocess.model_coarse as source")
     resolution = config.resolution if config.resolution > 0 else ops.point_resolution(scene_points)
-    problem = common.Problem(source=source, target=target, src=np.zeros((0, 3)), tgt=np.zeros((0, 3)),
+    problem = common.Problem(model=source, scene=target, model_corr=np.zeros((0, 3)), scene_corr=np.zeros((0, 3)),
                              weights=np.zeros(0), index=np.zeros(0, np.int64), resolution=resolution,
                              diameter=diameter, threshold=config.inlier_factor * resolution, model_points=model_points)
     step = config.distance_step_factor * diameter

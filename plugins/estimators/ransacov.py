@@ -99,18 +99,18 @@ def ransacov(config: RansaCovConfig, correspondences: Correspondences, source: P
     rng = np.random.default_rng(config.seed)
     diameter = problem.diameter
     candidates, _ = sampling.generate_hypotheses(
-        rng, problem.src, problem.tgt, config.num_hypotheses, config.sample_radius_factor * diameter,
-        config.edge_tolerance_factor * problem.threshold, config.min_edge_factor * diameter, cKDTree(problem.tgt))
+        rng, problem.model_corr, problem.scene_corr, config.num_hypotheses, config.sample_radius_factor * diameter,
+        config.edge_tolerance_factor * problem.threshold, config.min_edge_factor * diameter, cKDTree(problem.scene_corr))
     if len(candidates) == 0:
         return common.emit(empty, np.zeros(0), problem)
     # Only hypotheses that could ever pass the stopping rule enter the (H, C) consensus matrix.
-    support = sampling.score_hypotheses(candidates, problem.src, problem.tgt, problem.threshold)
+    support = sampling.score_hypotheses(candidates, problem.model_corr, problem.scene_corr, problem.threshold)
     candidates = candidates[support >= config.min_gain]
-    cover = common.squared_residuals(candidates, problem.src, problem.tgt) <= problem.threshold ** 2
+    cover = common.squared_residuals(candidates, problem.model_corr, problem.scene_corr) <= problem.threshold ** 2
     picked, _ = greedy_max_coverage(cover, config.min_gain, config.max_instances)
     transforms, counts = [], []
     for index in picked:
-        transform, inliers = sampling.refine_on_inliers(candidates[index], problem.src, problem.tgt,
+        transform, inliers = sampling.refine_on_inliers(candidates[index], problem.model_corr, problem.scene_corr,
                                                         problem.threshold, config.refine_iterations)
         transforms.append(transform)
         counts.append(int(inliers.sum()))

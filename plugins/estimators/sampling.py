@@ -1,12 +1,12 @@
 """Batched minimal-sample hypothesis generation and scoring, shared by the learning-free estimators.
 
-Correspondences are given as two aligned arrays ``source`` (C, 3) and ``target`` (C, 3) float64
-(model and scene positions of each correspondence, in the clouds' local frames). Hypotheses are
-(H, 4, 4) float64 local transforms with ``target ~ R @ source + t``.
+Correspondences are given as two aligned arrays ``model_corr`` (C, 3) and ``scene_corr`` (C, 3)
+float64 (model and scene positions of each correspondence, in the clouds' local frames). Hypotheses are
+(H, 4, 4) float64 local transforms with ``scene_corr ~ R @ model_corr + t``.
 
 With several instances and clutter, a correspondence drawn uniformly from the whole scene shares
 an instance with another one only rarely, so minimal samples are drawn *locally*: the 2nd and 3rd
-correspondence come from the target-space neighbourhood of the 1st (within about the model size).
+correspondence come from the scene-space neighbourhood of the 1st (within about the model size).
 Samples whose three pairwise distances disagree between model and scene are rejected before any
 alignment is computed (a rigid motion preserves distances).
 """
@@ -25,19 +25,19 @@ CHUNK_PAIRS = 4_000_000
 
 def local_triplets(
     rng: np.random.Generator,
-    target: np.ndarray,
+    scene_corr: np.ndarray,
     count: int,
     radius: float,
     tree: cKDTree | None = None,
     anchor_weights: np.ndarray | None = None,
-    source: np.ndarray | None = None,
+    model_corr: np.ndarray | None = None,
     tolerance: float | None = None,
     min_edge: float = 0.0,
     chunk: int = 512,
 ) -> np.ndarray:
-    """(S, 3) int64 correspondence indices: an anchor and two partners within ``radius`` of it in target space.
+    """(S, 3) int64 correspondence indices: an anchor and two partners within ``radius`` of it in scene space.
 
-    With ``source`` and ``tolerance`` given, partners are drawn only among the anchor's
+    With ``model_corr`` and ``tolerance`` given, partners are drawn only among the anchor's
     *compatible* neighbours (|p_a - p_b| within ``tolerance`` of |q_a - q_b|, |q_a - q_b| >=
     ``min_edge``): an inlier anchor's compatible set is dominated by its instance's inliers, so
     the all-inlier rate of a sample rises from (inlier fraction)^2 to a sizeable fraction.
@@ -46,10 +46,10 @@ def local_triplets(
     repeat an index. ``anchor_weights`` (C,) non-negative or None (uniform) biases the anchors.
     Ball queries run once per distinct anchor, ``chunk`` anchors at a time (bounded memory).
     """
-    total = len(target)
+    total = len(scene_corr)
     if total < 3 or count <= 0:
         return np.zeros((0, 3), np.int64)
-    tree = cKDTree(target) if tree is None else tree
+    tree = cKDTree(scene_corr) if tree is None else tree
     p = None
     if anchor_weights is not None:
         w = np.asarray(anchor_weights, np.float64)
@@ -59,14 +59,14 @@ def local_triplets(
     flats, lengths = [], np.zeros(len(unique), np.int64)
     for start in range(0, len(unique), chunk):
         block = unique[start:start + chunk]
-        balls = tree.query_ball_point(target[block], r=radius, return_sorted=True)
+        balls = tree.query_ball_point(scene_corr[block], r=radius, return_sorted=True)
         sizes = np.fromiter(map(len, balls), dtype=np.int64, count=len(block))
         flat = np.concatenate(balls).astype(np.int64) if sizes.sum() else np.zeros(0, np.int64)
         owner = np.repeat(block, sizes)
         keep = flat != owner
-        if source is not None and tolerance is not None:
-            edge_q = np.linalg.norm(target[flat] - target[owner], axis=1)
-            edge_p = np.linalg.norm(source[flat] - source[owner], axis=1)
+        if model_corr is not None and tolerance is not None:
+            edge_q = np.linalg.norm(scene_corr[flat] - scene_corr[owner], axis=1)
+            edge_p = np.linalg.norm(model_corr[flat] - model_corr[owner], axis=1)
             keep &= (np.abs(edge_p - edge_q) <= tolerance) & (edge_q >= min_edge)
         flats.append(flat[keep])
         lengths[start:start + len(block)] = np.bincount(np.repeat(np.arange(len(block)), sizes)[keep], minlength=len(block))
@@ -81,29 +81,29 @@ def local_triplets(
 
 
 def consistent_triplets(
-    triplets: np.ndarray, source: np.ndarray, target: np.ndarray, tolerance: float, min_edge: float
+    triplets: np.ndarray, model_corr: np.ndarray, scene_corr: np.ndarray, tolerance: float, min_edge: float
 ) -> np.ndarray:
     """(S,) bool: all three edge lengths agree within ``tolerance`` metres and are >= ``min_edge``.
 
     Short edges make the rotation ill-conditioned (noise of a voxel over a short lever arm).
     """
-    p, q = source[triplets], target[triplets]
+    p, q = model_corr[triplets], scene_corr[triplets]
     edges_p = np.linalg.norm(p - np.roll(p, 1, axis=1), axis=2)
     edges_q = np.linalg.norm(q - np.roll(q, 1, axis=1), axis=2)
     return (np.abs(edges_p - edges_q) <= tolerance).all(axis=1) & (edges_q >= min_edge).all(axis=1)
 
 
-def hypotheses_from_triplets(triplets: np.ndarray, source: np.ndarray, target: np.ndarray) -> np.ndarray:
+def hypotheses_from_triplets(triplets: np.ndarray, model_corr: np.ndarray, scene_corr: np.ndarray) -> np.ndarray:
     """(S, 4, 4) rigid transforms, one batched Kabsch per triplet."""
     if len(triplets) == 0:
         return np.zeros((0, 4, 4))
-    return kabsch(source[triplets], target[triplets])
+    return kabsch(model_corr[triplets], scene_corr[triplets])
 
 
 def generate_hypotheses(
     rng: np.random.Generator,
-    source: np.ndarray,
-    target: np.ndarray,
+    model_corr: np.ndarray,
+    scene_corr: np.ndarray,
     count: int,
     radius: float,
     tolerance: float,
@@ -115,21 +115,21 @@ def generate_hypotheses(
 
     Returns (transforms (H, 4, 4), triplets (H, 3) int64).
     """
-    triplets = local_triplets(rng, target, count, radius, tree, anchor_weights, source, tolerance, min_edge)
-    triplets = triplets[consistent_triplets(triplets, source, target, tolerance, min_edge)]
-    return hypotheses_from_triplets(triplets, source, target), triplets
+    triplets = local_triplets(rng, scene_corr, count, radius, tree, anchor_weights, model_corr, tolerance, min_edge)
+    triplets = triplets[consistent_triplets(triplets, model_corr, scene_corr, tolerance, min_edge)]
+    return hypotheses_from_triplets(triplets, model_corr, scene_corr), triplets
 
 
-def residuals_squared(transforms: np.ndarray, source: np.ndarray, target: np.ndarray) -> np.ndarray:
+def residuals_squared(transforms: np.ndarray, model_corr: np.ndarray, scene_corr: np.ndarray) -> np.ndarray:
     """(H, C) squared distances |R_h p_c + t_h - q_c|^2 (metres^2). Use on small H x C only."""
-    moved = np.einsum("hij,cj->hci", transforms[:, :3, :3], source) + transforms[:, None, :3, 3]
-    return ((moved - target[None]) ** 2).sum(axis=2)
+    moved = np.einsum("hij,cj->hci", transforms[:, :3, :3], model_corr) + transforms[:, None, :3, 3]
+    return ((moved - scene_corr[None]) ** 2).sum(axis=2)
 
 
 def score_hypotheses(
     transforms: np.ndarray,
-    source: np.ndarray,
-    target: np.ndarray,
+    model_corr: np.ndarray,
+    scene_corr: np.ndarray,
     threshold: float,
     weights: np.ndarray | None = None,
 ) -> np.ndarray:
@@ -142,18 +142,18 @@ def score_hypotheses(
     """
     count = len(transforms)
     support = np.zeros(count)
-    if count == 0 or len(source) == 0:
+    if count == 0 or len(model_corr) == 0:
         return support
-    source_centre, target_centre = source.mean(axis=0), target.mean(axis=0)
-    p, q = source - source_centre, target - target_centre
+    model_centre, scene_centre = model_corr.mean(axis=0), scene_corr.mean(axis=0)
+    p, q = model_corr - model_centre, scene_corr - scene_centre
     rotation = transforms[:, :3, :3]
     # Translation of each hypothesis between the centred frames.
-    t = np.einsum("hij,j->hi", rotation, source_centre) + transforms[:, :3, 3] - target_centre
+    t = np.einsum("hij,j->hi", rotation, model_centre) + transforms[:, :3, 3] - scene_centre
     outer = (p[:, None, :] * q[:, :, None]).reshape(len(p), 9)  # [c, 3 j + i] = q_j p_i
     constant = (p * p).sum(axis=1) + (q * q).sum(axis=1)
     rt = np.einsum("hji,hj->hi", rotation, t)
     rotation_flat = rotation.reshape(count, 9)  # [h, 3 j + i] = R_ji
-    step = max(1, CHUNK_PAIRS // len(source))
+    step = max(1, CHUNK_PAIRS // len(model_corr))
     limit = threshold * threshold
     for start in range(0, count, step):
         block = slice(start, start + step)
@@ -164,15 +164,15 @@ def score_hypotheses(
     return support
 
 
-def inlier_mask(transform: np.ndarray, source: np.ndarray, target: np.ndarray, threshold: float) -> np.ndarray:
+def inlier_mask(transform: np.ndarray, model_corr: np.ndarray, scene_corr: np.ndarray, threshold: float) -> np.ndarray:
     """(C,) bool correspondences within ``threshold`` of one (4, 4) transform."""
-    return residuals_squared(transform[None], source, target)[0] <= threshold * threshold
+    return residuals_squared(transform[None], model_corr, scene_corr)[0] <= threshold * threshold
 
 
 def refine_on_inliers(
     transform: np.ndarray,
-    source: np.ndarray,
-    target: np.ndarray,
+    model_corr: np.ndarray,
+    scene_corr: np.ndarray,
     threshold: float,
     iterations: int = 5,
     weights: np.ndarray | None = None,
@@ -183,13 +183,13 @@ def refine_on_inliers(
     minimal sample did: a triplet pose is off by noise over a short lever arm, the fit is not.
     Returns (transform (4, 4), inlier mask (C,)). Keeps the input when it has < 3 inliers.
     """
-    mask = inlier_mask(transform, source, target, threshold)
+    mask = inlier_mask(transform, model_corr, scene_corr, threshold)
     for _ in range(iterations):
         if mask.sum() < 3:
             break
         w = None if weights is None else weights[mask]
-        transform = kabsch(source[mask], target[mask], w)
-        new_mask = inlier_mask(transform, source, target, threshold)
+        transform = kabsch(model_corr[mask], scene_corr[mask], w)
+        new_mask = inlier_mask(transform, model_corr, scene_corr, threshold)
         if np.array_equal(new_mask, mask):
             break
         mask = new_mask
@@ -198,8 +198,8 @@ def refine_on_inliers(
 
 def leading_hypotheses(
     transforms: np.ndarray,
-    source: np.ndarray,
-    target: np.ndarray,
+    model_corr: np.ndarray,
+    scene_corr: np.ndarray,
     threshold: float,
     rng: np.random.Generator,
     probe: int = 4000,
@@ -209,14 +209,14 @@ def leading_hypotheses(
     """Indices (K,) of the ``top`` best-supported hypotheses and their full support (K,), best first."""
     if len(transforms) == 0:
         return np.zeros(0, np.int64), np.zeros(0)
-    if len(source) > probe and len(transforms) > top:
-        subset = rng.choice(len(source), size=probe, replace=False)
-        rough = score_hypotheses(transforms, source[subset], target[subset], threshold,
+    if len(model_corr) > probe and len(transforms) > top:
+        subset = rng.choice(len(model_corr), size=probe, replace=False)
+        rough = score_hypotheses(transforms, model_corr[subset], scene_corr[subset], threshold,
                                  None if weights is None else weights[subset])
         leaders = np.argsort(-rough, kind="stable")[:top]
     else:
         leaders = np.arange(len(transforms))
-    full = score_hypotheses(transforms[leaders], source, target, threshold, weights)
+    full = score_hypotheses(transforms[leaders], model_corr, scene_corr, threshold, weights)
     order = np.argsort(-full, kind="stable")
     return leaders[order], full[order]
 

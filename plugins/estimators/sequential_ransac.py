@@ -62,10 +62,10 @@ class SequentialRansacConfig:
     workers: int = non_key(2)
 
 
-def _check(config: SequentialRansacConfig, correspondences, source: PointCloud, target: PointCloud) -> None:
-    if len(source) < 3 or len(target) < 3:
+def _check(config: SequentialRansacConfig, correspondences, model: PointCloud, scene: PointCloud) -> None:
+    if len(model) < 3 or len(scene) < 3:
         raise ValueError("sequential_ransac: source and target need >= 3 points each (check preprocess)")
-    for name, index, cloud in (("source", correspondences.source_index, source), ("target", correspondences.target_index, target)):
+    for name, index, cloud in (("source", correspondences.source_index, model), ("target", correspondences.target_index, scene)):
         if len(index) and (index.min() < 0 or index.max() >= len(cloud)):
             raise ValueError(
                 f"sequential_ransac: correspondences.{name}_index points outside the {name} cloud "
@@ -99,8 +99,8 @@ def sequential_ransac(
     diameter = model_diameter(source.points)
     threshold = config.inlier_factor * resolution
     model_points = source.points.astype(np.float64)
-    src_all = model_points[correspondences.source_index]
-    tgt_all = target.points.astype(np.float64)[correspondences.target_index]
+    model_all = model_points[correspondences.source_index]
+    scene_all = target.points.astype(np.float64)[correspondences.target_index]
     active = np.ones(len(correspondences), bool)
     scene_tree = cKDTree(target.points.astype(np.float64))
     model_probe = model_points[np.linspace(0, len(model_points) - 1, min(1000, len(model_points))).astype(np.int64)]
@@ -109,20 +109,20 @@ def sequential_ransac(
     failures = 0
     while len(transforms) < config.max_instances and active.sum() >= config.min_inliers:
         index = np.flatnonzero(active)
-        src, tgt = src_all[index], tgt_all[index]
-        tree = cKDTree(tgt)
+        model_corr, scene_corr = model_all[index], scene_all[index]
+        tree = cKDTree(scene_corr)
         candidates, _ = sampling.generate_hypotheses(
-            rng, src, tgt, config.samples_per_round, config.sample_radius_factor * diameter,
+            rng, model_corr, scene_corr, config.samples_per_round, config.sample_radius_factor * diameter,
             config.edge_tolerance_factor * threshold, config.min_edge_factor * diameter, tree,
         )
-        leaders, support = sampling.leading_hypotheses(candidates, src, tgt, threshold, rng, config.probe_size,
+        leaders, support = sampling.leading_hypotheses(candidates, model_corr, scene_corr, threshold, rng, config.probe_size,
                                                        config.rescore_top)
         leaders = leaders[support >= config.min_inliers][: config.verify_top]
         transform, inliers = (None, None)
         if len(leaders):
             # Refine the best-supported few on their inliers, then let the scan decide: the one that
             # puts most of the model on the scene's surface wins.
-            refined = [sampling.refine_on_inliers(candidates[i], src, tgt, threshold, config.refine_iterations)
+            refined = [sampling.refine_on_inliers(candidates[i], model_corr, scene_corr, threshold, config.refine_iterations)
                        for i in leaders]
             stack = np.array([t for t, _ in refined])
             overlap = sampling.geometric_overlap(stack, model_probe, scene_tree, threshold, config.workers)
@@ -140,7 +140,7 @@ def sequential_ransac(
         # Explained = on the placed model's surface: this also removes the instance's outlier
         # matches, which would otherwise seed near-duplicate hypotheses in later rounds.
         placed = cKDTree(transform_points(transform, model_points))
-        near, _ = placed.query(tgt, k=1, distance_upper_bound=config.removal_factor * resolution, workers=config.workers)
+        near, _ = placed.query(scene_corr, k=1, distance_upper_bound=config.removal_factor * resolution, workers=config.workers)
         explained = np.isfinite(near) | inliers
         covered, _ = scene_tree.query(transform_points(transform, model_points), k=1, distance_upper_bound=threshold,
                                       workers=config.workers)

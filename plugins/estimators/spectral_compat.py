@@ -122,17 +122,17 @@ def fit_clusters(problem: common.Problem, kept: np.ndarray, labels: np.ndarray, 
         members = kept[labels == label]
         if len(members) < config.min_inliers:
             continue
-        src, tgt = problem.src[members], problem.tgt[members]
+        model_corr, scene_corr = problem.model_corr[members], problem.scene_corr[members]
         candidates, _ = sampling.generate_hypotheses(
-            rng, src, tgt, config.ransac_samples, config.sample_radius_factor * problem.diameter,
-            config.edge_tolerance_factor * problem.threshold, config.min_edge_factor * problem.diameter, cKDTree(tgt))
+            rng, model_corr, scene_corr, config.ransac_samples, config.sample_radius_factor * problem.diameter,
+            config.edge_tolerance_factor * problem.threshold, config.min_edge_factor * problem.diameter, cKDTree(scene_corr))
         if len(candidates) == 0:
             continue
-        support = sampling.score_hypotheses(candidates, src, tgt, problem.threshold)
+        support = sampling.score_hypotheses(candidates, model_corr, scene_corr, problem.threshold)
         best = int(np.argmax(support))
         if support[best] < config.min_inliers:
             continue
-        transform, inliers = sampling.refine_on_inliers(candidates[best], src, tgt, problem.threshold,
+        transform, inliers = sampling.refine_on_inliers(candidates[best], model_corr, scene_corr, problem.threshold,
                                                         config.refine_iterations)
         if inliers.sum() < config.min_inliers:
             continue
@@ -164,7 +164,7 @@ def spectral_compat(config: SpectralCompatConfig, correspondences: Correspondenc
         return common.emit(empty, np.zeros(0), problem)
     rng = np.random.default_rng(config.seed)
     sigma = config.compat_factor * problem.resolution
-    weights = common.compatibility(problem.src, problem.tgt, sigma, problem.diameter + sigma,
+    weights = common.compatibility(problem.model_corr, problem.scene_corr, sigma, problem.diameter + sigma,
                                    config.near_factor * problem.resolution)
     degree = (weights > 0).sum(axis=1)
     kept = np.flatnonzero(degree >= config.min_degree)

@@ -75,9 +75,10 @@ def _check(config: TLinkageConfig) -> None:
                    "max_instances and max_hypotheses must be >= 1")
 
 
-def preference_matrix(transforms: np.ndarray, src: np.ndarray, tgt: np.ndarray, tau: float, cutoff: float) -> np.ndarray:
+def preference_matrix(transforms: np.ndarray, model_corr: np.ndarray, scene_corr: np.ndarray, tau: float,
+                      cutoff: float) -> np.ndarray:
     """(C, H) float32 soft votes exp(-r / tau) for r < cutoff, else 0."""
-    residual = np.sqrt(common.squared_residuals(transforms, src, tgt)).T
+    residual = np.sqrt(common.squared_residuals(transforms, model_corr, scene_corr)).T
     return np.where(residual < cutoff, np.exp(-residual / tau), 0.0).astype(np.float32)
 
 
@@ -167,14 +168,14 @@ def tlinkage(config: TLinkageConfig, correspondences: Correspondences, source: P
     tau = config.tau_factor * resolution
     cutoff = config.cutoff_factor * tau
     candidates, _ = sampling.generate_hypotheses(
-        rng, problem.src, problem.tgt, config.num_hypotheses, config.sample_radius_factor * diameter,
-        config.edge_tolerance_factor * problem.threshold, config.min_edge_factor * diameter, cKDTree(problem.tgt))
+        rng, problem.model_corr, problem.scene_corr, config.num_hypotheses, config.sample_radius_factor * diameter,
+        config.edge_tolerance_factor * problem.threshold, config.min_edge_factor * diameter, cKDTree(problem.scene_corr))
     if len(candidates) == 0:
         return common.emit(np.zeros((0, 4, 4)), np.zeros(0), problem)
-    support = sampling.score_hypotheses(candidates, problem.src, problem.tgt, cutoff)
+    support = sampling.score_hypotheses(candidates, problem.model_corr, problem.scene_corr, cutoff)
     keep = np.flatnonzero(support >= config.min_hypothesis_support)
     keep = keep[np.argsort(-support[keep], kind="stable")][: config.max_hypotheses]
-    preferences = preference_matrix(candidates[np.sort(keep)], problem.src, problem.tgt, tau, cutoff)
+    preferences = preference_matrix(candidates[np.sort(keep)], problem.model_corr, problem.scene_corr, tau, cutoff)
     voters = np.flatnonzero(preferences.any(axis=1))
     if len(voters) < config.min_cluster_size:
         return common.emit(np.zeros((0, 4, 4)), np.zeros(0), problem)

@@ -43,7 +43,7 @@ def scene_from(problem: TrainingProblem, max_correspondences: int, rng: np.rando
     rows = np.sort(np.argsort(-problem.score, kind="stable")[:max_correspondences])
     if rng is not None and 0 < subset < len(rows):
         rows = np.sort(rng.choice(rows, subset, replace=False))
-    return scene_of(problem.src[rows].astype(np.float64), problem.tgt[rows].astype(np.float64),
+    return scene_of(problem.model_corr[rows].astype(np.float64), problem.scene_corr[rows].astype(np.float64),
                     problem.score[rows].astype(np.float64), problem.resolution, problem.diameter)
 
 
@@ -103,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
         if step == args.steps:
             break
         scene = scene_from(train[rng.integers(len(train))], args.max_correspondences, rng, args.subset)
-        count = len(scene.src)
+        count = len(scene.model_corr)
         # Eval mode throughout: the gradient must be that of the weights the rollout sampled with (batch
         # norm's fixed statistics; the instance normalisation normalises each scene).
         result = rollout(net, scene, rng, args.samples, args.instances, args.hypotheses)

@@ -29,11 +29,15 @@ log = logging.getLogger(__name__)
 SPLITS = ("train", "val")
 
 
+# Folders saved before the fields took the model/scene names keep loading.
+LEGACY_NAMES = {"model_corr": "src", "scene_corr": "tgt"}
+
+
 @dataclass
 class TrainingProblem:
     """One scene's correspondences in local frames with instance labels.
 
-    src, tgt: (C, 3) float32 model / scene position of each correspondence.
+    model_corr, scene_corr: (C, 3) float32 model / scene position of each correspondence.
     score:    (C,) float32 matching score.
     labels:   (C,) int64 ground-truth instance the correspondence is an inlier of, -1 for outliers.
     model_points: (N, 3) float32 the coarse model cloud (for overlap and duplicate checks).
@@ -42,8 +46,8 @@ class TrainingProblem:
     """
 
     scene_id: str
-    src: np.ndarray
-    tgt: np.ndarray
+    model_corr: np.ndarray
+    scene_corr: np.ndarray
     score: np.ndarray
     labels: np.ndarray
     model_points: np.ndarray
@@ -59,20 +63,23 @@ class TrainingProblem:
     @classmethod
     def load(cls, path: Path) -> "TrainingProblem":
         with np.load(path) as data:
-            values = {f.name: data[f.name] for f in dataclasses.fields(cls)}
+            values = {f.name: data[f.name if f.name in data else LEGACY_NAMES.get(f.name, f.name)]
+                      for f in dataclasses.fields(cls)}
         values["scene_id"] = str(values["scene_id"])
         values["resolution"], values["diameter"] = float(values["resolution"]), float(values["diameter"])
         return cls(**values)
 
 
-def label_correspondences(src: np.ndarray, tgt: np.ndarray, gt_local: np.ndarray, threshold: float) -> np.ndarray:
-    """(C,) int64 index of the instance whose pose maps src within ``threshold`` of tgt (nearest), -1: none."""
-    if len(gt_local) == 0 or len(src) == 0:
-        return np.full(len(src), -1, np.int64)
-    moved = np.einsum("gij,cj->gci", gt_local[:, :3, :3], src) + gt_local[:, None, :3, 3]
-    residual = np.linalg.norm(moved - tgt[None], axis=2)  # (G, C)
+def label_correspondences(model_corr: np.ndarray, scene_corr: np.ndarray, gt_local: np.ndarray,
+                          threshold: float) -> np.ndarray:
+    """(C,) int64 index of the instance whose pose maps model_corr within ``threshold`` of scene_corr
+    (nearest), -1: none."""
+    if len(gt_local) == 0 or len(model_corr) == 0:
+        return np.full(len(model_corr), -1, np.int64)
+    moved = np.einsum("gij,cj->gci", gt_local[:, :3, :3], model_corr) + gt_local[:, None, :3, 3]
+    residual = np.linalg.norm(moved - scene_corr[None], axis=2)  # (G, C)
     best = residual.argmin(axis=0)
-    return np.where(residual[best, np.arange(len(src))] <= threshold, best, -1).astype(np.int64)
+    return np.where(residual[best, np.arange(len(model_corr))] <= threshold, best, -1).astype(np.int64)
 
 
 def compose_benchmark(overrides: list[str] = ()):
@@ -125,17 +132,17 @@ def _problem_of(cfg, fields: dict, cache, inlier_factor: float) -> TrainingProbl
                for name in ("input", "preprocess", "correspondences")}
     outputs = run_pipeline(build_pipeline(entries), cache, requested=["input", "preprocess", "correspondences"],
                            progress=False).outputs
-    source, target = outputs["preprocess"]["model_coarse"], outputs["preprocess"]["scene_coarse"]
+    model, scene = outputs["preprocess"]["model_coarse"], outputs["preprocess"]["scene_coarse"]
     matches = outputs["correspondences"]["correspondences"]
     truth = outputs["input"]["ground_truth"]
-    model_points = source.points.astype(np.float64)
-    src = model_points[matches.source_index]
-    tgt = target.points.astype(np.float64)[matches.target_index]
-    resolution = float(ops.point_resolution(target.points))
-    gt_local = world_to_local(truth.transforms, source.origin, target.origin).reshape(-1, 4, 4)
-    labels = label_correspondences(src, tgt, gt_local, inlier_factor * resolution)
-    return TrainingProblem(fields["scene_id"], src.astype(np.float32), tgt.astype(np.float32),
-                           matches.score.astype(np.float32), labels, source.points.astype(np.float32),
+    model_points = model.points.astype(np.float64)
+    model_corr = model_points[matches.source_index]
+    scene_corr = scene.points.astype(np.float64)[matches.target_index]
+    resolution = float(ops.point_resolution(scene.points))
+    gt_local = world_to_local(truth.transforms, model.origin, scene.origin).reshape(-1, 4, 4)
+    labels = label_correspondences(model_corr, scene_corr, gt_local, inlier_factor * resolution)
+    return TrainingProblem(fields["scene_id"], model_corr.astype(np.float32), scene_corr.astype(np.float32),
+                           matches.score.astype(np.float32), labels, model.points.astype(np.float32),
                            resolution, float(model_diameter(model_points)), gt_local)
 
 

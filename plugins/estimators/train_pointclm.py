@@ -35,10 +35,10 @@ def prepared(problem: TrainingProblem, max_correspondences: int, compat_factor: 
     from .pointclm_net import normalised_positions
 
     rows = np.sort(np.argsort(-problem.score, kind="stable")[:max_correspondences])
-    src, tgt = problem.src[rows].astype(np.float64), problem.tgt[rows].astype(np.float64)
+    model_corr, scene_corr = problem.model_corr[rows].astype(np.float64), problem.scene_corr[rows].astype(np.float64)
     sigma = compat_factor * problem.resolution
-    compat = common.compatibility(src, tgt, sigma, problem.diameter + sigma, near_factor * problem.resolution)
-    return normalised_positions(src, tgt, problem.diameter), compat, problem.labels[rows]
+    compat = common.compatibility(model_corr, scene_corr, sigma, problem.diameter + sigma, near_factor * problem.resolution)
+    return normalised_positions(model_corr, scene_corr, problem.diameter), compat, problem.labels[rows]
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -25,7 +25,7 @@ def test_rollout_state_only_grows_and_each_step_gains_what_it_adds(planted_motio
     torch.manual_seed(0)
     result = rollout(SamplerNet(SamplerConfig(channels=8, blocks=1)).eval(), scene, np.random.default_rng(0),
                      outer=2, steps=4, hypotheses=100)
-    assert result.coverage.shape == (2, 4, len(scene.src))
+    assert result.coverage.shape == (2, 4, len(scene.model_corr))
     assert (np.diff(result.coverage, axis=1) >= 0).all() and (result.gains >= 0).all()
     np.testing.assert_allclose(result.coverage.sum(axis=2)[:, -1], result.gains.sum(axis=1), rtol=1e-4)
     np.testing.assert_array_equal(result.states[:, 1:], result.coverage[:, :-1])

@@ -18,8 +18,8 @@ def planted_training_problem(planted) -> TrainingProblem:
     correspondences, model, target, truth = planted
     problem = common.prepare("test", correspondences, model, target, 0.0, 2.0)
     gt_local = world_to_local(truth, model.origin, target.origin)
-    labels = label_correspondences(problem.src, problem.tgt, gt_local, problem.threshold)
-    return TrainingProblem("planted", problem.src.astype(np.float32), problem.tgt.astype(np.float32),
+    labels = label_correspondences(problem.model_corr, problem.scene_corr, gt_local, problem.threshold)
+    return TrainingProblem("planted", problem.model_corr.astype(np.float32), problem.scene_corr.astype(np.float32),
                            problem.weights.astype(np.float32), labels, model.points.astype(np.float32),
                            problem.resolution, problem.diameter, gt_local)
 
@@ -64,11 +64,11 @@ def test_the_embedding_separates_planted_instances(planted_motions):
     training = planted_training_problem(planted_motions)
     net, _ = load_checkpoint(PointCLMConfig().checkpoint, "test")
     sigma = 1.5 * training.resolution
-    src, tgt = training.src.astype(np.float64), training.tgt.astype(np.float64)
-    compat = common.compatibility(src, tgt, sigma, training.diameter + sigma, 2 * training.resolution)
+    model_corr, scene_corr = training.model_corr.astype(np.float64), training.scene_corr.astype(np.float64)
+    compat = common.compatibility(model_corr, scene_corr, sigma, training.diameter + sigma, 2 * training.resolution)
     from plugins.estimators.pointclm import embed
 
-    feature = embed(net, src, tgt, compat, training.diameter)
+    feature = embed(net, model_corr, scene_corr, compat, training.diameter)
     similarity = feature @ feature.T
     labels = training.labels
     for instance in range(3):
@@ -103,3 +103,16 @@ def test_bad_config_and_checkpoint_fail_with_the_field(planted_motions, tmp_path
     with pytest.raises(ValueError, match="not a PointCLM embedding checkpoint"):
         pointclm(PointCLMConfig(checkpoint=str(tmp_path / "other.pt")), correspondences=correspondences,
                  source=model, target=target)
+
+
+def test_a_training_problem_saved_under_the_old_field_names_still_loads(planted_motions, tmp_path):
+    problem = planted_training_problem(planted_motions)
+    problem.save(tmp_path / "new.npz")
+    old = {("src" if name == "model_corr" else "tgt" if name == "scene_corr" else name): value
+           for name, value in np.load(tmp_path / "new.npz").items()}
+    np.savez(tmp_path / "old.npz", **old)
+    for path in (tmp_path / "new.npz", tmp_path / "old.npz"):
+        loaded = TrainingProblem.load(path)
+        assert loaded.scene_id == "planted"
+        assert np.array_equal(loaded.model_corr, problem.model_corr)
+        assert np.array_equal(loaded.scene_corr, problem.scene_corr)

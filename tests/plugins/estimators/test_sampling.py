@@ -49,13 +49,13 @@ def test_local_triplets_stay_local_and_compatible():
     rng = np.random.default_rng(3)
     target = rng.random((2000, 3)) * 4
     source = target.copy()  # every pair compatible: isolates the locality
-    triplets = sampling.local_triplets(rng, target, 500, 0.8, source=source, tolerance=0.01, min_edge=0.1)
+    triplets = sampling.local_triplets(rng, target, 500, 0.8, model_corr=source, tolerance=0.01, min_edge=0.1)
     assert len(triplets) > 400
     spread = np.linalg.norm(target[triplets[:, 1:]] - target[triplets[:, :1]], axis=2)
     assert spread.max() <= 0.8 and spread.min() >= 0.1
     assert (triplets[:, 0] != triplets[:, 1]).all() and (triplets[:, 1] != triplets[:, 2]).all()
     # With a scrambled source nothing is compatible.
-    none = sampling.local_triplets(rng, target, 500, 0.8, source=rng.permutation(source), tolerance=1e-6)
+    none = sampling.local_triplets(rng, target, 500, 0.8, model_corr=rng.permutation(source), tolerance=1e-6)
     assert len(none) == 0
 
 
