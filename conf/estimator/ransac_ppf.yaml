@@ -3,9 +3,8 @@
 # (estimator_sac, as estimator=sequential_ransac) and PPF voting on the clouds (estimator_ppf, as
 # estimator=ppf), joined by union_hypotheses in the `estimator` node that filter_optimize reads.
 # They miss different robots (FPFH starves robots in clutter of correct matches; PPF votes on the
-# clouds), and the filter verifies every hypothesis, so the union recalls more. On the synthetic
-# val split (10 scenes, 51 UR10s): MF 90.0 against 87.2 for sequential RANSAC alone, hard tier
-# 64.7 against 58.3, at about twice the estimator time (docs/BENCHMARKS.md).
+# clouds), and the filter verifies every hypothesis, so the union recalls more than either, at
+# about twice the estimator time (the figures: docs/BENCHMARKS.md).
 #
 #   python -m mrg_pipeline estimator=ransac_ppf
 defaults:

@@ -1,10 +1,11 @@
 # RansaCov (Magri & Fusiello 2016): greedy maximum coverage of the hypotheses' consensus sets.
-# Defaults tuned on the synthetic val split (6 scenes, 33 UR10 instances, FPFH correspondences) for the
-# pipeline (estimator + filter_optimize, MF o2o):
-#   min_gain 10: filtered MR 78.1 %, MF 87.7 %; 6 adds chance motions (alone MR up 2 points, precision down).
-#     Scored on its own output (compare's "alone" rows) 30 is best (alone MF 57.9; 20: 56.0, 40: 56.8,
-#     10: 19.6): conf/experiment/compare_methods.yaml sets that for those rows.
-#   num_hypotheses 10000 vs 20000: alone MR 60 -> 71 but filtered unchanged -> 10000 (half the time).
+# Defaults tuned on the synthetic val split (FPFH correspondences) for the pipeline
+# (estimator + filter_optimize):
+#   min_gain 10: low enough to keep weak instances for the filter, which verifies them; lower
+#     admits chance motions. The "alone" rows of the comparison score the estimator's own output
+#     and need a stricter cut (conf/experiment/compare_methods.yaml sets it).
+#   num_hypotheses 10000: more raises the estimator's own recall, not the filtered one, at twice
+#     the time.
 defaults:
   - /schema/ransacov@_here_
   - _self_

@@ -22,18 +22,18 @@ compare:
   variants: [filtered, alone]
   overrides: {}            # per method, both variants, e.g. {ecc: {min_degree: 10}}
   # The alone rows score each method's own output, so its own outlier rejection must be strict;
-  # the defaults (conf/estimator/*.yaml) keep weak instances for filter_optimize to verify. Tuned on
-  # the val split (6 scenes, alone MF o2o; see each estimator's yaml):
+  # the defaults (conf/estimator/*.yaml) keep weak instances for filter_optimize to verify. Each
+  # value is the best of a sweep on the val split, scored alone (MF o2o):
   alone_overrides:
-    sequential_ransac: {min_inliers: 25}          # alone MF 77.3 (12: 56.4, 20: 72.8, 30: 61.4)
-    tlinkage: {min_cluster_size: 20}              # 55.4 (8: 14.6, 12: 37.1, 16: 51.8, 25: 55.4)
-    ransacov: {min_gain: 30}                      # 57.9 (10: 19.6, 20: 56.0, 40: 56.8)
-    ecc: {max_seeds: 300, min_cluster_size: 20}   # 65.4 (16: 63.8; 1000 seeds: 18.8)
-    spectral_compat: {min_inliers: 25}            # 73.7 (6: 30.5, 15: 51.6, 20: 66.5); was `pointclm`
-    ppf: {min_votes: 150}                         # 70.1 (10: 16.7, 100: 65.4, 250: 49.1)
+    sequential_ransac: {min_inliers: 25}
+    tlinkage: {min_cluster_size: 20}
+    ransacov: {min_gain: 30}
+    ecc: {max_seeds: 300, min_cluster_size: 20}
+    spectral_compat: {min_inliers: 25}            # was `pointclm`
+    ppf: {min_votes: 150}
     # the learned ones, on the first 5 val scenes (docs/compare_methods_learned.md):
-    consac: {min_gain: 30, min_inliers: 25}       # 57.6 (6 / 6: 31.0)
-    pointclm: {min_inliers: 25}                   # 70.0 (6: 33.0)
+    consac: {min_gain: 30, min_inliers: 25}
+    pointclm: {min_inliers: 25}
   nodes: {}                # replaced for every method, e.g. Table 8: {correspondences: <MRG matching node>}
   not_implemented: {}
   notes:

@@ -31,7 +31,7 @@ class SequentialRansacConfig:
     inlier_factor: float = 2.0
     # Triplets per round. Partners are drawn among the anchor's edge-compatible neighbours, so an
     # instance with 15 inliers among 2000 correspondences still gets a few dozen all-inlier
-    # triplets out of 10000 (anchors are queried once each, so this costs ~0.1-0.3 s a round).
+    # triplets out of 10000 (anchors are queried once each, which keeps a round cheap).
     samples_per_round: int = 10000
     # Partners are drawn within sample_radius_factor x model diameter of the anchor in the scene:
     # wide triangles give well-conditioned rotations; a smaller ball keeps partners on the

@@ -24,9 +24,9 @@ class FpfhConfig:
     # Point spacing (metres) the radii scale with; 0 = the target's measured median NN spacing,
     # so the stage follows whatever voxel size preprocess used.
     resolution: float = 0.0
-    # FPFH ball = radius_factor x resolution (~0.16 m at 0.03 m voxels, whose measured spacing is
-    # ~0.02 m): spans a link's cross-section and its joint. On the UR10 demo cells 8 gave 1.5-2x
-    # the inliers of 5 and 3x those of 3; beyond ~10 the ball is capped by max_nn anyway.
+    # FPFH ball = radius_factor x resolution (~0.16 m at 0.03 m voxels, whose spacing is ~0.02 m):
+    # it spans a link's cross-section and its joint, which a smaller ball does not see, so fewer
+    # matches are right; beyond ~10 the ball is capped by max_nn anyway.
     radius_factor: float = 8.0
     max_nn: int = 100
     # Normals are only estimated here when a cloud arrives without them (radius in resolutions).
@@ -34,11 +34,12 @@ class FpfhConfig:
     # "mutual": keep target j -> nearest source i only if j is among i's mutual_k nearest
     # targets (mutual_k >= instances, else the k-th copy loses its matches); "target_to_source":
     # keep every target's nearest source (most inliers, most outliers).
-    # mutual_k = 30 keeps ~2 % of a 100k-point cell and 1.5x the inliers of mutual_k = 10.
+    # mutual_k = 30 is well above the instances of a cell and still keeps a small share of its
+    # points' matches.
     mode: str = "mutual"
     mutual_k: int = 30
     # Lowe ratio test on target -> source: keep when d1 <= ratio * d2; 0 turns it off. Off by
-    # default: robot links are self-similar, so at 0.9 it kept 16 % of the inliers of "mutual".
+    # default: robot links are self-similar, so the test drops most of the correct matches.
     ratio: float = 0.0
     # Drop correspondences whose score (cosine similarity of the L2-normalised descriptors) is below this.
     min_score: float = 0.0
@@ -132,7 +133,7 @@ def match_descriptors(
     target_index = np.arange(len(target))
     if mode == "mutual":
         # Few queries (the model's points) against many targets: a k-d tree beats brute force
-        # here (measured 0.7 s vs 1.7 s for 1k x 100k), unlike in the other direction.
+        # here, unlike in the other direction.
         kk = int(min(mutual_k, len(target)))
         _, source_knn = cKDTree(target).query(source, k=kk, workers=workers)
         source_knn = source_knn.reshape(len(source), kk)

@@ -248,7 +248,8 @@ class _Norm(nn.Module):
     batch: the mean and variance of each group over all points of the batch (GeoTransformer's
         practice). A point's feature then depends on everything else in the scan: a cell cropped
         to its robots, or a scan with little clutter, gives every robot other features than the
-        crops the network learnt on (docs/BENCHMARKS.md, "Why the norms").
+        crops the network learnt on (docs/training/mrg_default/README.md, "Why fixed norm
+        statistics").
     fixed (after ``use_fixed_statistics``): a per-group mean and variance held in buffers,
         measured over training samples by :class:`NormCalibration`, so a feature depends on the
         point's neighbourhood alone, at training and at inference.

@@ -58,7 +58,8 @@ class MRGConfig:
     # Statistics of the backbone's group norms: "batch" over all points of the batch (GeoTransformer's
     # practice; a robot's features then change with what else the scan holds, and on a scan of
     # robots alone the neighbour mask collapses), or "fixed": measured over training samples and
-    # stored in the checkpoint (train.calibration_samples; docs/BENCHMARKS.md, "Why the norms").
+    # stored in the checkpoint (train.calibration_samples; docs/training/mrg_default/README.md,
+    # "Why fixed norm statistics").
     norm_statistics: str = "batch"
     # ---- instance-focused transformer ------------------------------------------------------------
     use_ift: bool = True        # False: backbone features straight to matching (paper Table 4)
@@ -79,10 +80,9 @@ class MRGConfig:
     use_ihg: bool = True        # False: plain top-N_l superpoint correspondences (Table 7)
     num_correspondences: int = 128  # N_l
     # Region growing admits a superpoint when at least this fraction of its k mask entries say
-    # "same instance"; 1.0 is Algorithm 1 as written (sum(M[d]) == K). Measured on a UR10 demo cell
-    # with the GT mask at k = 16: 1.0 admits 8 % of the instance superpoints (growth stalls and IHG
-    # falls back to top-k), 0.75 admits 79 % and grows over ~80 % of every instance, never onto
-    # background.
+    # "same instance"; 1.0 is Algorithm 1 as written (sum(M[d]) == K), which even the ground-truth
+    # mask meets for few of an instance's superpoints, so growth stalls and IHG falls back to
+    # top-k; 0.75 grows over most of every instance without reaching the background.
     grow_fraction: float = 0.75
     # ---- fine matching ---------------------------------------------------------------------------
     # Eq. 11: a candidate instance gathers the patches of the first expand_k neighbours of each

@@ -37,7 +37,8 @@ from .config import MRGConfig, check_config
 # PCA needs a handful of points to give a normal; fewer leaves the default (0, 0, 1), curvature 0.
 _MIN_PCA_POINTS = 3
 _PCA_NEIGHBOURS = 32
-# Geodesic search tiles, in search radii (see _tiled_dijkstra; 4 measured fastest on a scan).
+# Geodesic search tiles, in search radii (see _tiled_dijkstra): speed only, smaller subgraphs
+# against more of them to cut out; the distances do not depend on it.
 _TILE_FACTOR = 4.0
 
 
@@ -230,8 +231,8 @@ def cloud_inputs(points: np.ndarray, cfg: MRGConfig, labels: np.ndarray | None =
         "fine_points": fine, "patches": patches, "node_of_fine": node, "patch_sizes": sizes,
         "input_index": pyramid["input_index0"],
     }
-    # Only the embeddings read the surface shape and the geodesics (PCA and Dijkstra are 60 % of
-    # the input building on a scan), so a network whose embeddings do not use them skips them.
+    # Only the embeddings read the surface shape and the geodesics (PCA and Dijkstra are most of
+    # the input building), so a network whose embeddings do not use them skips them.
     needed = ALL_SHAPE_INPUTS if every_input else shape_inputs(cfg)
     if "normals" in needed:
         cloud["normals"], cloud["curvature"] = local_shape(coarse, fine, cfg.radius_factor * coarse_voxel, workers,

@@ -34,7 +34,7 @@ NEG = -1e9           # additive mask value for "other instance": exp() underflow
 ROW_CHUNK = 4096     # k-NN attention runs over row chunks: peak memory stays bounded on large scans
 # Inference (no autograd) runs the (N, k, .) work in much smaller row chunks: a (128, 16, 256)
 # gather is 2 MB and stays in the L2 cache for the ops that follow it, where 4096-row chunks
-# stream every intermediate through main memory (3-6x slower per k-NN layer on a 30k-superpoint
+# stream every intermediate through main memory (several times slower per k-NN layer on a large
 # scan). The pair embeddings do more arithmetic per row, so a larger chunk amortises more calls.
 INFERENCE_CHUNK = 128
 EMBEDDING_CHUNK = 256

@@ -69,8 +69,8 @@ class MRGMatchingConfig:
     num_hypotheses: int = 256
     # The network learnt robots that stand upright as their CAD model does in its base frame (z up,
     # the URDF convention), turned only about the vertical. A model file whose up is another axis,
-    # or a robot hung from a wall or ceiling, is not found: on the demo cell the model tilted by 20°
-    # still finds 4/4, by 45° or 90° none. "axes" also runs the network with the model's other five
+    # or a robot hung from a wall or ceiling, is not found (a small tilt is tolerated, a quarter
+    # turn is not). "axes" also runs the network with the model's other five
     # axes (-z, +y, -y, +x, -x) turned up, and keeps the hypotheses and correspondences of every
     # orientation whose best score reaches half the best of all: six network runs per scene.
     orientations: str = "upright"

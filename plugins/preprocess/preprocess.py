@@ -23,8 +23,8 @@ ORIENTATIONS = ("centroid", "viewpoint", "none")
 @dataclass
 class PreprocessConfig:
     # Coarse grid for features and hypotheses. The paper's 0.05 m suits learned features; FPFH
-    # needs thin links (a UR10's forearm is ~0.09 m across) at 3+ voxels: on four UR10 demo
-    # cells 0.03 / 0.04 / 0.05 found 16 / 15 / 11 of 16 instances (FPFH ~2x slower at 0.03).
+    # needs thin links (a UR10's forearm is ~0.09 m across) at 3+ voxels, or it misses robots,
+    # at the price of a slower FPFH.
     voxel_size: float = 0.03
     # Fine grid for ICP and the final overlap; 0 keeps the full resolution of the scan.
     fine_voxel_size: float = 0.01
