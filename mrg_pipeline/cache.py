@@ -9,11 +9,18 @@ Writes go to a temporary file in the same folder, are fsynced and renamed, so
 readers only ever see complete files and two writers of one key both leave a
 valid entry. A per-key lock file makes a second process wait for the first and
 reuse its result instead of computing it again (parallel sweeps).
+
+Work that depends on content alone, not on where it sits in a pipeline (a model's decimated
+mesh, the same for every scan of that robot), is kept by :func:`memoised` under
+``<cache dir>/memo/<namespace>/<key>.npz``, keyed by that content, so a second scan of the same
+robot reuses it although its stage's key (which follows the scan) is new.
 """
 
 from __future__ import annotations
 
+import collections
 import contextlib
+import contextvars
 import errno
 import fcntl
 import hashlib
@@ -21,8 +28,12 @@ import json
 import logging
 import os
 import tempfile
+import threading
+import zipfile
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any, Callable, Iterator
+
+import numpy as np
 
 from .artefacts import Artefact
 from .codecs import CorruptEntryError, has_footer, read_artefacts, read_metadata, write_artefacts
@@ -184,3 +195,78 @@ def current_umask() -> int:
 
 def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> None:
     write_atomic(path, lambda stream: stream.write(data))
+
+
+# --- content-keyed memo -------------------------------------------------------------------
+
+_ACTIVE: contextvars.ContextVar[Cache | None] = contextvars.ContextVar("mrg_pipeline_active_cache", default=None)
+# The last few results in this process, for runs without a cache and for a sweep's later jobs: a
+# handful of meshes, a few MB each.
+_MEMO_ENTRIES = 16
+_memo: collections.OrderedDict[tuple[str, str], dict[str, np.ndarray]] = collections.OrderedDict()
+_memo_lock = threading.Lock()
+
+
+@contextlib.contextmanager
+def active_cache(cache: Cache | None) -> Iterator[None]:
+    """Within the block, :func:`memoised` keeps its results in ``cache`` (the runner sets the run's)."""
+    token = _ACTIVE.set(cache)
+    try:
+        yield
+    finally:
+        _ACTIVE.reset(token)
+
+
+def memo_key(*parts: bytes | str) -> str:
+    """sha256 hex of the parts, each length-prefixed (so ("ab", "c") and ("a", "bc") differ)."""
+    digest = hashlib.sha256()
+    for part in parts:
+        data = part.encode() if isinstance(part, str) else bytes(part)
+        digest.update(len(data).to_bytes(8, "little"))
+        digest.update(data)
+    return digest.hexdigest()
+
+
+def memoised(namespace: str, key: str, compute: Callable[[], dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    """``compute()`` (a dict of arrays), or the arrays an earlier call with this key stored.
+
+    ``key`` must cover everything the result depends on (the content, the parameters, the code
+    and library versions: :func:`memo_key`); results are exact (``.npz``, dtypes kept). Looked up
+    in this process first, then in the active cache's ``memo/<namespace>/<key>.npz``; a new result
+    goes to both. With the cache off nothing is written to disk, with ``refresh`` the entry is
+    recomputed and overwritten; an unreadable entry is recomputed. Returns fresh copies: callers
+    may modify them.
+    """
+    cache = _ACTIVE.get()
+    use_disk = cache is not None and cache.enabled
+    with _memo_lock:
+        found = _memo.get((namespace, key)) if not (use_disk and cache.refresh) else None
+        if found is not None:
+            _memo.move_to_end((namespace, key))
+    path = cache.directory / "memo" / namespace / f"{key}.npz" if use_disk else None
+    if found is None and path is not None and not cache.refresh and path.is_file():
+        try:
+            with np.load(path, allow_pickle=False) as stored:
+                found = {name: stored[name] for name in stored.files}
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as error:
+            log.warning("memo entry %s is unreadable (%s); recomputing it", path, error)
+            found = None
+    if found is None:
+        found = {name: np.asarray(value) for name, value in compute().items()}
+        if path is not None:
+            try:
+                write_atomic(path, lambda stream: np.savez(stream, **found))
+            except OSError as error:  # a read-only shared cache: the result is still right
+                log.warning("could not store memo entry %s (%s)", path, error)
+    with _memo_lock:
+        _memo[(namespace, key)] = found
+        _memo.move_to_end((namespace, key))
+        while len(_memo) > _MEMO_ENTRIES:
+            _memo.popitem(last=False)
+    return {name: value.copy() for name, value in found.items()}
+
+
+def clear_memo() -> None:
+    """Forget this process's memoised results (the disk entries stay)."""
+    with _memo_lock:
+        _memo.clear()

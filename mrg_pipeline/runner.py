@@ -16,7 +16,7 @@ from typing import Iterable
 from tqdm.auto import tqdm
 
 from .artefacts import Artefact
-from .cache import Cache, file_content_hash, stage_key
+from .cache import Cache, active_cache, file_content_hash, stage_key
 from .dag import Node, Pipeline
 
 log = logging.getLogger(__name__)
@@ -159,8 +159,9 @@ def run_pipeline(
         return outputs
 
     try:
-        for name in wanted:
-            materialise(name)
+        with active_cache(cache):  # content-keyed work of the stages (cache.memoised) goes into this cache
+            for name in wanted:
+                materialise(name)
     finally:
         bar.close()  # also on errors and Ctrl-C: no half-drawn bar before the error line
     for name, record in records.items():

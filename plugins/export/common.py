@@ -12,6 +12,8 @@ and the pictures.
 
 from __future__ import annotations
 
+import functools
+import inspect
 import struct
 
 import numpy as np
@@ -117,16 +119,31 @@ def export_mesh(model: TriangleMesh, max_faces: int) -> tuple[np.ndarray, np.nda
     (no faces) becomes its convex hull: simulators and viewers need a surface, and the hull
     is the conservative collision shape. A mesh above ``max_faces`` is simplified by quadric
     error decimation (open3d; deterministic), which keeps the silhouette that viewers and
-    collision checks need.
+    collision checks need. Hull and decimation depend on the mesh alone, not on the scan, so
+    they are computed once per mesh content and limit (``mrg_pipeline.cache.memoised``): every
+    later scan of the same robot reuses them.
     """
     if max_faces < 4:
         raise ValueError(f"export: max faces ({max_faces}) must be at least 4 (a tetrahedron)")
     vertices = model.vertices.astype(np.float64) + model.origin
     faces = model.faces.astype(np.int64)
+    if len(faces) == 0 and len(vertices) < 4:
+        raise ValueError(f"export: model '{model.name}' has no faces and only {len(vertices)} points; "
+                         "it has no surface to export")
+    if len(faces) and len(faces) <= max_faces:
+        return vertices, faces
+    from mrg_pipeline.cache import memo_key, memoised
+
+    key = memo_key(_surface_code_version(), str(int(max_faces)), str(vertices.shape), vertices.tobytes(),
+                   str(faces.shape), faces.tobytes())
+    mesh = memoised("export_mesh", key, lambda: dict(zip(("vertices", "faces"),
+                                                         _surface(vertices, faces, max_faces))))
+    return mesh["vertices"], mesh["faces"]
+
+
+def _surface(vertices: np.ndarray, faces: np.ndarray, max_faces: int) -> tuple[np.ndarray, np.ndarray]:
+    """export_mesh's work on float64 vertices and int64 faces: the hull of a point model, then decimation."""
     if len(faces) == 0:
-        if len(vertices) < 4:
-            raise ValueError(f"export: model '{model.name}' has no faces and only {len(vertices)} points; "
-                             "it has no surface to export")
         import trimesh  # local: only the point-model path needs it
 
         hull = trimesh.PointCloud(vertices).convex_hull
@@ -140,6 +157,21 @@ def export_mesh(model: TriangleMesh, max_faces: int) -> tuple[np.ndarray, np.nda
         vertices = np.asarray(mesh.vertices, np.float64)
         faces = np.asarray(mesh.triangles, np.int64)
     return vertices, faces
+
+
+@functools.cache
+def _surface_code_version() -> str:
+    """What a memoised export_mesh result depends on besides its inputs: _surface's source and the
+    versions of the libraries it calls (read from their metadata: importing open3d costs seconds)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    def installed(name: str) -> str:
+        try:
+            return version(name)
+        except PackageNotFoundError:
+            return "-"
+
+    return "|".join([inspect.getsource(_surface), installed("open3d"), installed("trimesh"), np.__version__])
 
 
 def stl_bytes(vertices: np.ndarray, faces: np.ndarray, header: str = "") -> bytes:

@@ -75,3 +75,53 @@ def test_concurrent_writers_of_one_key_leave_one_valid_entry(tmp_path):
     assert files == ["same.mcap"]
     loaded = read_artefacts(tmp_path / "race" / "same.mcap", {"cloud": PointCloud})
     assert loaded["cloud"].points.shape == (20000, 3)
+
+
+def test_memoised_computes_once_per_key_and_keeps_it_in_the_active_cache(tmp_path):
+    from mrg_pipeline.cache import active_cache, clear_memo, memo_key, memoised
+
+    calls = []
+
+    def compute():
+        calls.append(1)
+        return {"a": np.arange(5, dtype=np.float64) / 3, "b": np.zeros((0, 3), np.int64)}
+
+    key = memo_key("v1", np.arange(3).tobytes())
+    assert memo_key("ab", "c") != memo_key("a", "bc")
+    clear_memo()
+    with active_cache(Cache(tmp_path)):
+        first = memoised("thing", key, compute)
+        first["a"][0] = 99.0  # a copy: the memo keeps its own
+        again = memoised("thing", key, compute)
+    assert len(calls) == 1 and again["a"][0] == 0.0 and again["b"].dtype == np.int64
+    assert (tmp_path / "memo" / "thing" / f"{key}.npz").is_file()
+    clear_memo()  # a new process: read back from disk, exact
+    with active_cache(Cache(tmp_path)):
+        stored = memoised("thing", key, compute)
+    assert len(calls) == 1 and stored["a"].tobytes() == (np.arange(5, dtype=np.float64) / 3).tobytes()
+    clear_memo()
+    with active_cache(Cache(tmp_path, refresh=True)):
+        memoised("thing", key, compute)
+    assert len(calls) == 2
+
+
+def test_memoised_writes_nothing_with_the_cache_off_and_recomputes_a_broken_entry(tmp_path, caplog):
+    from mrg_pipeline.cache import active_cache, clear_memo, memoised
+
+    calls = []
+
+    def compute():
+        calls.append(1)
+        return {"a": np.ones(2)}
+
+    clear_memo()
+    with active_cache(Cache(tmp_path, enabled=False)):
+        memoised("thing", "k", compute)
+    assert not (tmp_path / "memo").exists()
+    clear_memo()
+    (tmp_path / "memo" / "thing").mkdir(parents=True)
+    (tmp_path / "memo" / "thing" / "k.npz").write_bytes(b"not a zip")
+    with active_cache(Cache(tmp_path)):
+        assert memoised("thing", "k", compute)["a"].tolist() == [1.0, 1.0]
+    assert len(calls) == 2 and "unreadable" in caplog.text
+    clear_memo()

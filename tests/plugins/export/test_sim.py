@@ -239,3 +239,26 @@ def test_invalid_inputs_are_reported(scenes):
         run(scenes.make_registrations(), scenes.make_scene(), scenes.box_model(), residual_distance=0.0)
     with pytest.raises(ValueError, match="no faces and only 2 points"):
         run(scenes.make_registrations(), scenes.make_scene(), TriangleMesh(np.zeros((2, 3))))
+
+
+def test_decimation_is_computed_once_per_mesh_content(tmp_path, monkeypatch):
+    from mrg_pipeline.cache import Cache, active_cache, clear_memo
+    from plugins.export import common
+
+    sphere = trimesh.creation.icosphere(subdivisions=4, radius=0.4)  # 5 120 faces
+    mesh = TriangleMesh(sphere.vertices, sphere.faces, name="ball")
+    clear_memo()
+    expected = common._surface(mesh.vertices.astype(np.float64), mesh.faces.astype(np.int64), 1000)
+    calls = []
+    surface = common._surface
+    monkeypatch.setattr(common, "_surface", lambda *a: calls.append(1) or surface(*a))
+    with active_cache(Cache(tmp_path)):
+        first = export_mesh(mesh, 1000)
+        clear_memo()  # a later process: the entry in the cache dir
+        renamed = export_mesh(TriangleMesh(mesh.vertices, mesh.faces, name="other"), 1000)
+        other_limit = export_mesh(mesh, 800)
+    assert len(calls) == 2  # the same content twice, then another face limit
+    for got in (first, renamed):
+        assert got[0].tobytes() == expected[0].tobytes() and got[1].tobytes() == expected[1].tobytes()
+    assert len(other_limit[1]) <= 800
+    clear_memo()
