@@ -118,8 +118,8 @@ def export_mesh(model: TriangleMesh, max_faces: int) -> tuple[np.ndarray, np.nda
     Returns vertices (V, 3) float64 metres and faces (F, 3) int64. A model given as points
     (no faces) becomes its convex hull: simulators and viewers need a surface, and the hull
     is the conservative collision shape. A mesh above ``max_faces`` is simplified by quadric
-    error decimation (open3d; deterministic), which keeps the silhouette that viewers and
-    collision checks need. Hull and decimation depend on the mesh alone, not on the scan, so
+    error decimation (open3d; deterministic) of the mesh with coincident vertices merged, which
+    keeps the silhouette that viewers and collision checks need. Hull and decimation depend on the mesh alone, not on the scan, so
     they are computed once per mesh content and limit (``mrg_pipeline.cache.memoised``): every
     later scan of the same robot reuses them.
     """
@@ -151,12 +151,30 @@ def _surface(vertices: np.ndarray, faces: np.ndarray, max_faces: int) -> tuple[n
     if len(faces) > max_faces:
         import open3d as o3d  # local: heavy import, needed only for big meshes
 
+        vertices, faces = _welded(vertices, faces)
         mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(vertices),
                                          o3d.utility.Vector3iVector(faces.astype(np.int32)))
         mesh = mesh.simplify_quadric_decimation(target_number_of_triangles=int(max_faces))
         vertices = np.asarray(mesh.vertices, np.float64)
         faces = np.asarray(mesh.triangles, np.int64)
     return vertices, faces
+
+
+def _welded(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The mesh with the vertices at one position merged into one (in first-occurrence order).
+
+    An STL file (read with process=False) holds one vertex per face corner, so its triangles share
+    no vertex: quadric decimation cannot collapse an edge between them and keeps nearly all the
+    corners (282 000 vertices for the UR10's 50 000 view faces instead of 25 000), which scene.mcap
+    then carries for every instance. A mesh without repeated positions is returned as it is.
+    """
+    unique, first, inverse = np.unique(vertices, axis=0, return_index=True, return_inverse=True)
+    if len(unique) == len(vertices):
+        return vertices, faces
+    order = np.argsort(first)  # the merged vertices in the order the file first names them
+    rank = np.empty(len(order), np.int64)
+    rank[order] = np.arange(len(order))
+    return vertices[first[order]], rank[inverse.reshape(-1)][faces]
 
 
 @functools.cache
@@ -171,7 +189,7 @@ def _surface_code_version() -> str:
         except PackageNotFoundError:
             return "-"
 
-    return "|".join([inspect.getsource(_surface), installed("open3d"), installed("trimesh"), np.__version__])
+    return "|".join([inspect.getsource(_surface), inspect.getsource(_welded), installed("open3d"), installed("trimesh"), np.__version__])
 
 
 def stl_bytes(vertices: np.ndarray, faces: np.ndarray, header: str = "") -> bytes:

@@ -24,7 +24,9 @@ LINES = 5_000  # the correspondence view's default cap
 
 def build_workload(path: Path) -> None:
     """The 4-UR10 demo cell subsampled to SCAN_POINTS, its ground-truth poses as the registrations,
-    and a correspondence set of LINES matches (half of them agreeing with an instance), as .npz."""
+    and a correspondence set of LINES matches (half of them agreeing with an instance), as .npz.
+    The model has one vertex per face corner, as a model read from an STL file (the contract
+    command's input) has."""
     from plugins.synth.demo import DemoConfig, make_demo_scene
 
     demo = make_demo_scene(DemoConfig())
@@ -36,7 +38,8 @@ def build_workload(path: Path) -> None:
     source_index = rng.integers(0, len(source), LINES)
     placed = source[source_index[: LINES // 2]] @ poses[0][:3, :3].T + poses[0][:3, 3]
     target = np.concatenate([placed, scene[rng.integers(0, len(scene), LINES - LINES // 2)]]).astype(np.float32)
-    np.savez(path, scene=scene, vertices=demo.model_vertices.astype(np.float32), faces=demo.model_faces,
+    corners = demo.model_vertices[demo.model_faces].reshape(-1, 3).astype(np.float32)
+    np.savez(path, scene=scene, vertices=corners, faces=np.arange(len(corners)).reshape(-1, 3),
              poses=poses, visible=demo.visible_fraction[: len(poses)], source=source.astype(np.float32),
              target=target, source_index=source_index, target_index=np.arange(LINES))
 

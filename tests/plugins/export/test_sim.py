@@ -262,3 +262,13 @@ def test_decimation_is_computed_once_per_mesh_content(tmp_path, monkeypatch):
         assert got[0].tobytes() == expected[0].tobytes() and got[1].tobytes() == expected[1].tobytes()
     assert len(other_limit[1]) <= 800
     clear_memo()
+
+
+def test_a_mesh_with_one_vertex_per_corner_is_decimated_as_one_surface():
+    sphere = trimesh.creation.icosphere(subdivisions=4, radius=0.4)  # 5 120 faces, 2 562 vertices
+    corners = sphere.vertices[sphere.faces].reshape(-1, 3)  # as an STL file holds it
+    welded = export_mesh(TriangleMesh(sphere.vertices, sphere.faces, name="ball"), 1000)
+    split = export_mesh(TriangleMesh(corners, np.arange(len(corners)).reshape(-1, 3), name="ball"), 1000)
+    assert len(split[1]) <= 1000 and len(split[0]) < 0.6 * len(split[1])  # shared vertices, as a closed mesh has
+    assert len(split[0]) == len(welded[0]) and len(split[1]) == len(welded[1])
+    np.testing.assert_allclose(np.linalg.norm(split[0], axis=1), 0.4, atol=0.01)
