@@ -13,12 +13,14 @@ mplot3d does not do across collections.
 
 Points are not matplotlib scatter markers: Agg draws a scatter marker by marker (seconds per
 100 000 points). They are splatted as round dots into an RGB image the size of the axes in
-pixels (``_splat``, vectorised over points) and that image is shown with ``imshow``; labels,
-rings, axes and legend are matplotlib's as before.
+pixels (``_splat``, vectorised over points) and that image is drawn into those pixels as it is
+(no resampling: it already has the axes' resolution); labels, rings, axes and legend are
+matplotlib's.
 """
 
 from __future__ import annotations
 
+import functools
 import io
 from dataclasses import dataclass
 
@@ -157,7 +159,11 @@ class _Canvas:
         axes.apply_aspect()
         box = axes.get_window_extent()
         self.axes = axes
-        self.width, self.height = max(int(round(box.width)), 1), max(int(round(box.height)), 1)
+        # The whole pixels an image over the axes covers (matplotlib's rounding of its box, as
+        # AxesImage does): the image is exactly these pixels, so it is drawn without resampling.
+        self.left, self.bottom = int(np.floor(box.x0 + 0.5)), int(np.ceil(box.y0 - 0.5 - 1e-8))
+        right, top = int(np.floor(box.x1 + 0.5 + 1e-8)), int(np.ceil(box.y1 - 0.5))
+        self.width, self.height = max(right - self.left, 1), max(top - self.bottom, 1)
         self.xlim, self.ylim = axes.get_xlim(), axes.get_ylim()
         self.image = np.ones((self.height, self.width, 3))
         self.covered = np.zeros((self.height, self.width), bool)  # unpainted pixels stay see-through (grid)
@@ -191,13 +197,42 @@ class _Canvas:
         self.covered |= hit
 
     def show(self) -> None:
-        (x0, x1), (y0, y1) = self.xlim, self.ylim
-        rgba = np.concatenate([self.image, self.covered[..., None].astype(np.float64)], axis=2)
-        # Above the grid (0.5), below rings and labels (1 and up), as the scatter markers were.
-        self.axes.imshow(rgba, extent=(x0, x1, y0, y1), origin="upper", interpolation="nearest",
-                         aspect=self.axes.get_aspect(), zorder=0.9)
+        # 8-bit RGBA as matplotlib would make of the float image ((x * 255) truncated), drawn 1:1
+        # into its pixels: imshow's resampling of an image already at the axes' resolution cost
+        # about a third of a picture. Above the grid (0.5), below rings and labels (1 and up).
+        rgba = np.empty((self.height, self.width, 4), np.uint8)
+        rgba[..., :3] = (self.image * 255).astype(np.uint8)
+        rgba[..., 3] = np.where(self.covered, 255, 0)
+        rgba[~self.covered, :3] = 0
+        self.axes.add_artist(_pixels_class()(rgba, self.left, self.bottom, zorder=0.9))
         self.axes.set_xlim(self.xlim)
         self.axes.set_ylim(self.ylim)
+
+
+@functools.cache
+def _pixels_class():
+    """The artist of a canvas's pixels (defined on first use: matplotlib is imported where a picture is drawn)."""
+    from matplotlib.artist import Artist
+
+    class Pixels(Artist):
+        """An (H, W, 4) uint8 RGBA image (row 0 at the top) drawn unscaled with its lower-left corner
+        at display pixel (left, bottom), clipped to the axes."""
+
+        def __init__(self, rgba: np.ndarray, left: int, bottom: int, zorder: float) -> None:
+            super().__init__()
+            self.rgba, self.left, self.bottom = rgba, left, bottom
+            self.set_zorder(zorder)
+
+        def draw(self, renderer) -> None:
+            if not self.get_visible():
+                return
+            gc = renderer.new_gc()
+            self._set_gc_clip(gc)
+            renderer.draw_image(gc, self.left, self.bottom, self.rgba[::-1])
+            gc.restore()
+            self.stale = False
+
+    return Pixels
 
 
 def view_box(drawing: Drawing) -> tuple[np.ndarray, np.ndarray]:
