@@ -131,10 +131,18 @@ def _splat(shape: tuple[int, int], rows: np.ndarray, cols: np.ndarray, diameters
         members = order[sizes == size]
         radius = 0.5 * float(size)
         reach = int(np.ceil(radius + 0.5))
+        member_rows, member_cols = rows[members], cols[members]
+        member_base_rows, member_base_cols = base_rows[members], base_cols[members]
         for d_row in range(-reach, reach + 1):
             for d_col in range(-reach, reach + 1):
-                r, c = base_rows[members] + d_row, base_cols[members] + d_col
-                covered = (r + 0.5 - rows[members]) ** 2 + (c + 0.5 - cols[members]) ** 2 <= radius**2
+                # A dot lies inside its own pixel, so the centre of the pixel d away is at least
+                # |d| - 1/2 from it on each axis: offsets beyond the radius cover nothing (radii and
+                # these bounds are multiples of 1/4, far apart compared with rounding).
+                nearest = max(abs(d_row) - 0.5, 0.0) ** 2 + max(abs(d_col) - 0.5, 0.0) ** 2
+                if nearest > radius**2 and (d_row or d_col):
+                    continue
+                r, c = member_base_rows + d_row, member_base_cols + d_col
+                covered = (r + 0.5 - member_rows) ** 2 + (c + 0.5 - member_cols) ** 2 <= radius**2
                 if d_row == 0 and d_col == 0:
                     covered[:] = True
                 covered &= (r >= 0) & (r < height) & (c >= 0) & (c < width)
