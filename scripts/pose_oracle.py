@@ -28,7 +28,7 @@ from mrg_pipeline.config import conf_dir, register_schemas
 from mrg_pipeline.dag import build_pipeline
 from mrg_pipeline.geometry import invert_transform, rotation_error_deg, transform_points
 from mrg_pipeline.runner import run_pipeline
-from plugins.filter.filter_optimize import _icp_step
+from plugins.lib.icp import icp_step
 
 ORACLE_DISTANCES = (0.03, 0.02, 0.015)
 
@@ -43,7 +43,7 @@ def oracle_fit(pose: np.ndarray, model: np.ndarray, normals: np.ndarray, points:
             hit = np.isfinite(d)
             if hit.sum() < 10:
                 return pose
-            step = _icp_step(moved[hit], model[nearest[hit]], normals[nearest[hit]], "point_to_plane")
+            step = icp_step(moved[hit], model[nearest[hit]], normals[nearest[hit]], "point_to_plane")
             pose = pose @ invert_transform(step)
             if np.abs(step[:3, 3]).max() < 1e-7:
                 break

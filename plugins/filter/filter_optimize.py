@@ -25,14 +25,14 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial import cKDTree
-from scipy.spatial.transform import Rotation
 
 from mrg_pipeline.artefacts import InstanceHypotheses, PointCloud, Registrations
 from mrg_pipeline.geometry import (
-    invert_transform, kabsch, local_to_world, make_transform, model_diameter, pairwise_add, transform_points, world_to_local,
+    invert_transform, kabsch, local_to_world, model_diameter, pairwise_add, transform_points, world_to_local,
 )
 from mrg_pipeline.registry import non_key, stage
 from plugins.lib import clouds as ops
+from plugins.lib.icp import BoxCrop, icp_model_to_scene, icp_scene_to_model
 
 ICP_METHODS = ("point_to_plane", "point_to_point", "none")
 ICP_PAIRS = ("final_scene_to_model", "scene_to_model", "model_to_scene")
@@ -197,22 +197,6 @@ class _Overlap:
         return np.concatenate(out) if out else np.zeros(0)
 
 
-class _Slab:
-    """Fast axis-aligned crops of a fixed cloud: its points sorted by x, a crop is a binary search
-    for the x range and a mask over that slab only. Rows come back ascending, as a full mask's would."""
-
-    def __init__(self, points: np.ndarray) -> None:
-        self.points = points
-        self.order = np.argsort(points[:, 0], kind="stable")
-        self.x = points[self.order, 0]
-
-    def rows(self, low: np.ndarray, high: np.ndarray) -> np.ndarray:
-        start, stop = np.searchsorted(self.x, [low[0], high[0]], side="left")[0], np.searchsorted(self.x, high[0], "right")
-        candidates = self.order[start:stop]
-        inside = ((self.points[candidates] >= low) & (self.points[candidates] <= high)).all(axis=1)
-        return np.sort(candidates[inside])
-
-
 def unexplained_ratio(placed: np.ndarray, scene: np.ndarray, distance: float, band: float) -> float:
     """How much of the scene right around a placed model its surface does not explain.
 
@@ -274,74 +258,39 @@ def _refine_inliers(transform: np.ndarray, overlap: _Overlap, config: FilterOpti
     return transform
 
 
-def _icp_step(moved: np.ndarray, target: np.ndarray, normals: np.ndarray | None, method: str) -> np.ndarray:
-    """One ICP update (4, 4) taking ``moved`` (K, 3) towards its matched ``target`` (K, 3)."""
-    if method == "point_to_point" or normals is None:
-        return kabsch(moved, target)
-    # Linearised point-to-plane: (R p + t - q).n with R ~ I + [w]x about the pairs' centroid,
-    # which keeps the 6x6 system well conditioned wherever the frame's origin is.
-    centre = moved.mean(axis=0)
-    arm = moved - centre
-    a = np.concatenate([np.cross(arm, normals), normals], axis=1)
-    b = -np.einsum("ij,ij->i", moved - target, normals)
-    solution, *_ = np.linalg.lstsq(a.T @ a, a.T @ b, rcond=None)
-    rotation = Rotation.from_rotvec(solution[:3]).as_matrix()
-    return make_transform(rotation, centre - rotation @ centre + solution[3:])
-
-
-def _icp(transform_fine: np.ndarray, model_fine: np.ndarray, slab: _Slab, tree: cKDTree, scene_normals: np.ndarray | None,
+def _icp(transform_fine: np.ndarray, model_fine: np.ndarray, slab: BoxCrop, tree: cKDTree, scene_normals: np.ndarray | None,
          distances: list[float], config: FilterOptimizeConfig, tolerance: float = 1e-6) -> np.ndarray:
-    """ICP of the fine model onto the fine scene around the placed model (local frames).
+    """ICP of the fine model onto the fine scene around the placed model (local frames), pairs
+    from the model (:func:`plugins.lib.icp.icp_model_to_scene`).
 
     slab, tree: crops and a KD-tree of the whole fine scene, built once per stage call; a scene
     with fewer than 10 points in the placed model's box grown by crop_margin_factor x the widest
-    distance leaves the pose as it is. Written in numpy rather than open3d's registration_icp:
-    open3d's threaded reductions change the last bits from run to run, and stage outputs must be
-    reproducible.
+    distance leaves the pose as it is.
     """
     placed = transform_points(transform_fine, model_fine)
     margin = config.crop_margin_factor * distances[0]
     if len(slab.rows(placed.min(axis=0) - margin, placed.max(axis=0) + margin)) < 10:
         return transform_fine
     normals = None if config.icp == "point_to_point" else scene_normals
-    for distance in distances:
-        for _ in range(config.icp_max_iterations):
-            moved = transform_points(transform_fine, model_fine)
-            d, nearest = tree.query(moved, k=1, distance_upper_bound=distance, workers=config.workers)
-            hit = np.isfinite(d)
-            if hit.sum() < 6:
-                break
-            step = _icp_step(moved[hit], slab.points[nearest[hit]], None if normals is None else normals[nearest[hit]],
-                             config.icp)
-            transform_fine = step @ transform_fine
-            # Converged when the update moves no matched model point by more than ``tolerance`` (m).
-            if np.linalg.norm(transform_points(step, moved[hit]) - moved[hit], axis=1).max() < tolerance:
-                break
-    return transform_fine
+    return icp_model_to_scene(transform_fine, model_fine, slab.points, tree, normals, distances, config.icp_max_iterations,
+                              config.icp, config.workers, tolerance)
 
 
-def _scene_near(transform_fine: np.ndarray, model_tree: cKDTree, slab: _Slab, margin: float) -> np.ndarray:
-    """The scene points (K, 3) inside the placed model's bounding box grown by ``margin``."""
-    corners = np.stack(np.meshgrid(*zip(model_tree.mins, model_tree.maxes), indexing="ij"), axis=-1).reshape(-1, 3)
-    placed = transform_points(transform_fine, corners)
-    return slab.points[slab.rows(placed.min(axis=0) - margin, placed.max(axis=0) + margin)]
-
-
-def _scene_support(transform_fine: np.ndarray, model_tree: cKDTree, slab: _Slab, distance: float, workers: int) -> int:
+def _scene_support(transform_fine: np.ndarray, model_tree: cKDTree, slab: BoxCrop, distance: float, workers: int) -> int:
     """How many scene points (M, 3) lie within ``distance`` of the model placed by ``transform_fine``."""
-    near = _scene_near(transform_fine, model_tree, slab, distance)
+    near = slab.near_model(transform_fine, model_tree, distance)
     d, _ = model_tree.query(transform_points(invert_transform(transform_fine), near), k=1,
                             distance_upper_bound=distance, workers=workers)
     return int(np.isfinite(d).sum())
 
 
 def _plane_rms(transform_fine: np.ndarray, model_tree: cKDTree, model_fine: np.ndarray, model_normals: np.ndarray | None,
-               slab: _Slab, distance: float, workers: int) -> float:
+               slab: BoxCrop, distance: float, workers: int) -> float:
     """RMS distance (metres) of the scene points within ``distance`` of the placed model to its
     surface: along the nearest model point's normal (its plain distance without normals). Unlike
     the model-side pair distances it does not grow with the point spacing, only with the noise
     and the misfit. NaN when no scene point is that close."""
-    near = _scene_near(transform_fine, model_tree, slab, distance)
+    near = slab.near_model(transform_fine, model_tree, distance)
     moved = transform_points(invert_transform(transform_fine), near)
     d, nearest = model_tree.query(moved, k=1, distance_upper_bound=distance, workers=workers)
     hit = np.isfinite(d)
@@ -363,35 +312,16 @@ def fit_quality(plane_rms: float, noise: float) -> float:
 
 
 def _icp_scene_to_model(transform_fine: np.ndarray, model_tree: cKDTree, model_fine: np.ndarray,
-                        model_normals: np.ndarray | None, slab: _Slab, distances: list[float],
+                        model_normals: np.ndarray | None, slab: BoxCrop, distances: list[float],
                         config: FilterOptimizeConfig) -> np.ndarray:
-    """ICP that pairs every scene point near the placed model with its nearest model point.
-
-    The model is complete (hidden faces, the base plate, the far side of every link) and the
-    scan sees one side of it; pairs drawn from the model pull its hidden surface onto the nearest
-    visible points, which biases the pose towards the stations (up, for tripods above the
-    robots). Every scene point near the model lies on a surface the model has, so pairs drawn
-    from the scene, measured along the model's normal, are unbiased under symmetric noise.
-    model_tree: KD-tree of model_fine (N, 3) in its local frame; slab: crops of the fine scene.
-    """
-    near = _scene_near(transform_fine, model_tree, slab, max(distances))
+    """ICP pairing every scene point near the placed model with its nearest model point
+    (:func:`plugins.lib.icp.icp_scene_to_model`: unbiased on a one-sided scan). model_tree:
+    KD-tree of model_fine (N, 3) in its local frame; slab: crops of the fine scene."""
+    near = slab.near_model(transform_fine, model_tree, max(distances))
     if len(near) < 10:
         return transform_fine
-    method = "point_to_point" if model_normals is None or config.icp == "point_to_point" else "point_to_plane"
-    for distance in distances:
-        for _ in range(config.icp_max_iterations):
-            inverse = invert_transform(transform_fine)
-            moved = transform_points(inverse, near)  # scene points in the model's frame
-            d, nearest = model_tree.query(moved, k=1, distance_upper_bound=distance, workers=config.workers)
-            hit = np.isfinite(d)
-            if hit.sum() < 6:
-                break
-            step = _icp_step(moved[hit], model_fine[nearest[hit]],
-                             None if method == "point_to_point" else model_normals[nearest[hit]], method)
-            transform_fine = transform_fine @ invert_transform(step)
-            if np.linalg.norm(transform_points(step, moved[hit]) - moved[hit], axis=1).max() < 1e-6:
-                break
-    return transform_fine
+    return icp_scene_to_model(transform_fine, near, model_tree, model_fine, model_normals, distances,
+                              config.icp_max_iterations, config.icp, config.workers)
 
 
 @stage(
@@ -444,7 +374,7 @@ def filter_optimize(config: FilterOptimizeConfig, hypotheses: InstanceHypotheses
     fine_normals = None if scene_fine.normals is None else scene_fine.normals.astype(np.float64)
     fine_model_normals = None if model_fine.normals is None else model_fine.normals.astype(np.float64)
     model_tree = cKDTree(fine_model)
-    fine_tree, slab = cKDTree(fine_scene), _Slab(fine_scene)
+    fine_tree, slab = cKDTree(fine_scene), BoxCrop(fine_scene)
     wide_stride = max(1, len(fine_model) // max(config.icp_wide_points, 1))
     fine_resolution = ops.point_resolution(fine_scene, tree=fine_tree)
     fine_distance = config.icp_fine_factor * fine_resolution

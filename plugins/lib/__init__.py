@@ -2,6 +2,8 @@
 
     clouds.py   point clouds: voxel downsampling, duplicates, resolution and noise, outliers,
                 normals and their orientation, the floor plane
+    icp.py      ICP: one rigid update from matched pairs, the loops with pairs from the model or
+                from the scene, fast axis-aligned crops of a cloud
     meshes.py   triangle meshes: face areas, area-uniform surface sampling, decimation
     urdf.py     reading URDFs: the installed robot data packages, mesh URIs, xacro, a loaded
                 model's triangles
