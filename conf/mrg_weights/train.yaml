@@ -1,4 +1,4 @@
-# The MRG network trained inside the pipeline (plugins/mrg/training_stage.py): the paper's
+# The MRG network trained inside the pipeline (plugins/mrg/train_mrg.py): the paper's
 # architecture from random weights, the first run of the shipped checkpoint's lineage with this
 # version's loss (docs/training/mrg_default/README.md, which also has the fine-tunings
 # that made the shipped network), cached by these settings

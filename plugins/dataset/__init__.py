@@ -2,7 +2,7 @@
 benchmark files, and a training-sample loader.
 
     synthetic/   generate.py (splits with difficulty tiers, cached by content), format.py (the
-                 on-disk format, FORMAT.md), stage.py (source stage ``load_dataset_scene``)
+                 on-disk format, FORMAT.md), load_scene.py (source stage ``load_dataset_scene``)
     scan2cad/    source stage ``load_scan2cad_pair`` for PointCLM's ``dataNNNNN.npz`` files
     loader.py    numpy training samples (scene points, labels, model points, poses)
 

@@ -4,7 +4,7 @@ Modules: config (MRGConfig), backbone (KPConv pyramid), data (input builder + gr
 ift (instance-focused transformer), ihg (Algorithm 1), fine_matching (Eq. 11, Sinkhorn, SVD),
 loss, model (MRGNet), train (training loop), matching (the ``mrg_matching`` stage), weights (the
 checkpoints, the ``mrg_weights`` stage), runtime (threads and precision), orientations (the model's
-mountings tried), training_stage (``train_mrg``: training as a cached pipeline node).
+mountings tried), train_mrg (the ``train_mrg`` stage: training as a cached pipeline node).
 
 The stages register through plugins/__init__.py's STAGE_MODULES; importing them imports no torch
 (the network modules import it themselves).

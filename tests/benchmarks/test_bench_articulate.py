@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from mrg_pipeline.artefacts import PointCloud, Registrations
-from plugins.articulate.stage import ArticulateConfig, articulate
+from plugins.articulate.articulate import ArticulateConfig, articulate
 from plugins.io.urdf import read_urdf_kinematics
 from plugins.synth.robots import BUILTIN_ROBOTS, resolve_urdf
 

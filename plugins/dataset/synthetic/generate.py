@@ -34,7 +34,7 @@ from plugins.synth.cell import CellConfig
 from plugins.synth.demo import DemoConfig, make_demo_scene
 from plugins.synth.scanner import ScannerConfig
 
-from . import stage as _stage
+from . import load_scene as _stage
 from .format import (
     FORMAT_NAME, FORMAT_VERSION, SPLITS, read_index, root_lock, scene_file_complete, scene_id, scene_path,
     write_index, write_scene_file,

@@ -8,7 +8,7 @@ import torch
 
 from mrg_pipeline.artefacts import Articulations, KinematicModel, PointCloud, Registrations
 from mrg_pipeline.codecs import read_artefacts, write_artefacts
-from plugins.articulate.stage import ArticulateConfig, KinematicsConfig, articulate, load_kinematics
+from plugins.articulate.articulate import ArticulateConfig, KinematicsConfig, articulate, load_kinematics
 from plugins.articulate.fk import KinematicChain
 from plugins.io.urdf import link_transforms, read_urdf_kinematics
 from plugins.synth.robots import BUILTIN_ROBOTS, resolve_urdf

@@ -8,7 +8,7 @@ import pytest
 
 from mrg_pipeline.artefacts import PointCloud, Registrations
 from mrg_pipeline.geometry import make_transform, yaw_rotation
-from plugins.articulate.stage import ArticulateConfig, articulate
+from plugins.articulate.articulate import ArticulateConfig, articulate
 from plugins.articulate import fit as fit_module
 from plugins.io.urdf import read_urdf_kinematics
 

@@ -52,7 +52,7 @@ def test_several_models_gather_before_articulate(compose_config):
 def test_kinematics_key_follows_content_not_location(tmp_path):
     import shutil
 
-    from plugins.articulate.stage import KinematicsConfig, _content_key
+    from plugins.articulate.articulate import KinematicsConfig, _content_key
 
     (tmp_path / "a").mkdir()
     (tmp_path / "a" / "scene_00.mcap").write_bytes(b"x")

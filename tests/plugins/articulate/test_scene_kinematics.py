@@ -8,8 +8,8 @@ from scipy.spatial import cKDTree
 
 from mrg_pipeline.artefacts import TriangleMesh
 from mrg_pipeline.codecs import write_artefacts
-from plugins.articulate.stage import KinematicsConfig, load_kinematics
-from plugins.articulate.stage import _content_key
+from plugins.articulate.articulate import KinematicsConfig, load_kinematics
+from plugins.articulate.articulate import _content_key
 from plugins.io.urdf import posed_mesh
 from plugins.synth.robots import BUILTIN_ROBOTS, load_robot, resolve_urdf
 

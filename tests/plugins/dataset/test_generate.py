@@ -18,7 +18,7 @@ from plugins.dataset.synthetic.format import (
 from plugins.dataset.synthetic.generate import (
     as_dataset_config, dataset_key, generate_dataset, scene_plan, scene_seed, split_sizes, tiny_dataset_config,
 )
-from plugins.dataset.synthetic.stage import DatasetSceneConfig, load_dataset_scene
+from plugins.dataset.synthetic.load_scene import DatasetSceneConfig, load_dataset_scene
 
 
 @pytest.fixture(scope="module")

@@ -9,7 +9,7 @@ from mrg_pipeline.artefacts import Correspondences, GroundTruth, PointCloud, Tri
 from plugins.dataset.scan2cad.layout import (
     Scan2CadLayoutError, instance_count, pair_file, pair_index_from_name, read_pair, split_range,
 )
-from plugins.dataset.scan2cad.stage import Scan2CadPairConfig, load_scan2cad_pair
+from plugins.dataset.scan2cad.load_pair import Scan2CadPairConfig, load_scan2cad_pair
 
 
 def _rotation_z(angle):

@@ -12,7 +12,7 @@ from plugins.dataset.scan2cad.layout import instance_count, pair_file, read_corr
 from plugins.dataset.scan2cad.make_layout import (
     CORRESPONDENCE_FILE, SHAPE_SAMPLES, first_per_voxel, topk_correspondences, write_layout,
 )
-from plugins.dataset.scan2cad.stage import Scan2CadPairConfig, load_scan2cad_pair
+from plugins.dataset.scan2cad.load_pair import Scan2CadPairConfig, load_scan2cad_pair
 
 
 def test_first_point_per_voxel():

@@ -30,7 +30,7 @@ def _hash_with_edited(monkeypatch, stage_name: str, edited: Path | None) -> str:
 
 
 @pytest.mark.parametrize("module, changes", [("train.py", False), ("loss.py", False),
-                                            ("training_stage.py", False), ("model.py", True),
+                                            ("train_mrg.py", False), ("model.py", True),
                                             ("matching.py", True), ("weights.py", True)])
 def test_mrg_matching_is_keyed_by_the_modules_it_imports(monkeypatch, module, changes):
     load_plugins()

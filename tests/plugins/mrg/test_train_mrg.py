@@ -16,7 +16,7 @@ from mrg_pipeline.codecs import read_artefacts, write_artefacts
 from mrg_pipeline.dag import build_pipeline
 from mrg_pipeline.registry import REGISTRY, key_fields, load_plugins
 from mrg_pipeline.runner import run_pipeline
-from plugins.mrg import training_stage
+from plugins.mrg import train_mrg
 from plugins.mrg.config import TrainConfig, config_to_dict
 from plugins.mrg.model import CheckpointError, MRGNet
 from plugins.mrg.matching import mrg_matching, MRGMatchingConfig
@@ -146,8 +146,8 @@ def test_training_node_trains_once_then_comes_from_the_cache(tmp_path, monkeypat
 
 def test_run_digest_follows_key_fields_and_code():
     base = TrainConfig(model=tiny_config())
-    assert training_stage.run_digest(base, "code") == training_stage.run_digest(
+    assert train_mrg.run_digest(base, "code") == train_mrg.run_digest(
         dataclasses.replace(base, out_dir="x", threads=4), "code")
-    assert training_stage.run_digest(base, "code") != training_stage.run_digest(dataclasses.replace(base, seed=1),
+    assert train_mrg.run_digest(base, "code") != train_mrg.run_digest(dataclasses.replace(base, seed=1),
                                                                                 "code")
-    assert training_stage.run_digest(base, "code") != training_stage.run_digest(base, "other code")
+    assert train_mrg.run_digest(base, "code") != train_mrg.run_digest(base, "other code")
