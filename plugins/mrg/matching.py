@@ -30,6 +30,17 @@ from .weights import DEFAULT_CHECKPOINT, load_model, model_from_weights
 _DEFAULTS = MRGConfig()
 
 
+def _inference(default):
+    """A network setting applied at inference: its value replaces the checkpoint's (INFERENCE_FIELDS)."""
+    return dataclasses.field(default=default, metadata={"network": "inference"})
+
+
+def _switch():
+    """An architecture switch (SWITCH_FIELDS): None takes the network's own value, a value must
+    match what the network was trained with."""
+    return dataclasses.field(default=None, metadata={"network": "switch"})
+
+
 def _precision_in_key(config: "MRGMatchingConfig") -> str:
     return runtime.resolve_precision(config.precision, config.device)
 
@@ -43,28 +54,28 @@ class MRGMatchingConfig:
     # ``mrg_weights`` or ``train_mrg`` node) leave it "".
     checkpoint: str = non_key(DEFAULT_CHECKPOINT)
     # Inference-time settings (the checkpoint's values are replaced by these):
-    k: int = _DEFAULTS.k                                    # superpoint k-NN of IFT, mask and IHG
-    tau: float = _DEFAULTS.tau                              # mask confidence threshold
-    use_ihg: bool = _DEFAULTS.use_ihg                       # False: plain top-N_l (paper Table 7)
+    k: int = _inference(_DEFAULTS.k)                  # superpoint k-NN of IFT, mask and IHG
+    tau: float = _inference(_DEFAULTS.tau)            # mask confidence threshold
+    use_ihg: bool = _inference(_DEFAULTS.use_ihg)     # False: plain top-N_l (paper Table 7)
     # N_l seeds of IHG. The network trains with 128; at inference more seeds reach the robots the
     # network is less sure of (unseen arms, single-station scans) for little more fine matching,
     # and the filter drops the extra hypotheses that are wrong (chosen on the val splits).
-    num_correspondences: int = 256
-    grow_fraction: float = _DEFAULTS.grow_fraction
-    expand_k: int = _DEFAULTS.expand_k
-    max_candidate_points: int = _DEFAULTS.max_candidate_points
-    sinkhorn_iterations: int = _DEFAULTS.sinkhorn_iterations
-    correspondence_threshold: float = _DEFAULTS.correspondence_threshold
-    inlier_threshold: float = _DEFAULTS.inlier_threshold
-    refine_iterations: int = _DEFAULTS.refine_iterations
+    num_correspondences: int = _inference(256)
+    grow_fraction: float = _inference(_DEFAULTS.grow_fraction)
+    expand_k: int = _inference(_DEFAULTS.expand_k)
+    max_candidate_points: int = _inference(_DEFAULTS.max_candidate_points)
+    sinkhorn_iterations: int = _inference(_DEFAULTS.sinkhorn_iterations)
+    correspondence_threshold: float = _inference(_DEFAULTS.correspondence_threshold)
+    inlier_threshold: float = _inference(_DEFAULTS.inlier_threshold)
+    refine_iterations: int = _inference(_DEFAULTS.refine_iterations)
     # Architecture switches: null takes the network's own (what the checkpoint was trained with);
     # a value states what the network must be (an ablation row trains its own), and a network
     # trained otherwise is an error naming the field rather than silently other weights.
-    use_ift: Optional[bool] = None
-    use_ram: Optional[bool] = None
-    use_nmm: Optional[bool] = None
-    embedding_ram: Optional[str] = None
-    embedding_nmm: Optional[str] = None
+    use_ift: Optional[bool] = _switch()
+    use_ram: Optional[bool] = _switch()
+    use_nmm: Optional[bool] = _switch()
+    embedding_ram: Optional[str] = _switch()
+    embedding_nmm: Optional[str] = _switch()
     # The best num_hypotheses poses by score go to filter_optimize (one per IHG seed at most).
     num_hypotheses: int = 256
     # The network learnt robots that stand upright as their CAD model does in its base frame (z up,
@@ -88,9 +99,9 @@ class MRGMatchingConfig:
     workers: int = non_key(2)
 
 
-INFERENCE_FIELDS = ("k", "tau", "use_ihg", "num_correspondences", "grow_fraction", "expand_k", "max_candidate_points",
-                    "sinkhorn_iterations", "correspondence_threshold", "inlier_threshold", "refine_iterations")
-SWITCH_FIELDS = ("use_ift", "use_ram", "use_nmm", "embedding_ram", "embedding_nmm")
+# Derived from the fields' declarations, so a new setting is one line in the dataclass.
+INFERENCE_FIELDS = tuple(f.name for f in dataclasses.fields(MRGMatchingConfig) if f.metadata.get("network") == "inference")
+SWITCH_FIELDS = tuple(f.name for f in dataclasses.fields(MRGMatchingConfig) if f.metadata.get("network") == "switch")
 assert set(SWITCH_FIELDS) <= set(ARCHITECTURE_FIELDS)
 
 
