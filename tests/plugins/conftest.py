@@ -7,6 +7,8 @@ ones are session-scoped so the suite runs each preprocessing once.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import trimesh
@@ -142,3 +144,23 @@ def _pose_errors(estimated: np.ndarray, truth: np.ndarray) -> tuple[np.ndarray, 
 def pose_errors():
     """pose_errors(estimated (E, 4, 4), truth (G, 4, 4)) -> (E, G) metres, (E, G) degrees."""
     return _pose_errors
+
+
+def code_hash_with_edited(monkeypatch, stage_name: str, edited: Path | None) -> str:
+    """``stage_name``'s code hash as if ``edited`` (a source file) had one more line."""
+    from mrg_pipeline import registry as engine
+
+    read_bytes = Path.read_bytes
+
+    def patched(path: Path) -> bytes:
+        text = read_bytes(path)
+        return text + b"\n# edited\n" if edited is not None and path.resolve() == edited else text
+
+    with monkeypatch.context() as patch:
+        patch.setattr(Path, "read_bytes", patched)
+        engine._CODE_HASHES.clear()
+        engine._imports_of.cache_clear()
+        code_hash = engine.REGISTRY.get(stage_name).code_hash
+    engine._CODE_HASHES.clear()
+    engine._imports_of.cache_clear()
+    return code_hash

@@ -5,27 +5,11 @@ from pathlib import Path
 
 import pytest
 
-from mrg_pipeline import registry as engine
-from mrg_pipeline.registry import REGISTRY, load_plugins
+from mrg_pipeline.registry import load_plugins
+
+from ..conftest import code_hash_with_edited
 
 PLUGINS = Path(__file__).resolve().parents[3] / "plugins"
-
-
-def _hash_with_edited(monkeypatch, edited: Path | None) -> str:
-    read_bytes = Path.read_bytes
-
-    def patched(path: Path) -> bytes:
-        text = read_bytes(path)
-        return text + b"\n# edited\n" if edited is not None and path.resolve() == edited else text
-
-    with monkeypatch.context() as patch:
-        patch.setattr(Path, "read_bytes", patched)
-        engine._CODE_HASHES.clear()
-        engine._imports_of.cache_clear()
-        code_hash = REGISTRY.get("load_dataset_scene").code_hash
-    engine._CODE_HASHES.clear()
-    engine._imports_of.cache_clear()
-    return code_hash
 
 
 @pytest.mark.parametrize("module, changes", [("dataset/synthetic/generate.py", True),
@@ -34,5 +18,5 @@ def _hash_with_edited(monkeypatch, edited: Path | None) -> str:
                                             ("dataset/loader.py", False)])
 def test_the_dataset_code_hash_covers_the_generator(monkeypatch, module, changes):
     load_plugins()
-    base = _hash_with_edited(monkeypatch, None)
-    assert (_hash_with_edited(monkeypatch, PLUGINS / module) != base) is changes
+    base = code_hash_with_edited(monkeypatch, "load_dataset_scene", None)
+    assert (code_hash_with_edited(monkeypatch, "load_dataset_scene", PLUGINS / module) != base) is changes
