@@ -34,7 +34,8 @@ from mrg_pipeline.runner import run_pipeline
 from plugins.benchmark.benchmark import (benchmark_config, metrics_subgraph, scene_config, synthetic_scenes,
                                          visible_points)
 from plugins.dataset.synthetic.format import read_index, read_scene_file
-from plugins.evaluate.metrics import EvaluateConfig
+from plugins.evaluate.metrics import (VISIBILITY_EDGES, VISIBLE_POINTS_EDGES, EvaluateConfig, bucket_index,
+                                      bucket_labels)
 from plugins.lib import meshes
 
 UNDER_DISTANCE_M = 0.02
@@ -154,15 +155,14 @@ def _summary(rows: list[dict], false_rows: list[dict]) -> None:
             print(f"| {value} | {len(group)} | {100 * proposed / len(group):.0f} | {100 * found / len(group):.0f} | "
                   f"{100 * found / max(proposed, 1):.0f} |")
 
-    edges = [0.05, 0.15, 0.30, 0.60]
-    labels = ["<5 %", "5-15 %", "15-30 %", "30-60 %", ">=60 %"]
+    visible_names = bucket_labels(VISIBILITY_EDGES)
+    points_names = bucket_labels(VISIBLE_POINTS_EDGES, scale=1.0)
     table("family", lambda r: r["family"])
     table("robot", lambda r: r["robot"])
     table("mount", lambda r: r["mount"])
     table("joint spread", lambda r: r["spread"])
     table("tier", lambda r: r["tier"])
-    table("visible points", lambda r: ("<300" if r["visible_points"] < 300 else "300-600" if r["visible_points"] < 600
-                                       else "600-1000" if r["visible_points"] < 1000 else ">=1000"))
+    table("visible points", lambda r: points_names[int(bucket_index(r["visible_points"], VISIBLE_POINTS_EDGES))])
     hits = [r for r in rows if r["found"]]
     if hits:
         print("\n| joint spread | hits | strict % | RE median deg | TE median mm | TE p90 mm | mean z mm |\n|---|---|---|---|---|---|---|")
@@ -172,7 +172,7 @@ def _summary(rows: list[dict], false_rows: list[dict]) -> None:
             print(f"| {value} | {len(group)} | {100 * np.mean([r['strict'] for r in group]):.0f} | "
                   f"{np.median([r['re_deg'] for r in group]):.2f} | {np.median(te):.1f} | {np.percentile(te, 90):.1f} | "
                   f"{np.mean([r['z_mm'] for r in group]):+.1f} |")
-    table("visible", lambda r: labels[int(np.searchsorted(edges, r["visible"], side="right"))])
+    table("visible %", lambda r: visible_names[int(bucket_index(r["visible"], VISIBILITY_EDGES))])
     print(f"\nfalse positives: {len(false_rows)}")
     if false_rows:
         groups = collections.Counter(r["robot"] for r in false_rows)
