@@ -218,6 +218,10 @@ class TrainConfig:
     grad_clip: float = 10.0               # max gradient norm (0 = off): one odd crop must not derail Adam
     seed: int = 0
     checkpoint_every: int = non_key(50)
+    # True: the weights at every epoch's end are also kept as <out_dir>/model_epoch_<E>.pt, so a
+    # snapshot can be chosen afterwards on the val benchmark (the training loop's own check on a
+    # few crops is too noisy to choose by).
+    keep_epoch_weights: bool = non_key(False)
     resume: bool = non_key(True)
     # Warm start: the weights of this checkpoint (a model.pt or a training checkpoint.pt; its
     # architecture fields must equal model.*) instead of a random initialisation; the optimiser,

@@ -540,6 +540,9 @@ def _train_ranked(cfg: TrainConfig, samples: list[Path] | None, stop_after: int 
                 _write_log(val_path, val_rows, VAL_FIELDS)
         if lead and (end_of_epoch or step % cfg.checkpoint_every == 0 or step == total_steps):
             _checkpoint(checkpoint_path, net, optimizer, scheduler, step, cfg)
+            if end_of_epoch and cfg.keep_epoch_weights:
+                _save_atomic({"model": net.state_dict(), "config": config_to_dict(cfg.model), "step": step},
+                             out_dir / f"model_epoch_{epoch + 1}.pt")
             _write_log(log_path, rows)
             plot_losses(rows, out_dir / "loss.png")
         if stop_after is not None and done_here >= stop_after:

@@ -56,6 +56,20 @@ def test_resume_after_a_kill_continues_exactly(toy_sample_files, tmp_path):
     assert set(state) == {"model", "config", "step"} and state["step"] == 5
 
 
+def test_epoch_weights_are_kept_when_asked_and_equal_that_epochs_weights(toy_sample_files, tmp_path):
+    # Epochs of 3 samples: 7 steps end epochs 1 and 2 and stop inside epoch 3.
+    kept = train(_config(tmp_path / "kept", max_steps=7, epochs=3, keep_epoch_weights=True), toy_sample_files)
+    assert sorted(p.name for p in (tmp_path / "kept").glob("model_epoch_*.pt")) == ["model_epoch_1.pt",
+                                                                                   "model_epoch_2.pt"]
+    at_six = train(_config(tmp_path / "six", max_steps=6), toy_sample_files)
+    snapshot = torch.load(tmp_path / "kept" / "model_epoch_2.pt", weights_only=False)
+    final = torch.load(tmp_path / "six" / "model.pt", weights_only=False)
+    assert snapshot["step"] == 6 and kept["step"] == 7 and at_six["step"] == 6
+    assert all(torch.equal(snapshot["model"][name], final["model"][name]) for name in final["model"])
+    train(_config(tmp_path / "plain", max_steps=3), toy_sample_files)
+    assert not list((tmp_path / "plain").glob("model_epoch_*.pt"))
+
+
 def test_resume_discards_log_rows_after_the_checkpoint(toy_sample_files, tmp_path):
     out = tmp_path / "run"
     train(_config(out, max_steps=2), toy_sample_files)             # checkpoint at step 2
