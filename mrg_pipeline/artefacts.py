@@ -151,25 +151,25 @@ class Features(Artefact):
 
 @dataclass(eq=False)
 class Correspondences(Artefact):
-    """Putative point correspondences between a source (model) and a target (scene) cloud.
+    """Putative point correspondences between a model cloud (the CAD model) and a scene cloud (the scan).
 
-    source_index: (C,) int64 row in the source cloud.
-    target_index: (C,) int64 row in the target cloud.
+    model_rows: (C,) int64 row in the model cloud.
+    scene_rows: (C,) int64 row in the scene cloud.
     score:        (C,) float32 matching confidence in [0, 1] (higher is better).
     """
 
-    source_index: np.ndarray
-    target_index: np.ndarray
+    model_rows: np.ndarray
+    scene_rows: np.ndarray
     score: np.ndarray
 
     def __post_init__(self) -> None:
-        self.source_index = np.ascontiguousarray(self.source_index, dtype=np.int64).reshape(-1)
-        self.target_index = np.ascontiguousarray(self.target_index, dtype=np.int64).reshape(-1)
+        self.model_rows = np.ascontiguousarray(self.model_rows, dtype=np.int64).reshape(-1)
+        self.scene_rows = np.ascontiguousarray(self.scene_rows, dtype=np.int64).reshape(-1)
         self.score = np.ascontiguousarray(self.score, dtype=np.float32).reshape(-1)
-        _check_rows("Correspondences", len(self.source_index), target_index=self.target_index, score=self.score)
+        _check_rows("Correspondences", len(self.model_rows), scene_rows=self.scene_rows, score=self.score)
 
     def __len__(self) -> int:
-        return len(self.source_index)
+        return len(self.model_rows)
 
 
 def _check_transforms(owner: str, transforms) -> np.ndarray:

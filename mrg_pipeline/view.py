@@ -15,8 +15,8 @@ Everything comes from what the run left behind; nothing is recomputed:
   ``scene.xml`` (the instance colours of the pictures), ``residual.ply``, ``metrics.json``;
 * the cache, through :class:`mrg_pipeline.api.Run`, chosen by artefact type, not by stage:
   the ``PointCloud`` most nodes take as their ``scene`` input (the scan), every
-  ``InstanceHypotheses`` and ``Correspondences`` output (drawn against the ``source`` and
-  ``target`` clouds of the node that made them), ``GroundTruth`` and ``Metrics`` (its one-to-one
+  ``InstanceHypotheses`` and ``Correspondences`` output (drawn against the ``model`` and
+  ``scene`` clouds of the node that made them), ``GroundTruth`` and ``Metrics`` (its one-to-one
   matching says which predictions are false positives and which ground-truth instances were
   missed).
 
@@ -238,7 +238,7 @@ def load_run(run_dir: str | Path, cache_dir: str | Path | None = None, max_scan_
                 elif kind == Correspondences.__name__:
                     lines = _correspondence_lines(run, label, run.load(node, port), inputs[node], view.scan, max_lines)
                     if lines is None:
-                        view.notes.append(f"{label}: its source/target clouds are not known; not drawn")
+                        view.notes.append(f"{label}: its model/scene clouds are not known; not drawn")
                     else:
                         view.lines.append(lines)
                 elif kind == GroundTruth.__name__:
@@ -268,23 +268,23 @@ def load_run(run_dir: str | Path, cache_dir: str | Path | None = None, max_scan_
 
 def _correspondence_lines(run: Run, label: str, matches: Correspondences, inputs: dict, scan: np.ndarray | None,
                           max_lines: int) -> Lines | None:
-    """The matches of a node as segments: its ``source`` cloud (the model) drawn 1 m beyond the
-    scan's +x edge, a segment from each matched model point to its ``target`` (scan) point."""
-    if "source" not in inputs or "target" not in inputs:
+    """The matches of a node as segments: its ``model`` cloud drawn 1 m beyond the scan's +x
+    edge, a segment from each matched model point to its point of the ``scene`` cloud."""
+    if "model" not in inputs or "scene" not in inputs:
         return None
-    source, target = _load_ref(run, inputs["source"]), _load_ref(run, inputs["target"])
-    if not (isinstance(source, PointCloud) and isinstance(target, PointCloud)):
+    model, scene = _load_ref(run, inputs["model"]), _load_ref(run, inputs["scene"])
+    if not (isinstance(model, PointCloud) and isinstance(scene, PointCloud)):
         return None
     keep = np.arange(len(matches))
-    keep = keep[(matches.source_index < len(source)) & (matches.target_index < len(target))]
+    keep = keep[(matches.model_rows < len(model)) & (matches.scene_rows < len(scene))]
     if len(keep) > max_lines:
         keep = np.sort(np.random.default_rng(0).choice(keep, size=max_lines, replace=False))
-    model_points = source.world_points()[matches.source_index[keep]]
-    scan_points = target.world_points()[matches.target_index[keep]]
-    reference = scan if scan is not None and len(scan) else target.world_points()
+    model_points = model.world_points()[matches.model_rows[keep]]
+    scan_points = scene.world_points()[matches.scene_rows[keep]]
+    reference = scan if scan is not None and len(scan) else scene.world_points()
     if len(reference) and len(model_points):
         low, high = reference.min(axis=0), reference.max(axis=0)
-        all_model = source.world_points()
+        all_model = model.world_points()
         shift = np.array([high[0] + 1.0 - all_model[:, 0].min(),
                           0.5 * (low[1] + high[1]) - 0.5 * (all_model[:, 1].min() + all_model[:, 1].max()),
                           low[2] - all_model[:, 2].min()])

@@ -283,7 +283,7 @@ def ihg_study(overrides: list[str]) -> None:
                 config = dataclasses.replace(base, num_correspondences=seeds, use_ihg=use_ihg)
                 tick = time.perf_counter()
                 with HypothesisRecorder() as recorder:
-                    hypotheses = mrg_matching(config, source=args["model"], target=args["scene"])["hypotheses"]
+                    hypotheses = mrg_matching(config, model=args["model"], scene=args["scene"])["hypotheses"]
                 network = time.perf_counter() - tick
                 registrations = fo.filter_optimize(filter_config, hypotheses=hypotheses, **args)["registrations"]
                 call = recorder.calls[0]

@@ -4,5 +4,5 @@ defaults:
   - _self_
 stage: fpfh_matching
 inputs:
-  source: preprocess.model_coarse
-  target: preprocess.scene_coarse
+  model: preprocess.model_coarse
+  scene: preprocess.scene_coarse

@@ -13,8 +13,8 @@ defaults:
 stage: ecc
 inputs:
   correspondences: correspondences.correspondences
-  source: preprocess.model_coarse
-  target: preprocess.scene_coarse
+  model: preprocess.model_coarse
+  scene: preprocess.scene_coarse
 compat_factor: 2.0
 max_seeds: 1000
 clique_ratio: 0.5

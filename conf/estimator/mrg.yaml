@@ -10,5 +10,5 @@ defaults:
 stage: mrg_matching
 checkpoint: ${mrg_checkpoint:${oc.select:input.model,null}}
 inputs:
-  source: preprocess.model_coarse
-  target: preprocess.scene_coarse
+  model: preprocess.model_coarse
+  scene: preprocess.scene_coarse

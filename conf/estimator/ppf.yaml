@@ -13,8 +13,8 @@ defaults:
 stage: ppf
 inputs:
   correspondences: null
-  source: preprocess.model_coarse
-  target: preprocess.scene_coarse
+  model: preprocess.model_coarse
+  scene: preprocess.scene_coarse
 distance_step_factor: 0.04
 angle_bins: 30
 reference_stride: 5

@@ -12,7 +12,7 @@ defaults:
 stage: ransacov
 inputs:
   correspondences: correspondences.correspondences
-  source: preprocess.model_coarse
-  target: preprocess.scene_coarse
+  model: preprocess.model_coarse
+  scene: preprocess.scene_coarse
 num_hypotheses: 10000
 min_gain: 10

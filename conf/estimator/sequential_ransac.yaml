@@ -4,5 +4,5 @@ defaults:
 stage: sequential_ransac
 inputs:
   correspondences: correspondences.correspondences
-  source: preprocess.model_coarse
-  target: preprocess.scene_coarse
+  model: preprocess.model_coarse
+  scene: preprocess.scene_coarse

@@ -14,8 +14,8 @@ defaults:
 stage: spectral_compat
 inputs:
   correspondences: correspondences.correspondences
-  source: preprocess.model_coarse
-  target: preprocess.scene_coarse
+  model: preprocess.model_coarse
+  scene: preprocess.scene_coarse
 compat_factor: 1.5
 min_degree: 6
 max_clusters: 24

@@ -13,8 +13,8 @@ defaults:
 stage: tlinkage
 inputs:
   correspondences: correspondences.correspondences
-  source: preprocess.model_coarse
-  target: preprocess.scene_coarse
+  model: preprocess.model_coarse
+  scene: preprocess.scene_coarse
 tau_factor: 0.5
 cutoff_factor: 5.0
 num_hypotheses: 6000

@@ -15,8 +15,8 @@ compare:
     correspondences:
       stage: mrg_matching
       inputs:
-        source: preprocess.model_coarse
-        target: preprocess.scene_coarse
+        model: preprocess.model_coarse
+        scene: preprocess.scene_coarse
   notes:
     mrg: "MRG's own hypotheses (no correspondences)"
     sequential_ransac: "on MRG's dense correspondences"

@@ -11,7 +11,7 @@ inputs:
   # (label: correspondence_labels): MRG's dense matches by default, FPFH's putative ones under
   # +experiment=learning_free.
   correspondences: estimator.correspondences
-  correspondence_source: preprocess.model_coarse
-  correspondence_target: preprocess.scene_coarse
+  correspondence_model: preprocess.model_coarse
+  correspondence_scene: preprocess.scene_coarse
 correspondence_labels: [dense]
 residual_distance: ${export.residual_distance}

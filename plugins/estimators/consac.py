@@ -84,12 +84,12 @@ def scene_for(problem: common.Problem, config: ConsacConfig):
 @stage(
     NAME,
     version="1",
-    inputs={"correspondences": Correspondences, "source": PointCloud, "target": PointCloud},
+    inputs={"correspondences": Correspondences, "model": PointCloud, "scene": PointCloud},
     outputs={"hypotheses": InstanceHypotheses},
     config=ConsacConfig,
     source_files=("checkpoint",),
 )
-def consac(config: ConsacConfig, correspondences: Correspondences, source: PointCloud, target: PointCloud) -> dict:
+def consac(config: ConsacConfig, correspondences: Correspondences, model: PointCloud, scene: PointCloud) -> dict:
     """Instance hypotheses by CONSAC: sequential minimal-sample search with learned, state-conditioned weights.
 
     Returns the kept instances of the best outer run as world-frame motions, scores = geometric
@@ -97,7 +97,7 @@ def consac(config: ConsacConfig, correspondences: Correspondences, source: Point
     """
     _check(config)
     net = load_net(config.checkpoint)
-    problem = common.prepare(NAME, correspondences, source, target, config.resolution, config.inlier_factor,
+    problem = common.prepare(NAME, correspondences, model, scene, config.resolution, config.inlier_factor,
                              config.max_correspondences)
     if len(problem) < config.min_inliers:
         return common.emit(np.zeros((0, 4, 4)), np.zeros(0), problem)

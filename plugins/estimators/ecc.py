@@ -104,18 +104,18 @@ def merge_clusters(transforms: np.ndarray, problem: common.Problem, factor: floa
 @stage(
     NAME,
     version="1",
-    inputs={"correspondences": Correspondences, "source": PointCloud, "target": PointCloud},
+    inputs={"correspondences": Correspondences, "model": PointCloud, "scene": PointCloud},
     outputs={"hypotheses": InstanceHypotheses},
     config=ECCConfig,
 )
-def ecc(config: ECCConfig, correspondences: Correspondences, source: PointCloud, target: PointCloud) -> dict:
+def ecc(config: ECCConfig, correspondences: Correspondences, model: PointCloud, scene: PointCloud) -> dict:
     """Instance hypotheses by distance-invariance clustering of the correspondences (ECC-style).
 
     Returns one world-frame motion per merged cluster, scores = geometric overlap of the placed
     model with the scan (in [0, 1]), inlier_counts = correspondences within the inlier threshold.
     """
     _check(config)
-    problem = common.prepare(NAME, correspondences, source, target, config.resolution, config.inlier_factor,
+    problem = common.prepare(NAME, correspondences, model, scene, config.resolution, config.inlier_factor,
                              config.max_correspondences)
     empty = np.zeros((0, 4, 4))
     if len(problem) < config.min_cluster_size:

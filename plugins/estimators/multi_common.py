@@ -55,18 +55,18 @@ class Problem:
 
 def check_clouds(name: str, model: PointCloud, scene: PointCloud) -> None:
     if model is None or scene is None or len(model) < 3 or len(scene) < 3:
-        raise ValueError(f"{name}: source and target need >= 3 points each (check preprocess)")
+        raise ValueError(f"{name}: model and scene need >= 3 points each (check preprocess)")
 
 
 def check_correspondences(name: str, correspondences: Correspondences, model: PointCloud, scene: PointCloud) -> None:
     check_clouds(name, model, scene)
     if correspondences is None:
         raise ValueError(f"{name}: needs a correspondences input (wire correspondences.correspondences)")
-    for port, index, cloud in (("source", correspondences.source_index, model),
-                               ("target", correspondences.target_index, scene)):
+    for port, index, cloud in (("model", correspondences.model_rows, model),
+                               ("scene", correspondences.scene_rows, scene)):
         if len(index) and (index.min() < 0 or index.max() >= len(cloud)):
             raise ValueError(
-                f"{name}: correspondences.{port}_index points outside the {port} cloud ({len(cloud)} points); "
+                f"{name}: correspondences.{port}_rows points outside the {port} cloud ({len(cloud)} points); "
                 "wire the same clouds that the matching stage used")
 
 
@@ -91,11 +91,11 @@ def prepare(name: str, correspondences: Correspondences, model: PointCloud, scen
     model_points = model.points.astype(np.float64)
     resolution = resolution if resolution > 0 else ops.point_resolution(scene.points)
     diameter = model_diameter(model_points)
-    require(name, diameter > 0, "the model's points all coincide; wire preprocess.model_coarse as source")
+    require(name, diameter > 0, "the model's points all coincide; wire preprocess.model_coarse as model")
     return Problem(
         model=model, scene=scene,
-        model_corr=model_points[correspondences.source_index[index]],
-        scene_corr=scene.points.astype(np.float64)[correspondences.target_index[index]],
+        model_corr=model_points[correspondences.model_rows[index]],
+        scene_corr=scene.points.astype(np.float64)[correspondences.scene_rows[index]],
         weights=correspondences.score[index].astype(np.float64), index=index,
         resolution=float(resolution), diameter=float(diameter), threshold=float(inlier_factor * resolution),
         model_points=model_points,

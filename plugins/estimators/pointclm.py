@@ -75,12 +75,12 @@ def embed(net, model_corr: np.ndarray, scene_corr: np.ndarray, compatibility: np
 @stage(
     NAME,
     version="1",
-    inputs={"correspondences": Correspondences, "source": PointCloud, "target": PointCloud},
+    inputs={"correspondences": Correspondences, "model": PointCloud, "scene": PointCloud},
     outputs={"hypotheses": InstanceHypotheses},
     config=PointCLMConfig,
     source_files=("checkpoint",),
 )
-def pointclm(config: PointCLMConfig, correspondences: Correspondences, source: PointCloud, target: PointCloud) -> dict:
+def pointclm(config: PointCLMConfig, correspondences: Correspondences, model: PointCloud, scene: PointCloud) -> dict:
     """Instance hypotheses by learned-embedding pruning, eigengap spectral clustering and a RANSAC per cluster.
 
     Returns one world-frame motion per cluster with >= min_inliers inliers, scores = geometric
@@ -88,7 +88,7 @@ def pointclm(config: PointCLMConfig, correspondences: Correspondences, source: P
     """
     _check(config)
     net = load_net(config.checkpoint)
-    problem = common.prepare(NAME, correspondences, source, target, config.resolution, config.inlier_factor,
+    problem = common.prepare(NAME, correspondences, model, scene, config.resolution, config.inlier_factor,
                              config.max_correspondences)
     empty = np.zeros((0, 4, 4))
     if len(problem) < config.min_inliers:

@@ -69,7 +69,7 @@ class PPFConfig:
 def _check(config: PPFConfig, model: PointCloud, scene: PointCloud) -> None:
     common.check_clouds(NAME, model, scene)
     if model.normals is None or scene.normals is None:
-        raise ValueError(f"{NAME}: point pair features need normals on source and target; wire the clouds of "
+        raise ValueError(f"{NAME}: point pair features need normals on model and scene; wire the clouds of "
                          "preprocess (preprocess.model_coarse / preprocess.scene_coarse), which estimates them")
     for name in ("distance_step_factor", "cluster_distance_factor", "cluster_angle_deg"):
         common.require(NAME, getattr(config, name) > 0, f"{name} must be > 0, got {getattr(config, name)}")
@@ -228,35 +228,35 @@ def cluster_poses(poses: np.ndarray, votes: np.ndarray, centre: np.ndarray, dist
 @stage(
     NAME,
     version="1",
-    inputs={"correspondences": Correspondences, "source": PointCloud, "target": PointCloud},
+    inputs={"correspondences": Correspondences, "model": PointCloud, "scene": PointCloud},
     outputs={"hypotheses": InstanceHypotheses},
     config=PPFConfig,
     optional_inputs=("correspondences",),
 )
-def ppf(config: PPFConfig, source: PointCloud, target: PointCloud, correspondences: Correspondences | None = None) -> dict:
+def ppf(config: PPFConfig, model: PointCloud, scene: PointCloud, correspondences: Correspondences | None = None) -> dict:
     """Instance hypotheses by point pair feature voting and pose clustering (Drost et al. 2010).
 
-    source: the model cloud, target: the scene cloud, both with normals (local frames relative to
+    model: the CAD model's cloud, scene: the scan's cloud, both with normals (local frames relative to
     their origins); correspondences are not used (the port may stay unwired). Returns one
     world-frame pose per pose cluster with >= min_votes votes, scores = geometric overlap of the
     placed model with the scan (in [0, 1]), inlier_counts = the cluster's votes.
     """
-    _check(config, source, target)
-    model_points = source.points.astype(np.float64)
-    scene_points = target.points.astype(np.float64)
+    _check(config, model, scene)
+    model_points = model.points.astype(np.float64)
+    scene_points = scene.points.astype(np.float64)
     diameter = model_diameter(model_points)
-    common.require(NAME, diameter > 0, "the model's points all coincide; wire preprocess.model_coarse as source")
+    common.require(NAME, diameter > 0, "the model's points all coincide; wire preprocess.model_coarse as model")
     resolution = config.resolution if config.resolution > 0 else ops.point_resolution(scene_points)
-    problem = common.Problem(model=source, scene=target, model_corr=np.zeros((0, 3)), scene_corr=np.zeros((0, 3)),
+    problem = common.Problem(model=model, scene=scene, model_corr=np.zeros((0, 3)), scene_corr=np.zeros((0, 3)),
                              weights=np.zeros(0), index=np.zeros(0, np.int64), resolution=resolution,
                              diameter=diameter, threshold=config.inlier_factor * resolution, model_points=model_points)
     step = config.distance_step_factor * diameter
     angle_step = 2.0 * np.pi / config.angle_bins
     levels = int(np.ceil(np.pi / angle_step)) + 1
     model_rows = grid_subsample(model_points, step)
-    table = ModelTable(model_points[model_rows], source.normals[model_rows].astype(np.float64), step, angle_step, levels)
+    table = ModelTable(model_points[model_rows], model.normals[model_rows].astype(np.float64), step, angle_step, levels)
     scene_rows = grid_subsample(scene_points, step)
-    grid_points, grid_normals = scene_points[scene_rows], target.normals[scene_rows].astype(np.float64)
+    grid_points, grid_normals = scene_points[scene_rows], scene.normals[scene_rows].astype(np.float64)
     references = np.arange(0, len(scene_rows), config.reference_stride)
     if len(references) > config.max_reference_points:
         references = references[np.linspace(0, len(references) - 1, config.max_reference_points).astype(np.int64)]

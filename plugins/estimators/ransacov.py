@@ -80,11 +80,11 @@ def greedy_max_coverage(cover: np.ndarray, min_gain: int, max_sets: int) -> tupl
 @stage(
     NAME,
     version="1",
-    inputs={"correspondences": Correspondences, "source": PointCloud, "target": PointCloud},
+    inputs={"correspondences": Correspondences, "model": PointCloud, "scene": PointCloud},
     outputs={"hypotheses": InstanceHypotheses},
     config=RansaCovConfig,
 )
-def ransacov(config: RansaCovConfig, correspondences: Correspondences, source: PointCloud, target: PointCloud) -> dict:
+def ransacov(config: RansaCovConfig, correspondences: Correspondences, model: PointCloud, scene: PointCloud) -> dict:
     """Instance hypotheses by RansaCov: greedy maximum coverage of consensus sets.
 
     Returns one world-frame motion per picked hypothesis (re-fitted on its consensus set), scores =
@@ -92,7 +92,7 @@ def ransacov(config: RansaCovConfig, correspondences: Correspondences, source: P
     within the inlier threshold of the re-fitted motion.
     """
     _check(config)
-    problem = common.prepare(NAME, correspondences, source, target, config.resolution, config.inlier_factor)
+    problem = common.prepare(NAME, correspondences, model, scene, config.resolution, config.inlier_factor)
     empty = np.zeros((0, 4, 4))
     if len(problem) < config.min_gain:
         return common.emit(empty, np.zeros(0), problem)

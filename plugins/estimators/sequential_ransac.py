@@ -1,7 +1,7 @@
 """The ``sequential_ransac`` stage: learning-free multi-instance estimation.
 
 Repeatedly: fit the best rigid motion to the remaining correspondences by locally sampled,
-batched RANSAC; record it; remove every correspondence whose target point lies on the model
+batched RANSAC; record it; remove every correspondence whose scene point lies on the model
 placed at that motion (so the instance is not found again). Stops when the best motion explains
 fewer than ``min_inliers`` correspondences, or after ``max_instances``.
 """
@@ -24,7 +24,7 @@ from . import sampling
 @dataclass
 class SequentialRansacConfig:
     # Point spacing (metres) the distance thresholds scale with; 0 = measured median NN spacing
-    # of the target (about the coarse voxel size).
+    # of the scene (about the coarse voxel size).
     resolution: float = 0.0
     # A correspondence is an inlier within inlier_factor x resolution: FPFH matches land on the
     # right voxel at best, so their error is about one voxel, plus noise.
@@ -52,7 +52,7 @@ class SequentialRansacConfig:
     # 600-1000 points and 15-300 correct FPFH matches; chance alignments of clutter reach ~10.
     min_inliers: int = 12
     max_instances: int = 16
-    # Correspondences whose target point is within removal_factor x resolution of the placed
+    # Correspondences whose scene point is within removal_factor x resolution of the placed
     # model are removed after each round (the instance's surface, not only its inliers).
     removal_factor: float = 2.0
     # A round whose best motion fails is retried this many times with fresh samples before
@@ -64,11 +64,11 @@ class SequentialRansacConfig:
 
 def _check(config: SequentialRansacConfig, correspondences, model: PointCloud, scene: PointCloud) -> None:
     if len(model) < 3 or len(scene) < 3:
-        raise ValueError("sequential_ransac: source and target need >= 3 points each (check preprocess)")
-    for name, index, cloud in (("source", correspondences.source_index, model), ("target", correspondences.target_index, scene)):
+        raise ValueError("sequential_ransac: model and scene need >= 3 points each (check preprocess)")
+    for name, index, cloud in (("model", correspondences.model_rows, model), ("scene", correspondences.scene_rows, scene)):
         if len(index) and (index.min() < 0 or index.max() >= len(cloud)):
             raise ValueError(
-                f"sequential_ransac: correspondences.{name}_index points outside the {name} cloud "
+                f"sequential_ransac: correspondences.{name}_rows points outside the {name} cloud "
                 f"({len(cloud)} points); wire the same clouds that the matching stage used"
             )
     if config.min_inliers < 3:
@@ -80,29 +80,29 @@ def _check(config: SequentialRansacConfig, correspondences, model: PointCloud, s
 @stage(
     "sequential_ransac",
     version="1",
-    inputs={"correspondences": Correspondences, "source": PointCloud, "target": PointCloud},
+    inputs={"correspondences": Correspondences, "model": PointCloud, "scene": PointCloud},
     outputs={"hypotheses": InstanceHypotheses},
     config=SequentialRansacConfig,
 )
 def sequential_ransac(
-    config: SequentialRansacConfig, correspondences: Correspondences, source: PointCloud, target: PointCloud
+    config: SequentialRansacConfig, correspondences: Correspondences, model: PointCloud, scene: PointCloud
 ) -> dict:
     """Instance hypotheses from putative correspondences by sequential, locally sampled RANSAC.
 
-    source: the model cloud (N points), target: the scene cloud (M points), correspondences index them.
+    model: the CAD model's cloud (N points), scene: the scan's cloud (M points), correspondences index them.
     Returns H world-frame transforms (H may exceed the instance count), scores = fraction of the
     placed model's points within the inlier threshold of the scene (in [0, 1]), inlier_counts = supporting correspondences.
     """
-    _check(config, correspondences, source, target)
+    _check(config, correspondences, model, scene)
     rng = np.random.default_rng(config.seed)
-    resolution = config.resolution if config.resolution > 0 else ops.point_resolution(target.points)
-    diameter = model_diameter(source.points)
+    resolution = config.resolution if config.resolution > 0 else ops.point_resolution(scene.points)
+    diameter = model_diameter(model.points)
     threshold = config.inlier_factor * resolution
-    model_points = source.points.astype(np.float64)
-    model_all = model_points[correspondences.source_index]
-    scene_all = target.points.astype(np.float64)[correspondences.target_index]
+    model_points = model.points.astype(np.float64)
+    model_all = model_points[correspondences.model_rows]
+    scene_all = scene.points.astype(np.float64)[correspondences.scene_rows]
     active = np.ones(len(correspondences), bool)
-    scene_tree = cKDTree(target.points.astype(np.float64))
+    scene_tree = cKDTree(scene.points.astype(np.float64))
     model_probe = model_points[np.linspace(0, len(model_points) - 1, min(1000, len(model_points))).astype(np.int64)]
 
     transforms, scores, counts = [], [], []
@@ -148,6 +148,6 @@ def sequential_ransac(
         active[index[explained]] = False
 
     local = np.array(transforms).reshape(-1, 4, 4)
-    world = local_to_world(local, source.origin, target.origin) if len(local) else local
+    world = local_to_world(local, model.origin, scene.origin) if len(local) else local
     scores_array = np.array(scores, np.float64)
     return {"hypotheses": InstanceHypotheses(world, scores_array, np.array(counts, np.int64))}

@@ -144,12 +144,12 @@ def fit_clusters(problem: common.Problem, kept: np.ndarray, labels: np.ndarray, 
 @stage(
     NAME,
     version="1",
-    inputs={"correspondences": Correspondences, "source": PointCloud, "target": PointCloud},
+    inputs={"correspondences": Correspondences, "model": PointCloud, "scene": PointCloud},
     outputs={"hypotheses": InstanceHypotheses},
     config=SpectralCompatConfig,
 )
-def spectral_compat(config: SpectralCompatConfig, correspondences: Correspondences, source: PointCloud,
-                    target: PointCloud) -> dict:
+def spectral_compat(config: SpectralCompatConfig, correspondences: Correspondences, model: PointCloud,
+                    scene: PointCloud) -> dict:
     """Instance hypotheses by compatibility pruning, eigengap spectral clustering and a RANSAC per cluster.
 
     Learning-free: PointCLM's contrastive embedding is replaced by spatial compatibility.
@@ -157,7 +157,7 @@ def spectral_compat(config: SpectralCompatConfig, correspondences: Correspondenc
     overlap of the placed model with the scan (in [0, 1]), inlier_counts = its inliers in the cluster.
     """
     check_clustering(NAME, config)
-    problem = common.prepare(NAME, correspondences, source, target, config.resolution, config.inlier_factor,
+    problem = common.prepare(NAME, correspondences, model, scene, config.resolution, config.inlier_factor,
                              config.max_correspondences)
     empty = np.zeros((0, 4, 4))
     if len(problem) < config.min_inliers:

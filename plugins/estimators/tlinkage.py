@@ -146,20 +146,20 @@ def tanimoto_linkage(preferences: np.ndarray) -> np.ndarray:
 @stage(
     NAME,
     version="1",
-    inputs={"correspondences": Correspondences, "source": PointCloud, "target": PointCloud},
+    inputs={"correspondences": Correspondences, "model": PointCloud, "scene": PointCloud},
     outputs={"hypotheses": InstanceHypotheses},
     config=TLinkageConfig,
 )
-def tlinkage(config: TLinkageConfig, correspondences: Correspondences, source: PointCloud, target: PointCloud) -> dict:
+def tlinkage(config: TLinkageConfig, correspondences: Correspondences, model: PointCloud, scene: PointCloud) -> dict:
     """Instance hypotheses by T-linkage: preference vectors over sampled motions, Tanimoto linkage.
 
-    source: model cloud, target: scene cloud (local frames relative to their origins), indexed by the
+    model: the CAD model's cloud, scene: the scan's cloud (local frames relative to their origins), indexed by the
     correspondences. Returns one world-frame motion per cluster of >= min_cluster_size members,
     scores = geometric overlap of the placed model with the scan (in [0, 1]), inlier_counts =
     correspondences within the inlier threshold of the fitted motion.
     """
     _check(config)
-    problem = common.prepare(NAME, correspondences, source, target, config.resolution, config.inlier_factor,
+    problem = common.prepare(NAME, correspondences, model, scene, config.resolution, config.inlier_factor,
                              config.max_correspondences)
     if len(problem) < config.min_cluster_size:
         return common.emit(np.zeros((0, 4, 4)), np.zeros(0), problem)

@@ -136,8 +136,8 @@ def _problem_of(cfg, fields: dict, cache, inlier_factor: float) -> TrainingProbl
     matches = outputs["correspondences"]["correspondences"]
     truth = outputs["input"]["ground_truth"]
     model_points = model.points.astype(np.float64)
-    model_corr = model_points[matches.source_index]
-    scene_corr = scene.points.astype(np.float64)[matches.target_index]
+    model_corr = model_points[matches.model_rows]
+    scene_corr = scene.points.astype(np.float64)[matches.scene_rows]
     resolution = float(ops.point_resolution(scene.points))
     gt_local = world_to_local(truth.transforms, model.origin, scene.origin).reshape(-1, 4, 4)
     labels = label_correspondences(model_corr, scene_corr, gt_local, inlier_factor * resolution)

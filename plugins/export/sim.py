@@ -89,25 +89,25 @@ class ExportSimConfig:
     "export_sim",
     version="1",
     inputs={"registrations": Registrations, "scene": PointCloud, "model": TriangleMesh,
-            "correspondences": Correspondences, "correspondence_source": PointCloud,
-            "correspondence_target": PointCloud, "articulations": Articulations, "kinematics": KinematicModel},
+            "correspondences": Correspondences, "correspondence_model": PointCloud,
+            "correspondence_scene": PointCloud, "articulations": Articulations, "kinematics": KinematicModel},
     outputs={"files": FileBundle},
     config=ExportSimConfig,
-    fan_in=("registrations", "model", "correspondences", "correspondence_source", "correspondence_target"),
-    optional_inputs=("correspondences", "correspondence_source", "correspondence_target", "articulations",
+    fan_in=("registrations", "model", "correspondences", "correspondence_model", "correspondence_scene"),
+    optional_inputs=("correspondences", "correspondence_model", "correspondence_scene", "articulations",
                      "kinematics"),
 )
 def export_sim(config: ExportSimConfig, registrations: list[Registrations], scene: PointCloud,
                model: list[TriangleMesh], correspondences: list[Correspondences] | None = None,
-               correspondence_source: list[PointCloud] | None = None,
-               correspondence_target: list[PointCloud] | None = None,
+               correspondence_model: list[PointCloud] | None = None,
+               correspondence_scene: list[PointCloud] | None = None,
                articulations: Articulations | None = None, kinematics: KinematicModel | None = None) -> dict:
     """Write scene.xml (MJCF), model.stl and scene.mcap (Foxglove) for the registered instances.
 
     registrations: per model, its world-frame model-to-scene poses; scene: the input scan
     (N points); model: the CAD models, aligned with registrations. Optional, for the
-    correspondence view: correspondences, each with the source (model) and target (scan)
-    clouds it indexes; K sets per model, listed model after model (K = len / models). Optional,
+    correspondence view: correspondences, each with the model and scene (scan) clouds it
+    indexes; K sets per model, listed model after model (K = len / models). Optional,
     for robots link by link: the articulate stage's articulations with the URDF model's kinematics.
     Returns ``{"files": FileBundle}``.
     """
@@ -154,8 +154,8 @@ def export_sim(config: ExportSimConfig, registrations: list[Registrations], scen
         stl_files.update({link_file(robot, link): stl_bytes(*mesh, header=f"mrg-pipeline {robot} link {link}")
                           for link, mesh in zip(links, stl_links) if len(mesh[1])})
         view_links = decimated_link_meshes(linked.link_meshes, config.max_view_faces, links)
-    views = correspondence_views(config, placed, scene, correspondences, correspondence_source,
-                                 correspondence_target, rng)
+    views = correspondence_views(config, placed, scene, correspondences, correspondence_model,
+                                 correspondence_scene, rng)
 
     shown = scene
     if len(scene) > config.max_scan_points:
@@ -174,30 +174,34 @@ def export_sim(config: ExportSimConfig, registrations: list[Registrations], scen
 
 
 def correspondence_views(config: ExportSimConfig, placed: PlacedInstances, scene: PointCloud,
-                         correspondences, sources, targets, rng: np.random.Generator) -> list[CorrespondenceView]:
+                         correspondences, model_clouds, scene_clouds,
+                         rng: np.random.Generator) -> list[CorrespondenceView]:
     """The matches to draw: each set's model points shifted beside the scan, lines to the scan points."""
     from .foxglove_scene import CorrespondenceView
 
     if correspondences is None:
         return []
-    correspondences, sources, targets = as_list(correspondences), as_list(sources or []), as_list(targets or [])
+    correspondences, model_clouds, scene_clouds = (as_list(correspondences), as_list(model_clouds or []),
+                                                   as_list(scene_clouds or []))
     models = len(placed.models)
-    if not (len(correspondences) == len(sources) == len(targets)) or len(correspondences) % models:
+    if not (len(correspondences) == len(model_clouds) == len(scene_clouds)) or len(correspondences) % models:
         raise ValueError(
-            f"export_sim: {len(correspondences)} correspondences, {len(sources)} correspondence_source and "
-            f"{len(targets)} correspondence_target inputs for {models} models; wire the same number of each, "
+            f"export_sim: {len(correspondences)} correspondences, {len(model_clouds)} correspondence_model and "
+            f"{len(scene_clouds)} correspondence_scene inputs for {models} models; wire the same number of each, "
             "a whole number of sets per model, listed model after model")
     per_model = len(correspondences) // models
     labels = list(config.correspondence_labels)
     scan_world = scene.world_points() if len(scene) else np.zeros((1, 3))
     low, high = scan_world.min(axis=0), scan_world.max(axis=0)
     views = []
-    for position, (matches, source, target) in enumerate(zip(correspondences, sources, targets)):
+    for position, (matches, model_cloud, scene_cloud) in enumerate(zip(correspondences, model_clouds, scene_clouds)):
         model_index, set_index = divmod(position, per_model)
-        if len(matches) and (matches.source_index.max() >= len(source) or matches.target_index.max() >= len(target)):
+        if len(matches) and (matches.model_rows.max() >= len(model_cloud)
+                             or matches.scene_rows.max() >= len(scene_cloud)):
             raise ValueError(f"export_sim: correspondence set {position} indexes past its clouds "
-                             f"({len(source)} source, {len(target)} target points); wire the clouds it was computed on")
-        model_world = source.world_points()
+                             f"({len(model_cloud)} model, {len(scene_cloud)} scene points); "
+                             "wire the clouds it was computed on")
+        model_world = model_cloud.world_points()
         # Beside the scan, past its +x edge, at floor level: the lines fan out from one side.
         model_low, model_high = model_world.min(axis=0), model_world.max(axis=0)
         shift = np.array([high[0] + config.model_gap - model_low[0],
@@ -205,8 +209,8 @@ def correspondence_views(config: ExportSimConfig, placed: PlacedInstances, scene
         keep = np.arange(len(matches))
         if len(keep) > config.max_correspondence_lines:
             keep = np.sort(rng.choice(len(keep), size=config.max_correspondence_lines, replace=False))
-        model_points = model_world[matches.source_index[keep]]
-        scan_points = target.world_points()[matches.target_index[keep]]
+        model_points = model_world[matches.model_rows[keep]]
+        scan_points = scene_cloud.world_points()[matches.scene_rows[keep]]
         agrees = np.zeros(len(keep), dtype=bool)
         for transform in placed.registrations.transforms[placed.model_index == model_index]:
             mapped = model_points @ transform[:3, :3].T + transform[:3, 3]

@@ -1,8 +1,8 @@
 """The ``fpfh_matching`` stage: FPFH descriptors on both clouds and many-to-one matching.
 
 A scene holds several copies of the model, so one model point must be allowed to match a
-target point on every instance: the matching runs from each target point to its nearest
-source point, filtered by a k-mutual test and/or a Lowe ratio test.
+scene point on every instance: the matching runs from each scene point to its nearest
+model point, filtered by a k-mutual test and/or a Lowe ratio test.
 """
 
 from __future__ import annotations
@@ -16,12 +16,12 @@ from mrg_pipeline.artefacts import Correspondences, Features, PointCloud
 from mrg_pipeline.registry import non_key, stage
 from plugins.lib import clouds as ops
 
-MODES = ("mutual", "target_to_source")
+MODES = ("mutual", "scene_to_model")
 
 
 @dataclass
 class FpfhConfig:
-    # Point spacing (metres) the radii scale with; 0 = the target's measured median NN spacing,
+    # Point spacing (metres) the radii scale with; 0 = the scene's measured median NN spacing,
     # so the stage follows whatever voxel size preprocess used.
     resolution: float = 0.0
     # FPFH ball = radius_factor x resolution (~0.16 m at 0.03 m voxels, whose spacing is ~0.02 m):
@@ -31,14 +31,14 @@ class FpfhConfig:
     max_nn: int = 100
     # Normals are only estimated here when a cloud arrives without them (radius in resolutions).
     normal_radius_factor: float = 2.5
-    # "mutual": keep target j -> nearest source i only if j is among i's mutual_k nearest
-    # targets (mutual_k >= instances, else the k-th copy loses its matches); "target_to_source":
-    # keep every target's nearest source (most inliers, most outliers).
+    # "mutual": keep scene point j -> nearest model point i only if j is among i's mutual_k
+    # nearest scene points (mutual_k >= instances, else the k-th copy loses its matches);
+    # "scene_to_model": keep every scene point's nearest model point (most inliers, most outliers).
     # mutual_k = 30 is well above the instances of a cell and still keeps a small share of its
     # points' matches.
     mode: str = "mutual"
     mutual_k: int = 30
-    # Lowe ratio test on target -> source: keep when d1 <= ratio * d2; 0 turns it off. Off by
+    # Lowe ratio test on scene -> model: keep when d1 <= ratio * d2; 0 turns it off. Off by
     # default: robot links are self-similar, so the test drops most of the correct matches.
     ratio: float = 0.0
     # Drop correspondences whose score (cosine similarity of the L2-normalised descriptors) is below this.
@@ -46,7 +46,7 @@ class FpfhConfig:
     workers: int = non_key(2)
 
 
-def _check(config: FpfhConfig, source: PointCloud, target: PointCloud) -> None:
+def _check(config: FpfhConfig, model: PointCloud, scene: PointCloud) -> None:
     if config.mode not in MODES:
         raise ValueError(f"fpfh_matching.mode must be one of {MODES}, got {config.mode!r}")
     if config.mode == "mutual" and config.mutual_k < 1:
@@ -55,7 +55,7 @@ def _check(config: FpfhConfig, source: PointCloud, target: PointCloud) -> None:
         raise ValueError(f"fpfh_matching.radius_factor must be > 0, got {config.radius_factor}")
     if not 0 <= config.ratio <= 1:
         raise ValueError(f"fpfh_matching.ratio must be in [0, 1] (0 = off), got {config.ratio}")
-    for name, cloud in (("source", source), ("target", target)):
+    for name, cloud in (("model", model), ("scene", scene)):
         if len(cloud) < 10:
             raise ValueError(f"fpfh_matching: the {name} cloud has {len(cloud)} points; need >= 10 (check preprocess)")
 
@@ -119,26 +119,26 @@ def _nearest(queries: np.ndarray, base: np.ndarray, k: int) -> tuple[np.ndarray,
 
 
 def match_descriptors(
-    source: np.ndarray, target: np.ndarray, mode: str, mutual_k: int, ratio: float, workers: int = 1
+    model: np.ndarray, scene: np.ndarray, mode: str, mutual_k: int, ratio: float, workers: int = 1
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Many-to-one matching of target descriptors (M, D) to source descriptors (N, D).
+    """Many-to-one matching of scene descriptors (M, D) to model descriptors (N, D).
 
-    Returns (source_index (C,), target_index (C,), distance (C,) float64), sorted by target index.
+    Returns (model_rows (C,), scene_rows (C,), distance (C,) float64), sorted by scene row.
     ``workers``: threads of the k-d tree query of the mutual test.
     """
-    k = 2 if ratio > 0 and len(source) >= 2 else 1
-    distance, nearest = _nearest(target, source, k)
-    keep = distance[:, 0] <= ratio * distance[:, 1] if k == 2 else np.ones(len(target), bool)
+    k = 2 if ratio > 0 and len(model) >= 2 else 1
+    distance, nearest = _nearest(scene, model, k)
+    keep = distance[:, 0] <= ratio * distance[:, 1] if k == 2 else np.ones(len(scene), bool)
     distance, nearest = distance[:, 0], nearest[:, 0]
-    target_index = np.arange(len(target))
+    scene_rows = np.arange(len(scene))
     if mode == "mutual":
-        # Few queries (the model's points) against many targets: a k-d tree beats brute force
-        # here, unlike in the other direction.
-        kk = int(min(mutual_k, len(target)))
-        _, source_knn = cKDTree(target).query(source, k=kk, workers=workers)
-        source_knn = source_knn.reshape(len(source), kk)
-        keep &= (source_knn[nearest] == target_index[:, None]).any(axis=1)
-    return nearest[keep].astype(np.int64), target_index[keep], distance[keep]
+        # Few queries (the model's points) against many scene points: a k-d tree beats brute
+        # force here, unlike in the other direction.
+        kk = int(min(mutual_k, len(scene)))
+        _, model_knn = cKDTree(scene).query(model, k=kk, workers=workers)
+        model_knn = model_knn.reshape(len(model), kk)
+        keep &= (model_knn[nearest] == scene_rows[:, None]).any(axis=1)
+    return nearest[keep].astype(np.int64), scene_rows[keep], distance[keep]
 
 
 def _normals_of(cloud: PointCloud, resolution: float, config: FpfhConfig, workers: int) -> np.ndarray:
@@ -152,36 +152,36 @@ def _normals_of(cloud: PointCloud, resolution: float, config: FpfhConfig, worker
 @stage(
     "fpfh_matching",
     version="1",
-    inputs={"source": PointCloud, "target": PointCloud},
-    outputs={"correspondences": Correspondences, "source_features": Features, "target_features": Features},
+    inputs={"model": PointCloud, "scene": PointCloud},
+    outputs={"correspondences": Correspondences, "model_features": Features, "scene_features": Features},
     config=FpfhConfig,
 )
-def fpfh_matching(config: FpfhConfig, source: PointCloud, target: PointCloud) -> dict:
-    """FPFH on source (model_coarse, N points) and target (scene_coarse, M points), then matching.
+def fpfh_matching(config: FpfhConfig, model: PointCloud, scene: PointCloud) -> dict:
+    """FPFH on model (model_coarse, N points) and scene (scene_coarse, M points), then matching.
 
     Returns correspondences (score = cosine similarity of the descriptors, in [0, 1]) and the
     (N, 33) / (M, 33) float32 L2-normalised descriptors that were matched.
     """
-    _check(config, source, target)
-    resolution = config.resolution if config.resolution > 0 else ops.point_resolution(target.points)
+    _check(config, model, scene)
+    resolution = config.resolution if config.resolution > 0 else ops.point_resolution(scene.points)
     if resolution <= 0:
-        raise ValueError("fpfh_matching: the target's points all coincide; set fpfh_matching.resolution explicitly")
+        raise ValueError("fpfh_matching: the scene's points all coincide; set fpfh_matching.resolution explicitly")
     radius = config.radius_factor * resolution
-    source_descriptors = fpfh_descriptors(
-        source.points, _normals_of(source, resolution, config, config.workers), radius, config.max_nn
+    model_descriptors = fpfh_descriptors(
+        model.points, _normals_of(model, resolution, config, config.workers), radius, config.max_nn
     )
-    target_descriptors = fpfh_descriptors(
-        target.points, _normals_of(target, resolution, config, config.workers), radius, config.max_nn
+    scene_descriptors = fpfh_descriptors(
+        scene.points, _normals_of(scene, resolution, config, config.workers), radius, config.max_nn
     )
-    source_index, target_index, distance = match_descriptors(
-        source_descriptors, target_descriptors, config.mode, config.mutual_k, config.ratio, config.workers
+    model_rows, scene_rows, distance = match_descriptors(
+        model_descriptors, scene_descriptors, config.mode, config.mutual_k, config.ratio, config.workers
     )
     # For unit vectors |a - b|^2 = 2 - 2 cos, so this is the cosine similarity, in [0, 1] for
     # non-negative histograms.
     score = np.clip(1.0 - 0.5 * distance**2, 0.0, 1.0)
     keep = score >= config.min_score
     return {
-        "correspondences": Correspondences(source_index[keep], target_index[keep], score[keep]),
-        "source_features": Features(source_descriptors),
-        "target_features": Features(target_descriptors),
+        "correspondences": Correspondences(model_rows[keep], scene_rows[keep], score[keep]),
+        "model_features": Features(model_descriptors),
+        "scene_features": Features(scene_descriptors),
     }

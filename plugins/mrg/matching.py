@@ -1,6 +1,6 @@
 """``mrg_matching``: the MRG network as a pipeline stage.
 
-source (the CAD model's coarse cloud, ``preprocess.model_coarse``), target (the scan's coarse
+model (the CAD model's coarse cloud, ``preprocess.model_coarse``), scene (the scan's coarse
 cloud, ``preprocess.scene_coarse``) and optionally weights -> hypotheses (one pose per candidate
 instance, for ``filter_optimize``) and correspondences (the dense matches they came from). Without
 a wired ``weights`` port it reads ``checkpoint`` itself (weights.py); runtime.py picks its threads
@@ -116,13 +116,13 @@ def _check(config: MRGMatchingConfig) -> None:
 @stage(
     "mrg_matching",
     version="1",
-    inputs={"source": PointCloud, "target": PointCloud, "weights": NetworkWeights},
+    inputs={"model": PointCloud, "scene": PointCloud, "weights": NetworkWeights},
     outputs={"hypotheses": InstanceHypotheses, "correspondences": Correspondences},
     config=MRGMatchingConfig,
     source_files=("checkpoint",),
     optional_inputs=("weights",),
 )
-def mrg_matching(config: MRGMatchingConfig, source: PointCloud, target: PointCloud,
+def mrg_matching(config: MRGMatchingConfig, model: PointCloud, scene: PointCloud,
                  weights: NetworkWeights | None = None) -> dict:
     """The MRG network (backbone, instance-focused transformer, IHG, fine matching, weighted SVD).
 
@@ -130,7 +130,7 @@ def mrg_matching(config: MRGMatchingConfig, source: PointCloud, target: PointClo
         applied), one per candidate instance that had >= min_correspondences dense matches, best
         ``num_hypotheses`` by score; score = summed confidence of the dense correspondences (of all
         candidates) within inlier_threshold of the pose, inlier_counts = their number.
-    correspondences: dense matches of all candidates, rows of ``source`` / ``target``; score is
+    correspondences: dense matches of all candidates, rows of ``model`` / ``scene``; score is
         the optimal-transport assignment probability in [0, 1] (best over candidates).
     """
     import torch
@@ -140,10 +140,10 @@ def mrg_matching(config: MRGMatchingConfig, source: PointCloud, target: PointClo
     _check(config)
     precision = runtime.resolve_precision(config.precision, config.device)
     if weights is not None:
-        model, trained = model_from_weights(weights, "mrg_matching.weights", config.device, precision)
+        network, trained = model_from_weights(weights, "mrg_matching.weights", config.device, precision)
         origin = f"weights '{weights.metadata.get('source', 'input')}'"
     elif config.checkpoint:
-        model, trained = load_model(config.checkpoint, config.device, precision)
+        network, trained = load_model(config.checkpoint, config.device, precision)
         origin = f"checkpoint '{config.checkpoint}'"
     else:
         raise ValueError("mrg_matching: no network: wire its weights input (an mrg_weights or train_mrg node) "
@@ -162,14 +162,14 @@ def mrg_matching(config: MRGMatchingConfig, source: PointCloud, target: PointClo
     runs = []
     try:
         # The scan's inputs are built once and paired with the model in each orientation.
-        target_inputs = cloud_inputs(target.points, cfg, None, config.workers)
+        scene_inputs = cloud_inputs(scene.points, cfg, None, config.workers)
         for rotation in model_orientations(config.orientations):
-            source_inputs = cloud_inputs(source.points.astype(np.float64) @ rotation.T, cfg, None, config.workers)
-            batch = to_device(pair_batch(source_inputs, target_inputs), config.device)
+            model_inputs = cloud_inputs(model.points.astype(np.float64) @ rotation.T, cfg, None, config.workers)
+            batch = to_device(pair_batch(model_inputs, scene_inputs), config.device)
             if not runs:  # the first network run: the inputs have been built, the probe has sampled
                 torch.set_num_threads(config.threads or probe.threads())
             with torch.inference_mode():  # no autograd bookkeeping; the modules take their inference paths
-                out = model(batch, cfg)
+                out = network(batch, cfg)
             runs.append(_run_outputs(out, batch, rotation))
     finally:
         torch.set_num_threads(threads)
@@ -180,27 +180,27 @@ def mrg_matching(config: MRGMatchingConfig, source: PointCloud, target: PointClo
     scores = np.concatenate([run["scores"] for run in kept])
     order = np.argsort(-scores, kind="stable")[: config.num_hypotheses]
     local = np.concatenate([run["transforms"] for run in kept])[order]
-    transforms = local_to_world(local, source.origin, target.origin)
+    transforms = local_to_world(local, model.origin, scene.origin)
     inlier_counts = np.concatenate([run["inlier_counts"] for run in kept])[order]
     hypotheses = InstanceHypotheses(transforms.reshape(-1, 4, 4), scores[order], inlier_counts)
 
-    src_rows = np.concatenate([run["src_rows"] for run in kept])
-    tgt_rows = np.concatenate([run["tgt_rows"] for run in kept])
+    model_rows = np.concatenate([run["model_rows"] for run in kept])
+    scene_rows = np.concatenate([run["scene_rows"] for run in kept])
     score = np.concatenate([run["corr_scores"] for run in kept])
     # Two dense points can share their nearest input row (and orientations can repeat a match):
     # keep one pair per row pair, best score first.
-    key = src_rows * (len(target) + 1) + tgt_rows
+    key = model_rows * (len(scene) + 1) + scene_rows
     order = np.lexsort((-score, key))
     first = np.r_[True, key[order][1:] != key[order][:-1]] if len(key) else np.zeros(0, bool)
     pick = order[first]
-    correspondences = Correspondences(src_rows[pick], tgt_rows[pick], np.clip(score[pick], 0.0, 1.0))
+    correspondences = Correspondences(model_rows[pick], scene_rows[pick], np.clip(score[pick], 0.0, 1.0))
     return {"hypotheses": hypotheses, "correspondences": correspondences}
 
 
 def _run_outputs(out: dict, batch: dict, rotation: np.ndarray) -> dict:
     """One network run as numpy: transforms (H, 4, 4) local model -> local scene with the model's
     ``rotation`` folded in (so they apply to the unrotated model), scores (H,), inlier_counts (H,),
-    and the dense matches as input rows src_rows / tgt_rows (C,) with corr_scores (C,) float32."""
+    and the dense matches as input rows model_rows / scene_rows (C,) with corr_scores (C,) float32."""
     turn = np.eye(4)
     turn[:3, :3] = rotation
     corr = out["correspondences"]
@@ -208,7 +208,7 @@ def _run_outputs(out: dict, batch: dict, rotation: np.ndarray) -> dict:
         "transforms": out["transforms"].double().cpu().numpy().reshape(-1, 4, 4) @ turn,
         "scores": out["scores"].double().cpu().numpy(),
         "inlier_counts": out["inlier_counts"].cpu().numpy(),
-        "src_rows": batch["src"]["input_index"].cpu().numpy()[corr["src"].cpu().numpy()],
-        "tgt_rows": batch["tgt"]["input_index"].cpu().numpy()[corr["tgt"].cpu().numpy()],
+        "model_rows": batch["src"]["input_index"].cpu().numpy()[corr["src"].cpu().numpy()],
+        "scene_rows": batch["tgt"]["input_index"].cpu().numpy()[corr["tgt"].cpu().numpy()],
         "corr_scores": corr["score"].cpu().numpy().astype(np.float32),
     }

@@ -11,6 +11,7 @@ plugin's public signatures are used, so an older checkout runs it too.
 
 from __future__ import annotations
 
+import inspect
 import json
 import sys
 import time
@@ -34,14 +35,14 @@ def build_workload(path: Path) -> None:
     keep = np.sort(rng.choice(len(demo.scene_points), SCAN_POINTS, replace=False))
     scene = demo.scene_points[keep].astype(np.float32)
     poses = demo.gt_poses[: int(np.sum(np.asarray(demo.gt_model_names) == demo.robot_name))]
-    source = demo.model_vertices[rng.choice(len(demo.model_vertices), 2000, replace=False)]
-    source_index = rng.integers(0, len(source), LINES)
-    placed = source[source_index[: LINES // 2]] @ poses[0][:3, :3].T + poses[0][:3, 3]
-    target = np.concatenate([placed, scene[rng.integers(0, len(scene), LINES - LINES // 2)]]).astype(np.float32)
+    model_cloud = demo.model_vertices[rng.choice(len(demo.model_vertices), 2000, replace=False)]
+    model_rows = rng.integers(0, len(model_cloud), LINES)
+    placed = model_cloud[model_rows[: LINES // 2]] @ poses[0][:3, :3].T + poses[0][:3, 3]
+    scene_cloud = np.concatenate([placed, scene[rng.integers(0, len(scene), LINES - LINES // 2)]]).astype(np.float32)
     corners = demo.model_vertices[demo.model_faces].reshape(-1, 3).astype(np.float32)
     np.savez(path, scene=scene, vertices=corners, faces=np.arange(len(corners)).reshape(-1, 3),
-             poses=poses, visible=demo.visible_fraction[: len(poses)], source=source.astype(np.float32),
-             target=target, source_index=source_index, target_index=np.arange(LINES))
+             poses=poses, visible=demo.visible_fraction[: len(poses)], model_cloud=model_cloud.astype(np.float32),
+             scene_cloud=scene_cloud, model_rows=model_rows, scene_rows=np.arange(LINES))
 
 
 def stage_inputs(path: Path) -> tuple[dict, dict]:
@@ -55,12 +56,13 @@ def stage_inputs(path: Path) -> tuple[dict, dict]:
                                   np.full(count, 0.004), np.arange(1000, 1000 + count))
     scene = PointCloud(data["scene"])
     model = TriangleMesh(data["vertices"], data["faces"], name="ur10")
-    matches = Correspondences(data["source_index"], data["target_index"], np.ones(len(data["target_index"])))
+    matches = Correspondences(data["model_rows"], data["scene_rows"], np.ones(len(data["scene_rows"])))
     truth = GroundTruth(poses, data["visible"])
     metrics = Metrics({"recall_o2o": 1.0, "precision_o2o": 1.0, "f1_o2o": 1.0}, np.zeros(count), np.zeros(count),
                       np.arange(count))
     sim = {"registrations": [registrations], "scene": scene, "model": [model], "correspondences": [matches],
-           "correspondence_source": [PointCloud(data["source"])], "correspondence_target": [PointCloud(data["target"])]}
+           "correspondence_model": [PointCloud(data["model_cloud"])],
+           "correspondence_scene": [PointCloud(data["scene_cloud"])]}
     report = {"registrations": [registrations], "scene": scene, "model": [model], "ground_truth": truth,
               "metrics": metrics}
     return sim, report
@@ -86,6 +88,9 @@ def main(workload: str, cache_dir: str) -> None:
     from plugins.export.sim import ExportSimConfig, export_sim
 
     sim_inputs, report_inputs = stage_inputs(Path(workload))
+    if "correspondence_source" in inspect.signature(export_sim).parameters:  # a checkout before the model/scene ports
+        sim_inputs["correspondence_source"] = sim_inputs.pop("correspondence_model")
+        sim_inputs["correspondence_target"] = sim_inputs.pop("correspondence_scene")
     seconds = {}
     with _active_cache(cache_dir):
         for name, call in (("sim", lambda: export_sim(ExportSimConfig(), **sim_inputs)),

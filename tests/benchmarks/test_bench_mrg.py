@@ -31,7 +31,7 @@ def demo_clouds():
     return out["model_coarse"], out["scene_coarse"]
 
 
-def _parts(config, source, target) -> dict:
+def _parts(config, model, scene) -> dict:
     """Seconds of each part of one forward (the stage's steps, run one by one)."""
     import torch
 
@@ -42,32 +42,32 @@ def _parts(config, source, target) -> dict:
 
     from plugins.mrg.runtime import resolve_precision, resolve_threads
 
-    model, trained = load_model(config.checkpoint, precision=resolve_precision(config.precision))
+    network, trained = load_model(config.checkpoint, precision=resolve_precision(config.precision))
     cfg = dataclasses.replace(trained, **{name: getattr(config, name) for name in INFERENCE_FIELDS})
     seconds = {}
     threads = torch.get_num_threads()
     torch.set_num_threads(resolve_threads(config.threads))
     try:
         start = time.perf_counter()
-        batch = build_inputs(source.points, target.points, cfg, workers=config.workers)
+        batch = build_inputs(model.points, scene.points, cfg, workers=config.workers)
         seconds["inputs"] = time.perf_counter() - start
         src, tgt, lengths = batch["src"], batch["tgt"], batch["backbone"]["lengths"]
         with torch.inference_mode():
             start = time.perf_counter()
-            coarse, fine = model.backbone(batch["backbone"])
+            coarse, fine = network.backbone(batch["backbone"])
             seconds["backbone"] = time.perf_counter() - start
             n_coarse, n_fine = int(lengths[cfg.coarse_level, 0]), int(lengths[0, 0])
             start = time.perf_counter()
-            out = model.transformer(coarse[:n_coarse], coarse[n_coarse:], src, tgt, cfg.tau)
+            out = network.transformer(coarse[:n_coarse], coarse[n_coarse:], src, tgt, cfg.tau)
             seconds["transformer"] = time.perf_counter() - start
             start = time.perf_counter()
             seeds = generate_hypotheses(out["feats_p"], out["feats_q"], tgt["coarse_points"], tgt["knn"], out["mask"],
                                         cfg.num_correspondences, cfg.use_ihg, cfg.grow_fraction)
             seconds["ihg"] = time.perf_counter() - start
             start = time.perf_counter()
-            matched = model.fine_matching.match(seeds["src"], seeds["tgt"], fine[:n_fine], fine[n_fine:], src, tgt,
+            matched = network.fine_matching.match(seeds["src"], seeds["tgt"], fine[:n_fine], fine[n_fine:], src, tgt,
                                                 out["mask"], cfg)
-            model.fine_matching.hypotheses(matched, src, tgt, cfg)
+            network.fine_matching.hypotheses(matched, src, tgt, cfg)
             seconds["fine_matching"] = time.perf_counter() - start
     finally:
         torch.set_num_threads(threads)
@@ -82,12 +82,12 @@ def test_mrg_matching_demo_cell(benchmark, demo_clouds, threads, precision):
     from plugins.mrg.matching import mrg_matching, MRGMatchingConfig
     from plugins.mrg.runtime import resolve_threads
 
-    source, target = demo_clouds
+    model, scene = demo_clouds
     config = MRGMatchingConfig(threads=threads, precision=precision)
-    mrg_matching(config, source=source, target=target)  # loads the model once (cached per process)
-    result = benchmark.pedantic(lambda: mrg_matching(config, source=source, target=target), rounds=3, iterations=1)
+    mrg_matching(config, model=model, scene=scene)  # loads the network once (cached per process)
+    result = benchmark.pedantic(lambda: mrg_matching(config, model=model, scene=scene), rounds=3, iterations=1)
     assert len(result["hypotheses"]) > 0
     benchmark.extra_info["threads_used"] = resolve_threads(threads)
-    benchmark.extra_info["parts"] = _parts(config, source, target)
+    benchmark.extra_info["parts"] = _parts(config, model, scene)
     benchmark.extra_info["load_average"] = [round(value, 2) for value in os.getloadavg()]
     print("MRG", benchmark.extra_info)

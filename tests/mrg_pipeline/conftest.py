@@ -58,11 +58,11 @@ class MatchConfig:
     pass
 
 
-@stage("toy_match", version="1", inputs={"source": PointCloud, "target": PointCloud},
+@stage("toy_match", version="1", inputs={"model": PointCloud, "scene": PointCloud},
        outputs={"correspondences": Correspondences}, config=MatchConfig, registry=TOY)
-def toy_match(config: MatchConfig, source: PointCloud, target: PointCloud) -> dict:
+def toy_match(config: MatchConfig, model: PointCloud, scene: PointCloud) -> dict:
     CALLS.append("toy_match")
-    n = min(len(source), len(target))
+    n = min(len(model), len(scene))
     return {"correspondences": Correspondences(np.arange(n), np.arange(n), np.ones(n))}
 
 

@@ -44,7 +44,7 @@ def test_every_type_roundtrips_exactly(tmp_path):
     np.testing.assert_array_equal(loaded["cloud"].origin, cloud.origin)
     assert loaded["bare"].normals is None and loaded["bare"].labels is None
     assert loaded["mesh"].name == "ur10" and loaded["mesh"].faces.tolist() == [[0, 1, 2], [1, 2, 3]]
-    np.testing.assert_array_equal(loaded["matches"].target_index, [5, 4, 3])
+    np.testing.assert_array_equal(loaded["matches"].scene_rows, [5, 4, 3])
     np.testing.assert_array_equal(loaded["registrations"].transforms, transforms)
     np.testing.assert_array_equal(loaded["truth"].visible_fraction, [0.7, 0.4])
     assert loaded["metrics"].scalars == {"recall": 1.0}

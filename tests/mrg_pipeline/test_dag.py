@@ -35,7 +35,7 @@ def test_unknown_source_port_is_named(toy):
 
 def test_mistyped_port_is_named(toy):
     config = toy.chain()
-    config["match"] = {"stage": "toy_match", "inputs": {"source": "make.cloud", "target": "make.cloud"}}
+    config["match"] = {"stage": "toy_match", "inputs": {"model": "make.cloud", "scene": "make.cloud"}}
     config["bad"] = {"stage": "toy_shift", "inputs": {"cloud": "match.correspondences"}}
     with pytest.raises(PipelineError, match=r"node 'bad': input 'cloud' expects PointCloud but "
                                             r"'match.correspondences' produces Correspondences"):
@@ -63,7 +63,7 @@ def test_wrongly_typed_config_value(toy):
 def test_cycle_is_reported_with_its_path(toy):
     config = {
         "make": {"stage": "toy_make"},
-        "a": {"stage": "toy_match", "inputs": {"source": "make.cloud", "target": "c.cloud"}},
+        "a": {"stage": "toy_match", "inputs": {"model": "make.cloud", "scene": "c.cloud"}},
         "b": {"stage": "toy_shift", "inputs": {"cloud": "c.cloud"}},
         "c": {"stage": "toy_shift", "inputs": {"cloud": "b.cloud"}},
     }

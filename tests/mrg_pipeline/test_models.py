@@ -17,10 +17,10 @@ def _config(model="a.stl", **input_fields) -> dict:
         "input": {"stage": "load_inputs", "scene": "scan.ply", "model": model, **input_fields},
         "preprocess": {"stage": "preprocess", "inputs": {"scene": "input.scene", "model": "input.model"}},
         "correspondences": {"stage": "fpfh_matching",
-                            "inputs": {"source": "preprocess.model_coarse", "target": "preprocess.scene_coarse"}},
+                            "inputs": {"model": "preprocess.model_coarse", "scene": "preprocess.scene_coarse"}},
         "estimator": {"stage": "sequential_ransac",
                       "inputs": {"correspondences": "correspondences.correspondences",
-                                 "source": "preprocess.model_coarse", "target": "preprocess.scene_coarse"}},
+                                 "model": "preprocess.model_coarse", "scene": "preprocess.scene_coarse"}},
         "filter": {"stage": "filter_optimize",
                    "inputs": {"hypotheses": "estimator.hypotheses", "model": "preprocess.model_coarse",
                               "scene": "preprocess.scene_coarse", "model_fine": "preprocess.model_fine",
@@ -31,8 +31,8 @@ def _config(model="a.stl", **input_fields) -> dict:
         "sim": {"stage": "export_sim",
                 "inputs": {"registrations": "filter.registrations", "scene": "input.scene", "model": "input.model",
                            "correspondences": "correspondences.correspondences",
-                           "correspondence_source": "preprocess.model_coarse",
-                           "correspondence_target": "preprocess.scene_coarse"}},
+                           "correspondence_model": "preprocess.model_coarse",
+                           "correspondence_scene": "preprocess.scene_coarse"}},
         "multi_model": {
             "per_model": ["preprocess", "correspondences", "estimator", "filter"],
             "gather": {"name": "instances", "replaces": "filter.registrations",
@@ -74,7 +74,7 @@ def test_two_models_repeat_the_chain_and_fan_in_the_exports():
     # model after model, every port in the same order
     assert expanded["sim"]["inputs"]["correspondences"] == ["correspondences_ur10.correspondences",
                                                           "correspondences_ur5.correspondences"]
-    assert expanded["sim"]["inputs"]["correspondence_source"] == ["preprocess_ur10.model_coarse",
+    assert expanded["sim"]["inputs"]["correspondence_model"] == ["preprocess_ur10.model_coarse",
                                                                 "preprocess_ur5.model_coarse"]
 
 
@@ -189,13 +189,13 @@ def test_two_robot_types_in_one_scan_end_to_end(tmp_path):
 
 def test_nodes_between_the_model_and_a_listed_node_are_per_model_too():
     config = _config(model=["ur10.stl", "ur5.stl"])
-    config["estimator_ppf"] = {"stage": "ppf", "inputs": {"correspondences": None, "source": "preprocess.model_coarse",
-                                                          "target": "preprocess.scene_coarse"}}
+    config["estimator_ppf"] = {"stage": "ppf", "inputs": {"correspondences": None, "model": "preprocess.model_coarse",
+                                                          "scene": "preprocess.scene_coarse"}}
     config["estimator"] = {"stage": "union_hypotheses",
                            "inputs": {"hypotheses": ["estimator_sac.hypotheses", "estimator_ppf.hypotheses"]}}
     config["estimator_sac"] = {"stage": "sequential_ransac",
                                "inputs": {"correspondences": "correspondences.correspondences",
-                                          "source": "preprocess.model_coarse", "target": "preprocess.scene_coarse"}}
+                                          "model": "preprocess.model_coarse", "scene": "preprocess.scene_coarse"}}
     config["unrelated"] = {"stage": "preprocess", "inputs": {"scene": "input.scene", "model": "input.model"}}
     expanded = expand_models(config)
     assert {"estimator_ppf_ur5", "estimator_sac_ur10", "estimator_ur5"} <= set(expanded)

@@ -105,7 +105,7 @@ def make_run_dir(root: Path) -> Path:
     config = {"input": {"stage": "load_inputs", "inputs": {}},
               "preprocess": {"stage": "preprocess", "inputs": {"scene": "input.scene", "model": "input.model"}},
               "estimator": {"stage": "mrg_matching",
-                            "inputs": {"source": "preprocess.model_coarse", "target": "preprocess.scene_coarse"}},
+                            "inputs": {"model": "preprocess.model_coarse", "scene": "preprocess.scene_coarse"}},
               "filter": {"stage": "filter_optimize", "inputs": {"hypotheses": "estimator.hypotheses",
                                                                 "scene": "preprocess.scene_coarse"}},
               "export": {"stage": "export_scene", "inputs": {"registrations": "filter.registrations",

@@ -220,7 +220,7 @@ def test_architecture_rows_train_their_own_network_with_the_rows_switches(tmp_pa
         assert trainer.spec.name == "train_mrg"
         assert estimator.wiring["weights"] == ("mrg_weights", "weights")
         # the file inputs stay as the estimator config wrote them (inputs merged, not replaced)
-        assert estimator.wiring["source"] == ("preprocess", "model_coarse")
+        assert estimator.wiring["model"] == ("preprocess", "model_coarse")
         assert estimator.config.checkpoint == ""
         for name in ("use_ift", "use_ram", "use_nmm", "embedding_ram", "embedding_nmm"):
             # null: the matcher takes the trained network's own switch

@@ -62,8 +62,8 @@ def test_reads_scene_model_truth_and_correspondences(sample):
         assert out["ground_truth"].known and np.isnan(out["ground_truth"].visible_fraction).all()
         # the correspondences index model_points / scene of this pair and are right under trans[0]
         c = out["correspondences"]
-        src = out["model_points"].points[c.source_index].astype(np.float64)
-        tgt = out["scene"].points[c.target_index].astype(np.float64)
+        src = out["model_points"].points[c.model_rows].astype(np.float64)
+        tgt = out["scene"].points[c.scene_rows].astype(np.float64)
         np.testing.assert_allclose(src @ trans[0, :3, :3].T + trans[0, :3, 3], tgt, atol=1e-5)
 
 
@@ -117,6 +117,6 @@ def test_pipeline_accepts_the_pair_and_pointclm_correspondences(sample, compose_
     # the documented rewiring: the estimator on PointCLM's correspondences instead of FPFH's
     rewired = build_pipeline(compose_config([
         *base, "+experiment=learning_free", "estimator=sequential_ransac",
-        "estimator.inputs.correspondences=input.correspondences", "estimator.inputs.source=input.model_points",
-        "estimator.inputs.target=input.scene", "sim.inputs.correspondences=input.correspondences"]))
+        "estimator.inputs.correspondences=input.correspondences", "estimator.inputs.model=input.model_points",
+        "estimator.inputs.scene=input.scene", "sim.inputs.correspondences=input.correspondences"]))
     assert rewired.nodes["estimator"].wiring["correspondences"] == ("input", "correspondences")

@@ -16,26 +16,26 @@ def planted_problem(model: PointCloud, seed: int = 5, per_instance: int = 150, o
                     noise: float = 0.003):
     """Three copies of ``model`` 3 m apart plus clutter; ``per_instance`` true pairs each, the rest
     (``outlier_fraction`` of all correspondences) random pairs. Returns (correspondences, model,
-    target, world-frame truth (3, 4, 4))."""
+    scene, world-frame truth (3, 4, 4))."""
     rng = np.random.default_rng(seed)
     motions = np.stack([make_transform(Rotation.from_euler("zyx", angles, degrees=True).as_matrix(), offset)
                         for angles, offset in PLANTED_MOTIONS])
     copies = [transform_points(m, model.points) + rng.normal(0, noise, (len(model), 3)) for m in motions]
     clutter = rng.random((1500, 3)) * [5, 5, 1.5] - [1, 1, 0]
-    target = PointCloud(np.concatenate(copies + [clutter]), origin=np.array([100.0, 200.0, 0.0]))
-    source_index, target_index = [], []
+    scene = PointCloud(np.concatenate(copies + [clutter]), origin=np.array([100.0, 200.0, 0.0]))
+    model_rows, scene_rows = [], []
     for j in range(len(motions)):
         rows = rng.choice(len(model), per_instance, replace=False)
-        source_index.append(rows)
-        target_index.append(rows + j * len(model))
+        model_rows.append(rows)
+        scene_rows.append(rows + j * len(model))
     inliers = per_instance * len(motions)
     outliers = int(round(inliers / (1.0 - outlier_fraction))) - inliers
-    source_index.append(rng.integers(0, len(model), outliers))
-    target_index.append(rng.integers(0, len(target), outliers))
+    model_rows.append(rng.integers(0, len(model), outliers))
+    scene_rows.append(rng.integers(0, len(scene), outliers))
     order = rng.permutation(inliers + outliers)  # no method may rely on the inliers coming first
-    correspondences = Correspondences(np.concatenate(source_index)[order], np.concatenate(target_index)[order],
+    correspondences = Correspondences(np.concatenate(model_rows)[order], np.concatenate(scene_rows)[order],
                                       rng.random(inliers + outliers))
-    return correspondences, model, target, local_to_world(motions, model.origin, target.origin)
+    return correspondences, model, scene, local_to_world(motions, model.origin, scene.origin)
 
 
 @pytest.fixture(scope="session")
@@ -47,9 +47,9 @@ def planted_motions(toy_preprocessed):
 @pytest.fixture(scope="session")
 def noise_only(planted_motions):
     """300 random correspondences between the planted problem's clouds: no motion has support."""
-    _, model, target, _ = planted_motions
+    _, model, scene, _ = planted_motions
     rng = np.random.default_rng(0)
-    return Correspondences(rng.integers(0, len(model), 300), rng.integers(0, len(target), 300), np.ones(300))
+    return Correspondences(rng.integers(0, len(model), 300), rng.integers(0, len(scene), 300), np.ones(300))
 
 
 @pytest.fixture(scope="session")

@@ -34,7 +34,7 @@ def test_rollout_state_only_grows_and_each_step_gains_what_it_adds(planted_motio
 
 def test_shipped_checkpoint_recovers_three_planted_motions(planted_motions, assert_recovers):
     correspondences, model, target, truth = planted_motions
-    hypotheses = consac(ConsacConfig(), correspondences=correspondences, source=model, target=target)["hypotheses"]
+    hypotheses = consac(ConsacConfig(), correspondences=correspondences, model=model, scene=target)["hypotheses"]
     assert_recovers(hypotheses, truth)
 
 
@@ -71,7 +71,7 @@ def test_training_writes_a_loadable_checkpoint(planted_motions, tmp_path, monkey
 def test_bad_config_and_checkpoint_fail_with_the_field(planted_motions, tmp_path):
     correspondences, model, target, _ = planted_motions
     with pytest.raises(ValueError, match="consac: outer, max_instances and hypotheses"):
-        consac(ConsacConfig(hypotheses=0), correspondences=correspondences, source=model, target=target)
+        consac(ConsacConfig(hypotheses=0), correspondences=correspondences, model=model, scene=target)
     with pytest.raises(ValueError, match="consac.checkpoint: no checkpoint"):
-        consac(ConsacConfig(checkpoint=str(tmp_path / "none.pt")), correspondences=correspondences, source=model,
-               target=target)
+        consac(ConsacConfig(checkpoint=str(tmp_path / "none.pt")), correspondences=correspondences, model=model,
+               scene=target)

@@ -33,40 +33,40 @@ def test_shrink_to_clique_drops_the_loosely_connected():
 
 
 def test_recovers_three_planted_motions(planted_motions, assert_recovers):
-    correspondences, model, target, truth = planted_motions
-    hypotheses = ecc(ECCConfig(), correspondences=correspondences, source=model, target=target)["hypotheses"]
+    correspondences, model, scene, truth = planted_motions
+    hypotheses = ecc(ECCConfig(), correspondences=correspondences, model=model, scene=scene)["hypotheses"]
     assert_recovers(hypotheses, truth, top=3)
     assert (hypotheses.inlier_counts[:3] >= 120).all()
 
 
 def test_same_input_same_hypotheses(planted_motions):
-    correspondences, model, target, _ = planted_motions
-    first = ecc(ECCConfig(), correspondences=correspondences, source=model, target=target)["hypotheses"]
-    second = ecc(ECCConfig(), correspondences=correspondences, source=model, target=target)["hypotheses"]
+    correspondences, model, scene, _ = planted_motions
+    first = ecc(ECCConfig(), correspondences=correspondences, model=model, scene=scene)["hypotheses"]
+    second = ecc(ECCConfig(), correspondences=correspondences, model=model, scene=scene)["hypotheses"]
     np.testing.assert_array_equal(first.transforms, second.transforms)
 
 
 def test_noise_and_empty_input_give_no_instances(planted_motions, noise_only):
-    _, model, target, _ = planted_motions
-    noise = ecc(ECCConfig(), correspondences=noise_only, source=model, target=target)["hypotheses"]
+    _, model, scene, _ = planted_motions
+    noise = ecc(ECCConfig(), correspondences=noise_only, model=model, scene=scene)["hypotheses"]
     assert (noise.inlier_counts < 20).all()
     empty = Correspondences(np.zeros(0), np.zeros(0), np.zeros(0))
-    assert len(ecc(ECCConfig(), correspondences=empty, source=model, target=target)["hypotheses"]) == 0
+    assert len(ecc(ECCConfig(), correspondences=empty, model=model, scene=scene)["hypotheses"]) == 0
 
 
 def test_bad_input_raises_a_clear_error(planted_motions):
-    correspondences, model, target, _ = planted_motions
+    correspondences, model, scene, _ = planted_motions
     with pytest.raises(ValueError, match="clique_ratio"):
-        ecc(ECCConfig(clique_ratio=1.5), correspondences=correspondences, source=model, target=target)
+        ecc(ECCConfig(clique_ratio=1.5), correspondences=correspondences, model=model, scene=scene)
     bad = Correspondences(np.array([-1, 1, 2]), np.array([0, 1, 2]), np.ones(3))
-    with pytest.raises(ValueError, match="ecc: correspondences.source_index"):
-        ecc(ECCConfig(), correspondences=bad, source=model, target=target)
+    with pytest.raises(ValueError, match="ecc: correspondences.model_rows"):
+        ecc(ECCConfig(), correspondences=bad, model=model, scene=scene)
 
 
 def test_max_correspondences_keeps_the_best_matches(planted_motions):
     from plugins.estimators.multi_common import prepare
 
-    correspondences, model, target, _ = planted_motions
-    problem = prepare("ecc", correspondences, model, target, 0.0, 2.0, max_correspondences=100)
+    correspondences, model, scene, _ = planted_motions
+    problem = prepare("ecc", correspondences, model, scene, 0.0, 2.0, max_correspondences=100)
     assert len(problem) == 100 and (np.diff(problem.index) > 0).all()
     assert problem.weights.min() >= np.sort(correspondences.score)[-100]

@@ -15,9 +15,9 @@ from plugins.estimators.train_data import TrainingProblem, label_correspondences
 
 
 def planted_training_problem(planted) -> TrainingProblem:
-    correspondences, model, target, truth = planted
-    problem = common.prepare("test", correspondences, model, target, 0.0, 2.0)
-    gt_local = world_to_local(truth, model.origin, target.origin)
+    correspondences, model, scene, truth = planted
+    problem = common.prepare("test", correspondences, model, scene, 0.0, 2.0)
+    gt_local = world_to_local(truth, model.origin, scene.origin)
     labels = label_correspondences(problem.model_corr, problem.scene_corr, gt_local, problem.threshold)
     return TrainingProblem("planted", problem.model_corr.astype(np.float32), problem.scene_corr.astype(np.float32),
                            problem.weights.astype(np.float32), labels, model.points.astype(np.float32),
@@ -51,8 +51,8 @@ def test_embedding_is_unit_length_and_follows_a_permutation_of_the_correspondenc
 
 
 def test_shipped_checkpoint_recovers_three_planted_motions(planted_motions, assert_recovers):
-    correspondences, model, target, truth = planted_motions
-    hypotheses = pointclm(PointCLMConfig(), correspondences=correspondences, source=model, target=target)["hypotheses"]
+    correspondences, model, scene, truth = planted_motions
+    hypotheses = pointclm(PointCLMConfig(), correspondences=correspondences, model=model, scene=scene)["hypotheses"]
     assert_recovers(hypotheses, truth)
 
 
@@ -93,16 +93,16 @@ def test_training_writes_a_loadable_checkpoint(planted_motions, tmp_path, monkey
 
 
 def test_bad_config_and_checkpoint_fail_with_the_field(planted_motions, tmp_path):
-    correspondences, model, target, _ = planted_motions
+    correspondences, model, scene, _ = planted_motions
     with pytest.raises(ValueError, match="pointclm: affinity"):
-        pointclm(PointCLMConfig(affinity="cosine"), correspondences=correspondences, source=model, target=target)
+        pointclm(PointCLMConfig(affinity="cosine"), correspondences=correspondences, model=model, scene=scene)
     with pytest.raises(ValueError, match="pointclm.checkpoint: no checkpoint"):
         pointclm(PointCLMConfig(checkpoint=str(tmp_path / "none.pt")), correspondences=correspondences,
-                 source=model, target=target)
+                 model=model, scene=scene)
     torch.save({"kind": "other"}, tmp_path / "other.pt")
     with pytest.raises(ValueError, match="not a PointCLM embedding checkpoint"):
         pointclm(PointCLMConfig(checkpoint=str(tmp_path / "other.pt")), correspondences=correspondences,
-                 source=model, target=target)
+                 model=model, scene=scene)
 
 
 def test_a_training_problem_saved_under_the_old_field_names_still_loads(planted_motions, tmp_path):

@@ -49,7 +49,7 @@ def test_grid_subsample_keeps_one_point_per_cell():
 @pytest.fixture(scope="module")
 def ppf_result(toy_preprocessed):
     model, scene = toy_preprocessed["model_coarse"], toy_preprocessed["scene_coarse"]
-    return ppf(PPFConfig(), source=model, target=scene)["hypotheses"]
+    return ppf(PPFConfig(), model=model, scene=scene)["hypotheses"]
 
 
 def test_finds_the_three_instances_of_an_asymmetric_mesh(ppf_result, toy_poses, assert_recovers):
@@ -71,18 +71,18 @@ def test_refined_by_the_filter_the_poses_are_tight(ppf_result, toy_preprocessed,
 
 
 def test_same_input_same_hypotheses(toy_preprocessed, ppf_result):
-    again = ppf(PPFConfig(), source=toy_preprocessed["model_coarse"], target=toy_preprocessed["scene_coarse"])
+    again = ppf(PPFConfig(), model=toy_preprocessed["model_coarse"], scene=toy_preprocessed["scene_coarse"])
     np.testing.assert_array_equal(again["hypotheses"].transforms, ppf_result.transforms)
 
 
 def test_needs_normals_and_points(toy_preprocessed):
     model, scene = toy_preprocessed["model_coarse"], toy_preprocessed["scene_coarse"]
     with pytest.raises(ValueError, match="normals"):
-        ppf(PPFConfig(), source=PointCloud(model.points), target=scene)
+        ppf(PPFConfig(), model=PointCloud(model.points), scene=scene)
     with pytest.raises(ValueError, match=">= 3 points"):
-        ppf(PPFConfig(), source=model, target=scene.subset(np.arange(2)))
+        ppf(PPFConfig(), model=model, scene=scene.subset(np.arange(2)))
     with pytest.raises(ValueError, match="angle_bins"):
-        ppf(PPFConfig(angle_bins=2), source=model, target=scene)
+        ppf(PPFConfig(angle_bins=2), model=model, scene=scene)
 
 
 def test_a_scene_without_the_model_gathers_few_votes(toy_preprocessed, ppf_result):
@@ -91,5 +91,5 @@ def test_a_scene_without_the_model_gathers_few_votes(toy_preprocessed, ppf_resul
     # A bare floor: a model face may lie on it, but no pose explains the arm's pairs.
     flat = PointCloud(np.column_stack([rng.random((4000, 2)) * 4, np.zeros(4000)]),
                       normals=np.tile([0.0, 0.0, 1.0], (4000, 1)))
-    hypotheses = ppf(PPFConfig(), source=model, target=flat)["hypotheses"]
+    hypotheses = ppf(PPFConfig(), model=model, scene=flat)["hypotheses"]
     assert hypotheses.inlier_counts.max() < 0.2 * np.sort(ppf_result.inlier_counts)[-3]

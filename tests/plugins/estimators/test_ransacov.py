@@ -24,32 +24,32 @@ def test_greedy_coverage_picks_the_largest_new_cover_first():
 
 
 def test_recovers_three_planted_motions(planted_motions, assert_recovers):
-    correspondences, model, target, truth = planted_motions
-    hypotheses = ransacov(RansaCovConfig(), correspondences=correspondences, source=model, target=target)["hypotheses"]
+    correspondences, model, scene, truth = planted_motions
+    hypotheses = ransacov(RansaCovConfig(), correspondences=correspondences, model=model, scene=scene)["hypotheses"]
     assert_recovers(hypotheses, truth, top=3)
     assert (hypotheses.inlier_counts[:3] >= 120).all()
 
 
 def test_same_seed_same_hypotheses(planted_motions):
-    correspondences, model, target, _ = planted_motions
+    correspondences, model, scene, _ = planted_motions
     config = RansaCovConfig(num_hypotheses=2000)
-    first = ransacov(config, correspondences=correspondences, source=model, target=target)["hypotheses"]
-    second = ransacov(config, correspondences=correspondences, source=model, target=target)["hypotheses"]
+    first = ransacov(config, correspondences=correspondences, model=model, scene=scene)["hypotheses"]
+    second = ransacov(config, correspondences=correspondences, model=model, scene=scene)["hypotheses"]
     np.testing.assert_array_equal(first.transforms, second.transforms)
 
 
 def test_noise_and_empty_input_give_no_instances(planted_motions, noise_only):
-    _, model, target, _ = planted_motions
-    noise = ransacov(RansaCovConfig(), correspondences=noise_only, source=model, target=target)["hypotheses"]
+    _, model, scene, _ = planted_motions
+    noise = ransacov(RansaCovConfig(), correspondences=noise_only, model=model, scene=scene)["hypotheses"]
     assert (noise.inlier_counts < 20).all()
     empty = Correspondences(np.zeros(0), np.zeros(0), np.zeros(0))
-    assert len(ransacov(RansaCovConfig(), correspondences=empty, source=model, target=target)["hypotheses"]) == 0
+    assert len(ransacov(RansaCovConfig(), correspondences=empty, model=model, scene=scene)["hypotheses"]) == 0
 
 
 def test_bad_input_raises_a_clear_error(planted_motions):
-    correspondences, model, target, _ = planted_motions
-    bad = Correspondences(np.array([0, 1, 2]), np.array([0, 1, len(target)]), np.ones(3))
-    with pytest.raises(ValueError, match="ransacov: correspondences.target_index"):
-        ransacov(RansaCovConfig(), correspondences=bad, source=model, target=target)
+    correspondences, model, scene, _ = planted_motions
+    bad = Correspondences(np.array([0, 1, 2]), np.array([0, 1, len(scene)]), np.ones(3))
+    with pytest.raises(ValueError, match="ransacov: correspondences.scene_rows"):
+        ransacov(RansaCovConfig(), correspondences=bad, model=model, scene=scene)
     with pytest.raises(ValueError, match="min_gain"):
-        ransacov(RansaCovConfig(min_gain=1), correspondences=correspondences, source=model, target=target)
+        ransacov(RansaCovConfig(min_gain=1), correspondences=correspondences, model=model, scene=scene)

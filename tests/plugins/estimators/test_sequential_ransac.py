@@ -22,26 +22,26 @@ def planted(toy_preprocessed):
     ])
     copies = [transform_points(m, model.points) + rng.normal(0, 0.003, (len(model), 3)) for m in motions]
     clutter = rng.random((1500, 3)) * [5, 5, 1.5] - [1, 1, 0]
-    target = PointCloud(np.concatenate(copies + [clutter]), origin=np.array([100.0, 200.0, 0.0]))
-    source_index, target_index = [], []
+    scene = PointCloud(np.concatenate(copies + [clutter]), origin=np.array([100.0, 200.0, 0.0]))
+    model_rows, scene_rows = [], []
     for j in range(3):
         rows = rng.choice(len(model), 150, replace=False)
-        source_index.append(rows)
-        target_index.append(rows + j * len(model))
+        model_rows.append(rows)
+        scene_rows.append(rows + j * len(model))
     inliers = 450
     outliers = int(inliers / 0.4) - inliers  # 60 % of all correspondences
-    source_index.append(rng.integers(0, len(model), outliers))
-    target_index.append(rng.integers(0, len(target), outliers))
-    correspondences = Correspondences(np.concatenate(source_index), np.concatenate(target_index),
+    model_rows.append(rng.integers(0, len(model), outliers))
+    scene_rows.append(rng.integers(0, len(scene), outliers))
+    correspondences = Correspondences(np.concatenate(model_rows), np.concatenate(scene_rows),
                                       rng.random(inliers + outliers))
-    world = local_to_world(motions, model.origin, target.origin)
-    return correspondences, model, target, world
+    world = local_to_world(motions, model.origin, scene.origin)
+    return correspondences, model, scene, world
 
 
 def test_recovers_three_planted_motions(planted, pose_errors):
-    correspondences, model, target, truth = planted
-    hypotheses = sequential_ransac(SequentialRansacConfig(), correspondences=correspondences, source=model,
-                                   target=target)["hypotheses"]
+    correspondences, model, scene, truth = planted
+    hypotheses = sequential_ransac(SequentialRansacConfig(), correspondences=correspondences, model=model,
+                                   scene=scene)["hypotheses"]
     assert 3 <= len(hypotheses) <= 8
     te, re = pose_errors(hypotheses.transforms, truth)
     # Each planted motion is found, and found first (they carry the most support).
@@ -53,23 +53,23 @@ def test_recovers_three_planted_motions(planted, pose_errors):
 
 
 def test_same_seed_same_hypotheses(planted):
-    correspondences, model, target, _ = planted
+    correspondences, model, scene, _ = planted
     config = SequentialRansacConfig(samples_per_round=2000)
-    first = sequential_ransac(config, correspondences=correspondences, source=model, target=target)["hypotheses"]
-    second = sequential_ransac(config, correspondences=correspondences, source=model, target=target)["hypotheses"]
+    first = sequential_ransac(config, correspondences=correspondences, model=model, scene=scene)["hypotheses"]
+    second = sequential_ransac(config, correspondences=correspondences, model=model, scene=scene)["hypotheses"]
     np.testing.assert_array_equal(first.transforms, second.transforms)
 
 
 def test_no_support_no_hypotheses(planted):
-    _, model, target, _ = planted
+    _, model, scene, _ = planted
     rng = np.random.default_rng(0)
-    noise = Correspondences(rng.integers(0, len(model), 300), rng.integers(0, len(target), 300), np.ones(300))
-    hypotheses = sequential_ransac(SequentialRansacConfig(), correspondences=noise, source=model, target=target)["hypotheses"]
+    noise = Correspondences(rng.integers(0, len(model), 300), rng.integers(0, len(scene), 300), np.ones(300))
+    hypotheses = sequential_ransac(SequentialRansacConfig(), correspondences=noise, model=model, scene=scene)["hypotheses"]
     assert len(hypotheses) <= 1 and (hypotheses.inlier_counts < 20).all()
 
 
 def test_bad_indices_name_the_wiring(planted):
-    _, model, target, _ = planted
+    _, model, scene, _ = planted
     bad = Correspondences(np.array([0, 1, len(model) + 5]), np.array([0, 1, 2]), np.ones(3))
-    with pytest.raises(ValueError, match="source_index"):
-        sequential_ransac(SequentialRansacConfig(), correspondences=bad, source=model, target=target)
+    with pytest.raises(ValueError, match="model_rows"):
+        sequential_ransac(SequentialRansacConfig(), correspondences=bad, model=model, scene=scene)

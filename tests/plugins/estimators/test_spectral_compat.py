@@ -29,32 +29,32 @@ def test_eigengap_counts_the_blocks_of_a_block_diagonal_similarity():
 
 
 def test_recovers_three_planted_motions(planted_motions, assert_recovers):
-    correspondences, model, target, truth = planted_motions
-    hypotheses = spectral_compat(Config(), correspondences=correspondences, source=model, target=target)["hypotheses"]
+    correspondences, model, scene, truth = planted_motions
+    hypotheses = spectral_compat(Config(), correspondences=correspondences, model=model, scene=scene)["hypotheses"]
     assert_recovers(hypotheses, truth, top=3)
     assert (hypotheses.inlier_counts[:3] >= 120).all()
 
 
 def test_same_seed_same_hypotheses(planted_motions):
-    correspondences, model, target, _ = planted_motions
+    correspondences, model, scene, _ = planted_motions
     config = Config(ransac_samples=500)
-    first = spectral_compat(config, correspondences=correspondences, source=model, target=target)["hypotheses"]
-    second = spectral_compat(config, correspondences=correspondences, source=model, target=target)["hypotheses"]
+    first = spectral_compat(config, correspondences=correspondences, model=model, scene=scene)["hypotheses"]
+    second = spectral_compat(config, correspondences=correspondences, model=model, scene=scene)["hypotheses"]
     np.testing.assert_array_equal(first.transforms, second.transforms)
 
 
 def test_noise_and_empty_input_give_no_instances(planted_motions, noise_only):
-    _, model, target, _ = planted_motions
-    noise = spectral_compat(Config(), correspondences=noise_only, source=model, target=target)["hypotheses"]
+    _, model, scene, _ = planted_motions
+    noise = spectral_compat(Config(), correspondences=noise_only, model=model, scene=scene)["hypotheses"]
     assert (noise.inlier_counts < 20).all()
     empty = Correspondences(np.zeros(0), np.zeros(0), np.zeros(0))
-    assert len(spectral_compat(Config(), correspondences=empty, source=model, target=target)["hypotheses"]) == 0
+    assert len(spectral_compat(Config(), correspondences=empty, model=model, scene=scene)["hypotheses"]) == 0
 
 
 def test_bad_input_raises_a_clear_error(planted_motions):
-    correspondences, model, target, _ = planted_motions
+    correspondences, model, scene, _ = planted_motions
     with pytest.raises(ValueError, match="max_clusters"):
-        spectral_compat(Config(max_clusters=0), correspondences=correspondences, source=model, target=target)
-    with pytest.raises(ValueError, match="spectral_compat: correspondences.target_index"):
-        spectral_compat(Config(), correspondences=Correspondences([0], [len(target) + 1], [1.0]), source=model,
-                        target=target)
+        spectral_compat(Config(max_clusters=0), correspondences=correspondences, model=model, scene=scene)
+    with pytest.raises(ValueError, match="spectral_compat: correspondences.scene_rows"):
+        spectral_compat(Config(), correspondences=Correspondences([0], [len(scene) + 1], [1.0]), model=model,
+                        scene=scene)

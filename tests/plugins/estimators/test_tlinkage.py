@@ -40,35 +40,35 @@ def test_preferences_are_soft_votes_cut_at_the_cutoff():
 
 
 def test_recovers_three_planted_motions(planted_motions, assert_recovers):
-    correspondences, model, target, truth = planted_motions
-    hypotheses = tlinkage(TLinkageConfig(), correspondences=correspondences, source=model, target=target)["hypotheses"]
+    correspondences, model, scene, truth = planted_motions
+    hypotheses = tlinkage(TLinkageConfig(), correspondences=correspondences, model=model, scene=scene)["hypotheses"]
     assert_recovers(hypotheses, truth, top=3)
     assert (hypotheses.inlier_counts[:3] >= 120).all()
     assert ((hypotheses.scores >= 0) & (hypotheses.scores <= 1)).all()
 
 
 def test_same_seed_same_hypotheses(planted_motions):
-    correspondences, model, target, _ = planted_motions
+    correspondences, model, scene, _ = planted_motions
     config = TLinkageConfig(num_hypotheses=1500)
-    first = tlinkage(config, correspondences=correspondences, source=model, target=target)["hypotheses"]
-    second = tlinkage(config, correspondences=correspondences, source=model, target=target)["hypotheses"]
+    first = tlinkage(config, correspondences=correspondences, model=model, scene=scene)["hypotheses"]
+    second = tlinkage(config, correspondences=correspondences, model=model, scene=scene)["hypotheses"]
     np.testing.assert_array_equal(first.transforms, second.transforms)
 
 
 def test_noise_and_empty_input_give_no_instances(planted_motions, noise_only):
-    _, model, target, _ = planted_motions
-    noise = tlinkage(TLinkageConfig(), correspondences=noise_only, source=model, target=target)["hypotheses"]
+    _, model, scene, _ = planted_motions
+    noise = tlinkage(TLinkageConfig(), correspondences=noise_only, model=model, scene=scene)["hypotheses"]
     assert (noise.inlier_counts < 20).all()
     empty = Correspondences(np.zeros(0), np.zeros(0), np.zeros(0))
-    assert len(tlinkage(TLinkageConfig(), correspondences=empty, source=model, target=target)["hypotheses"]) == 0
+    assert len(tlinkage(TLinkageConfig(), correspondences=empty, model=model, scene=scene)["hypotheses"]) == 0
 
 
 def test_bad_input_raises_a_clear_error(planted_motions):
-    correspondences, model, target, _ = planted_motions
+    correspondences, model, scene, _ = planted_motions
     bad = Correspondences(np.array([0, 1, len(model) + 5]), np.array([0, 1, 2]), np.ones(3))
-    with pytest.raises(ValueError, match="tlinkage: correspondences.source_index"):
-        tlinkage(TLinkageConfig(), correspondences=bad, source=model, target=target)
+    with pytest.raises(ValueError, match="tlinkage: correspondences.model_rows"):
+        tlinkage(TLinkageConfig(), correspondences=bad, model=model, scene=scene)
     with pytest.raises(ValueError, match="min_cluster_size"):
-        tlinkage(TLinkageConfig(min_cluster_size=2), correspondences=correspondences, source=model, target=target)
+        tlinkage(TLinkageConfig(min_cluster_size=2), correspondences=correspondences, model=model, scene=scene)
     with pytest.raises(ValueError, match=">= 3 points"):
-        tlinkage(TLinkageConfig(), correspondences=bad, source=model.subset(np.arange(2)), target=target)
+        tlinkage(TLinkageConfig(), correspondences=bad, model=model.subset(np.arange(2)), scene=scene)

@@ -267,8 +267,8 @@ def _two_models_with_matches(scenes):
     target = PointCloud(np.concatenate([posed, posed + 5.0]).astype(np.float32))
     right = Correspondences(np.arange(8), np.arange(8), np.ones(8))
     wrong = Correspondences(np.arange(8), np.arange(8) + 8, np.ones(8))
-    matches = Correspondences(np.r_[right.source_index, wrong.source_index], np.r_[right.target_index,
-                              wrong.target_index], np.ones(16))
+    matches = Correspondences(np.r_[right.model_rows, wrong.model_rows], np.r_[right.scene_rows,
+                              wrong.scene_rows], np.ones(16))
     ur5_matches = Correspondences(np.arange(4), np.arange(4) + 8, np.ones(4))
     return scene, [ur10_found, ur5_found], [ur10, ur5], [matches, ur5_matches], [source, PointCloud(ur5.vertices)], \
         [target, target]
@@ -277,7 +277,7 @@ def _two_models_with_matches(scenes):
 def test_several_models_and_correspondence_lines_are_valid_foxglove(scenes):
     scene, found, models, matches, sources, targets = _two_models_with_matches(scenes)
     files = export_sim(ExportSimConfig(), registrations=found, scene=scene, model=models, correspondences=matches,
-                       correspondence_source=sources, correspondence_target=targets)["files"].files
+                       correspondence_model=sources, correspondence_scene=targets)["files"].files
     assert {"model_ur10.stl", "model_ur5.stl", "scene.xml", "scene.mcap"} <= set(files)
     document = read_ours(files["scene.mcap"])
     topics = {}
@@ -310,21 +310,21 @@ def test_several_models_and_correspondence_lines_are_valid_foxglove(scenes):
 
 def test_correspondence_inputs_must_line_up(scenes):
     scene, found, models, matches, sources, targets = _two_models_with_matches(scenes)
-    with pytest.raises(ValueError, match=r"export_sim: 2 correspondences, 1 correspondence_source"):
+    with pytest.raises(ValueError, match=r"export_sim: 2 correspondences, 1 correspondence_model"):
         export_sim(ExportSimConfig(), registrations=found, scene=scene, model=models, correspondences=matches,
-                   correspondence_source=sources[:1], correspondence_target=targets)
+                   correspondence_model=sources[:1], correspondence_scene=targets)
     with pytest.raises(ValueError, match=r"2 registrations inputs for 1 models"):
         export_sim(ExportSimConfig(), registrations=found, scene=scene, model=models[:1])
     bad = [Correspondences([0], [999], [1.0]), matches[1]]
     with pytest.raises(ValueError, match=r"set 0 indexes past its clouds"):
         export_sim(ExportSimConfig(), registrations=found, scene=scene, model=models, correspondences=bad,
-                   correspondence_source=sources, correspondence_target=targets)
+                   correspondence_model=sources, correspondence_scene=targets)
 
 
 def test_official_typescript_reader_reads_several_models_and_lines(scenes, tmp_path, mcap_js_modules):
     scene, found, models, matches, sources, targets = _two_models_with_matches(scenes)
     data = export_sim(ExportSimConfig(), registrations=found, scene=scene, model=models, correspondences=matches,
-                      correspondence_source=sources, correspondence_target=targets)["files"].files["scene.mcap"]
+                      correspondence_model=sources, correspondence_scene=targets)["files"].files["scene.mcap"]
     path = tmp_path / "scene.mcap"
     path.write_bytes(data)
     theirs, ours = read_typescript(path, mcap_js_modules), read_ours(data)

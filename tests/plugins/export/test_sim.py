@@ -53,8 +53,8 @@ def test_stage_is_registered_with_its_ports(scenes):
     spec = REGISTRY.get("export_sim")
     assert spec.func is export_sim
     assert spec.inputs == {"registrations": Registrations, "scene": PointCloud, "model": TriangleMesh,
-                           "correspondences": Correspondences, "correspondence_source": PointCloud,
-                           "correspondence_target": PointCloud, "articulations": Articulations,
+                           "correspondences": Correspondences, "correspondence_model": PointCloud,
+                           "correspondence_scene": PointCloud, "articulations": Articulations,
                            "kinematics": KinematicModel}
     assert set(spec.fan_in) == set(spec.inputs) - {"scene", "articulations", "kinematics"}
     assert spec.outputs == {"files": FileBundle}

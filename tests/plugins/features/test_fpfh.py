@@ -22,49 +22,49 @@ def moved_copy(toy_preprocessed):
 
 
 def _inlier_ratio(correspondences, model, moved, motion, tolerance):
-    predicted = transform_points(motion, model.points[correspondences.source_index])
-    return float((np.linalg.norm(predicted - moved.points[correspondences.target_index], axis=1) < tolerance).mean())
+    predicted = transform_points(motion, model.points[correspondences.model_rows])
+    return float((np.linalg.norm(predicted - moved.points[correspondences.scene_rows], axis=1) < tolerance).mean())
 
 
-@pytest.mark.parametrize("mode", ["mutual", "target_to_source"])
+@pytest.mark.parametrize("mode", ["mutual", "scene_to_model"])
 def test_moved_copy_has_high_inlier_ratio(moved_copy, mode):
     model, moved, motion = moved_copy
-    out = fpfh_matching(FpfhConfig(mode=mode), source=model, target=moved)
+    out = fpfh_matching(FpfhConfig(mode=mode), model=model, scene=moved)
     c = out["correspondences"]
     assert len(c) > 0.3 * len(model)
     assert _inlier_ratio(c, model, moved, motion, 0.01) > 0.7
-    assert out["source_features"].descriptors.shape == (len(model), 33)
-    assert out["target_features"].descriptors.shape == (len(moved), 33)
+    assert out["model_features"].descriptors.shape == (len(model), 33)
+    assert out["scene_features"].descriptors.shape == (len(moved), 33)
     assert c.score.min() >= 0 and c.score.max() <= 1
 
 
-def test_target_to_source_matches_every_target_point(moved_copy):
+def test_scene_to_model_matches_every_scene_point(moved_copy):
     model, moved, _ = moved_copy
-    c = fpfh_matching(FpfhConfig(mode="target_to_source"), source=model, target=moved)["correspondences"]
-    np.testing.assert_array_equal(np.sort(c.target_index), np.arange(len(moved)))
+    c = fpfh_matching(FpfhConfig(mode="scene_to_model"), model=model, scene=moved)["correspondences"]
+    np.testing.assert_array_equal(np.sort(c.scene_rows), np.arange(len(moved)))
 
 
 def test_k_mutual_keeps_every_copy():
-    """Three identical target copies of each source descriptor: k = 3 keeps all, k = 1 only one."""
+    """Three identical scene copies of each model descriptor: k = 3 keeps all, k = 1 only one."""
     rng = np.random.default_rng(0)
-    source = rng.random((50, 8)).astype(np.float32)
-    target = np.concatenate([source, source + 1e-4, source - 1e-4])
-    kept3 = match_descriptors(source, target, "mutual", 3, 0.0)
-    kept1 = match_descriptors(source, target, "mutual", 1, 0.0)
+    model = rng.random((50, 8)).astype(np.float32)
+    scene = np.concatenate([model, model + 1e-4, model - 1e-4])
+    kept3 = match_descriptors(model, scene, "mutual", 3, 0.0)
+    kept1 = match_descriptors(model, scene, "mutual", 1, 0.0)
     assert len(kept3[0]) == 150 and len(kept1[0]) == 50
     np.testing.assert_array_equal(kept3[0], np.tile(np.arange(50), 3))
 
 
 def test_ratio_test_drops_ambiguous_matches():
-    source = np.array([[0.0, 0.0], [1.0, 0.0], [1.02, 0.0]], np.float32)
-    target = np.array([[0.01, 0.0], [1.01, 0.0]], np.float32)
-    s, t, _ = match_descriptors(source, target, "target_to_source", 1, 0.8)
-    np.testing.assert_array_equal(t, [0])  # target 1 sits between two near-identical sources
+    model = np.array([[0.0, 0.0], [1.0, 0.0], [1.02, 0.0]], np.float32)
+    scene = np.array([[0.01, 0.0], [1.01, 0.0]], np.float32)
+    s, t, _ = match_descriptors(model, scene, "scene_to_model", 1, 0.8)
+    np.testing.assert_array_equal(t, [0])  # scene descriptor 1 sits between two near-identical model ones
 
 
 def test_bad_config_names_the_field(moved_copy):
     model, moved, _ = moved_copy
     with pytest.raises(ValueError, match="mode"):
-        fpfh_matching(FpfhConfig(mode="nearest"), source=model, target=moved)
-    with pytest.raises(ValueError, match="target cloud"):
-        fpfh_matching(FpfhConfig(), source=model, target=PointCloud(np.zeros((3, 3))))
+        fpfh_matching(FpfhConfig(mode="nearest"), model=model, scene=moved)
+    with pytest.raises(ValueError, match="scene cloud"):
+        fpfh_matching(FpfhConfig(), model=model, scene=PointCloud(np.zeros((3, 3))))

@@ -15,9 +15,9 @@ from plugins.filter.filter_optimize import FilterOptimizeConfig, filter_optimize
 
 
 def _pipeline(pre):
-    matches = fpfh_matching(FpfhConfig(), source=pre["model_coarse"], target=pre["scene_coarse"])
+    matches = fpfh_matching(FpfhConfig(), model=pre["model_coarse"], scene=pre["scene_coarse"])
     hypotheses = sequential_ransac(SequentialRansacConfig(), correspondences=matches["correspondences"],
-                                   source=pre["model_coarse"], target=pre["scene_coarse"])["hypotheses"]
+                                   model=pre["model_coarse"], scene=pre["scene_coarse"])["hypotheses"]
     return filter_optimize(FilterOptimizeConfig(), hypotheses=hypotheses, model=pre["model_coarse"],
                            scene=pre["scene_coarse"], model_fine=pre["model_fine"],
                            scene_fine=pre["scene_fine"])["registrations"]
@@ -47,9 +47,9 @@ EXPECTED_PORTS = {
     "preprocess": ({"scene": PointCloud, "model": TriangleMesh},
                    {"scene_coarse": PointCloud, "scene_fine": PointCloud, "model_coarse": PointCloud,
                     "model_fine": PointCloud}),
-    "fpfh_matching": ({"source": PointCloud, "target": PointCloud},
-                      {"correspondences": Correspondences, "source_features": None, "target_features": None}),
-    "sequential_ransac": ({"correspondences": Correspondences, "source": PointCloud, "target": PointCloud},
+    "fpfh_matching": ({"model": PointCloud, "scene": PointCloud},
+                      {"correspondences": Correspondences, "model_features": None, "scene_features": None}),
+    "sequential_ransac": ({"correspondences": Correspondences, "model": PointCloud, "scene": PointCloud},
                           {"hypotheses": InstanceHypotheses}),
     "filter_optimize": ({"hypotheses": InstanceHypotheses, "model": PointCloud, "scene": PointCloud,
                          "model_fine": PointCloud, "scene_fine": PointCloud}, {"registrations": Registrations}),

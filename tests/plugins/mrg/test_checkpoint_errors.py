@@ -128,7 +128,7 @@ def test_the_stage_raises_it_before_any_work(tmp_path):
     cloud = PointCloud(np.random.default_rng(0).random((50, 3)))
     config = MRGMatchingConfig(checkpoint=str(path), k=8, num_correspondences=16, threads=1)
     with pytest.raises(CheckpointError, match="trained with init_dim=16"):
-        mrg_matching(config, source=cloud, target=cloud)
+        mrg_matching(config, model=cloud, scene=cloud)
 
 
 # ---- resuming a training run ------------------------------------------------------------------

@@ -197,7 +197,7 @@ def test_stage_results_are_those_of_the_reference_paths(toy_preprocessed, monkey
 
     config = MRGMatchingConfig(k=8, num_correspondences=16, threads=1, precision="float32")
     model, scene = toy_preprocessed["model_coarse"], toy_preprocessed["scene_coarse"]
-    fast = mrg_matching(config, source=model, target=scene)
+    fast = mrg_matching(config, model=model, scene=scene)
     network, _ = load_model(config.checkpoint)
     forward = MRGNet.forward
 
@@ -215,12 +215,12 @@ def test_stage_results_are_those_of_the_reference_paths(toy_preprocessed, monkey
         return value
 
     monkeypatch.setattr(MRGNet, "forward", reference_forward)
-    reference = mrg_matching(config, source=model, target=scene)
+    reference = mrg_matching(config, model=model, scene=scene)
     assert len(fast["hypotheses"]) == len(reference["hypotheses"]) > 0
     assert np.allclose(fast["hypotheses"].transforms, reference["hypotheses"].transforms, atol=1e-4)
     assert np.allclose(fast["hypotheses"].scores, reference["hypotheses"].scores, atol=1e-3)
     assert np.array_equal(fast["hypotheses"].inlier_counts, reference["hypotheses"].inlier_counts)
-    for name in ("source_index", "target_index"):
+    for name in ("model_rows", "scene_rows"):
         assert np.array_equal(getattr(fast["correspondences"], name), getattr(reference["correspondences"], name))
     assert np.allclose(fast["correspondences"].score, reference["correspondences"].score, atol=1e-4)
 
@@ -238,7 +238,7 @@ def test_bfloat16_blocks_find_the_instances_float32_finds(toy_preprocessed, toy_
     best = {}
     for precision in ("float32", "bfloat16"):
         config = MRGMatchingConfig(k=8, num_correspondences=16, threads=1, precision=precision)
-        hypotheses = mrg_matching(config, source=model, target=scene)["hypotheses"]
+        hypotheses = mrg_matching(config, model=model, scene=scene)["hypotheses"]
         te, re = pose_errors(hypotheses.transforms, toy_poses)
         best[precision] = (te.min(axis=0), re.min(axis=0))
         print(precision, np.round(te.min(axis=0), 4), np.round(re.min(axis=0), 2))

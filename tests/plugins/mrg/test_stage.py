@@ -37,7 +37,7 @@ def _config(checkpoint, **overrides) -> MRGMatchingConfig:
 def test_stage_is_registered_with_its_ports():
     load_plugins()
     spec = REGISTRY.get("mrg_matching")
-    assert spec.inputs == {"source": PointCloud, "target": PointCloud, "weights": NetworkWeights}
+    assert spec.inputs == {"model": PointCloud, "scene": PointCloud, "weights": NetworkWeights}
     assert spec.optional_inputs == ("weights",)
     assert spec.outputs == {"hypotheses": InstanceHypotheses, "correspondences": Correspondences}
     assert spec.source_files == ("checkpoint",)
@@ -47,15 +47,15 @@ def test_stage_is_registered_with_its_ports():
 
 def test_outputs_index_the_input_clouds(checkpoint, toy_preprocessed):
     model, scene = toy_preprocessed["model_coarse"], toy_preprocessed["scene_coarse"]
-    out = mrg_matching(_config(checkpoint, num_hypotheses=5), source=model, target=scene)
+    out = mrg_matching(_config(checkpoint, num_hypotheses=5), model=model, scene=scene)
     hypotheses, corr = out["hypotheses"], out["correspondences"]
     assert isinstance(hypotheses, InstanceHypotheses) and isinstance(corr, Correspondences)
     assert len(hypotheses) <= 5
     assert np.all(np.diff(hypotheses.scores) <= 0)  # best first
     if len(corr):
-        assert corr.source_index.max() < len(model) and corr.target_index.max() < len(scene)
+        assert corr.model_rows.max() < len(model) and corr.scene_rows.max() < len(scene)
         assert corr.score.min() >= 0 and corr.score.max() <= 1
-        pairs = corr.source_index * len(scene) + corr.target_index
+        pairs = corr.model_rows * len(scene) + corr.scene_rows
         assert len(np.unique(pairs)) == len(pairs)
 
 
@@ -74,7 +74,7 @@ def test_hypotheses_are_world_frame(checkpoint, toy_preprocessed, toy_poses, mon
                     "score": torch.zeros(0)}}
 
     monkeypatch.setattr(MRGNet, "forward", fake_forward)
-    out = mrg_matching(_config(checkpoint), source=shifted_model, target=scene)["hypotheses"]
+    out = mrg_matching(_config(checkpoint), model=shifted_model, scene=scene)["hypotheses"]
     assert np.allclose(out.transforms, toy_poses, atol=1e-3)
     assert out.inlier_counts.tolist() == [7, 7, 7]
 
@@ -82,11 +82,11 @@ def test_hypotheses_are_world_frame(checkpoint, toy_preprocessed, toy_poses, mon
 def test_checkpoint_errors_name_the_field(checkpoint, toy_preprocessed, tmp_path):
     model, scene = toy_preprocessed["model_coarse"], toy_preprocessed["scene_coarse"]
     with pytest.raises(FileNotFoundError, match="mrg_matching.checkpoint"):
-        mrg_matching(_config(str(tmp_path / "missing.pt")), source=model, target=scene)
+        mrg_matching(_config(str(tmp_path / "missing.pt")), model=model, scene=scene)
     with pytest.raises(ValueError, match="mrg_matching.use_ram"):
-        mrg_matching(_config(checkpoint, use_ram=False), source=model, target=scene)
+        mrg_matching(_config(checkpoint, use_ram=False), model=model, scene=scene)
     with pytest.raises(ValueError, match="mrg_matching.tau"):
-        mrg_matching(_config(checkpoint, tau=2.0), source=model, target=scene)
+        mrg_matching(_config(checkpoint, tau=2.0), model=model, scene=scene)
 
 
 def test_unset_architecture_switches_take_the_networks_own(checkpoint, toy_preprocessed, tmp_path):
@@ -98,10 +98,10 @@ def test_unset_architecture_switches_take_the_networks_own(checkpoint, toy_prepr
     torch.save({"model": MRGNet(cfg).state_dict(), "config": config_to_dict(cfg)}, other)
     assert MRGMatchingConfig().embedding_nmm is None
     for path in (checkpoint, str(other)):
-        assert len(mrg_matching(_config(path), source=model, target=scene)["hypotheses"].scores) > 0
-    assert len(mrg_matching(_config(str(other), embedding_nmm="geo"), source=model, target=scene)["hypotheses"].scores)
+        assert len(mrg_matching(_config(path), model=model, scene=scene)["hypotheses"].scores) > 0
+    assert len(mrg_matching(_config(str(other), embedding_nmm="geo"), model=model, scene=scene)["hypotheses"].scores)
     with pytest.raises(ValueError, match="mrg_matching.embedding_nmm='age' but the checkpoint .* embedding_nmm='geo'"):
-        mrg_matching(_config(str(other), embedding_nmm="age"), source=model, target=scene)
+        mrg_matching(_config(str(other), embedding_nmm="age"), model=model, scene=scene)
 
 
 def test_model_is_loaded_once(checkpoint):
@@ -243,7 +243,7 @@ def test_axes_orientations_find_robots_whose_model_file_has_another_up_axis(toy_
     found = {}
     for orientations in ("upright", "axes"):
         config = MRGMatchingConfig(k=8, num_correspondences=16, threads=1, orientations=orientations)
-        hypotheses = mrg_matching(config, source=clouds["model_coarse"], target=clouds["scene_coarse"])["hypotheses"]
+        hypotheses = mrg_matching(config, model=clouds["model_coarse"], scene=clouds["scene_coarse"])["hypotheses"]
         te, re = pose_errors(hypotheses.transforms, truth)
         found[orientations] = ((te < 0.05) & (re < 5.0)).any(axis=0)
     assert not found["upright"].any()

@@ -78,16 +78,16 @@ def _matching(**overrides) -> MRGMatchingConfig:
 
 def test_matching_from_the_weights_port_equals_matching_from_the_file(checkpoint, toy_preprocessed):
     model, scene = toy_preprocessed["model_coarse"], toy_preprocessed["scene_coarse"]
-    from_file = mrg_matching(_matching(checkpoint=checkpoint), source=model, target=scene)
+    from_file = mrg_matching(_matching(checkpoint=checkpoint), model=model, scene=scene)
     weights = mrg_weights(MRGWeightsConfig(checkpoint=checkpoint))["weights"]
-    from_port = mrg_matching(_matching(checkpoint=""), source=model, target=scene, weights=weights)
+    from_port = mrg_matching(_matching(checkpoint=""), model=model, scene=scene, weights=weights)
     np.testing.assert_array_equal(from_file["hypotheses"].transforms, from_port["hypotheses"].transforms)
-    np.testing.assert_array_equal(from_file["correspondences"].target_index,
-                                  from_port["correspondences"].target_index)
+    np.testing.assert_array_equal(from_file["correspondences"].scene_rows,
+                                  from_port["correspondences"].scene_rows)
     with pytest.raises(ValueError, match="wire its weights input"):
-        mrg_matching(_matching(checkpoint=""), source=model, target=scene)
+        mrg_matching(_matching(checkpoint=""), model=model, scene=scene)
     with pytest.raises(ValueError, match="use_ram"):
-        mrg_matching(_matching(checkpoint="", use_ram=False), source=model, target=scene, weights=weights)
+        mrg_matching(_matching(checkpoint="", use_ram=False), model=model, scene=scene, weights=weights)
 
 
 def test_train_mrg_is_keyed_by_what_shapes_the_weights():
