@@ -107,12 +107,12 @@ def differences(checkpoint: str) -> str:
     """The markdown table (and the lines under it) for ``checkpoint``."""
     from plugins.mrg.config import MRGConfig
     from plugins.mrg.model import checkpoint_config, read_checkpoint
-    from plugins.mrg.matching import INFERENCE_FIELDS, MRGMatchingConfig
+    from plugins.mrg.matching import MRGMatchingConfig, inference_config
 
     state = read_checkpoint(checkpoint, "checkpoint")
     trained = checkpoint_config(state, checkpoint, "checkpoint")
     stage = MRGMatchingConfig()
-    run = dataclasses.replace(trained, **{name: getattr(stage, name) for name in INFERENCE_FIELDS})
+    run = inference_config(trained, stage)
     tensors = state["model"]
     parameters = sum(int(t.numel()) for t in tensors.values() if t.is_floating_point())
     rows, same = [], []

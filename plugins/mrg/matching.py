@@ -27,11 +27,10 @@ from .config import ARCHITECTURE_FIELDS, MRGConfig, check_config
 from .orientations import model_orientations
 from .weights import DEFAULT_CHECKPOINT, load_model, model_from_weights
 
-_DEFAULTS = MRGConfig()
 
-
-def _inference(default):
-    """A network setting applied at inference: its value replaces the checkpoint's (INFERENCE_FIELDS)."""
+def _inference(default=None):
+    """A network setting applied at inference (INFERENCE_FIELDS): None takes the network's own (what
+    the checkpoint was trained with), a value replaces it at inference only."""
     return dataclasses.field(default=default, metadata={"network": "inference"})
 
 
@@ -53,21 +52,24 @@ class MRGMatchingConfig:
     # invalidates cached results and moving the file does not. With weights wired (an
     # ``mrg_weights`` or ``train_mrg`` node) leave it "".
     checkpoint: str = non_key(DEFAULT_CHECKPOINT)
-    # Inference-time settings (the checkpoint's values are replaced by these):
-    k: int = _inference(_DEFAULTS.k)                  # superpoint k-NN of IFT, mask and IHG
-    tau: float = _inference(_DEFAULTS.tau)            # mask confidence threshold
-    use_ihg: bool = _inference(_DEFAULTS.use_ihg)     # False: plain top-N_l (paper Table 7)
+    # Inference-time settings: null takes the network's own (the value its checkpoint was trained
+    # and stored with, MRGConfig); a value replaces it at inference only, an ablation of the
+    # trained network (the network is not retrained: to train at another k, set it in the
+    # training config, mrg_weights.model.k, and leave this null).
+    k: Optional[int] = _inference()                   # superpoint k-NN of IFT, mask and IHG
+    tau: Optional[float] = _inference()               # mask confidence threshold
+    use_ihg: Optional[bool] = _inference()            # False: plain top-N_l (paper Table 7)
     # N_l seeds of IHG. The network trains with 128; at inference more seeds reach the robots the
     # network is less sure of (unseen arms, single-station scans) for little more fine matching,
     # and the filter drops the extra hypotheses that are wrong (chosen on the val splits).
-    num_correspondences: int = _inference(256)
-    grow_fraction: float = _inference(_DEFAULTS.grow_fraction)
-    expand_k: int = _inference(_DEFAULTS.expand_k)
-    max_candidate_points: int = _inference(_DEFAULTS.max_candidate_points)
-    sinkhorn_iterations: int = _inference(_DEFAULTS.sinkhorn_iterations)
-    correspondence_threshold: float = _inference(_DEFAULTS.correspondence_threshold)
-    inlier_threshold: float = _inference(_DEFAULTS.inlier_threshold)
-    refine_iterations: int = _inference(_DEFAULTS.refine_iterations)
+    num_correspondences: Optional[int] = _inference(256)
+    grow_fraction: Optional[float] = _inference()
+    expand_k: Optional[int] = _inference()
+    max_candidate_points: Optional[int] = _inference()
+    sinkhorn_iterations: Optional[int] = _inference()
+    correspondence_threshold: Optional[float] = _inference()
+    inlier_threshold: Optional[float] = _inference()
+    refine_iterations: Optional[int] = _inference()
     # Architecture switches: null takes the network's own (what the checkpoint was trained with);
     # a value states what the network must be (an ablation row trains its own), and a network
     # trained otherwise is an error naming the field rather than silently other weights.
@@ -103,6 +105,12 @@ class MRGMatchingConfig:
 INFERENCE_FIELDS = tuple(f.name for f in dataclasses.fields(MRGMatchingConfig) if f.metadata.get("network") == "inference")
 SWITCH_FIELDS = tuple(f.name for f in dataclasses.fields(MRGMatchingConfig) if f.metadata.get("network") == "switch")
 assert set(SWITCH_FIELDS) <= set(ARCHITECTURE_FIELDS)
+
+
+def inference_config(trained: MRGConfig, config: MRGMatchingConfig) -> MRGConfig:
+    """The network's config ``trained`` with the inference settings of ``config`` that are set (not None)."""
+    return dataclasses.replace(trained, **{name: getattr(config, name) for name in INFERENCE_FIELDS
+                                           if getattr(config, name) is not None})
 
 
 def _check(config: MRGMatchingConfig) -> None:
@@ -154,7 +162,7 @@ def mrg_matching(config: MRGMatchingConfig, model: PointCloud, scene: PointCloud
                 f"mrg_matching.{name}={getattr(config, name)!r} but the {origin} was trained "
                 f"with {name}={getattr(trained, name)!r}; set the field to match or use a network trained so"
             )
-    cfg = dataclasses.replace(trained, **{name: getattr(config, name) for name in INFERENCE_FIELDS})
+    cfg = inference_config(trained, config)
     check_config(cfg, "mrg_matching")
 
     threads = torch.get_num_threads()

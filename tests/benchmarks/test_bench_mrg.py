@@ -12,7 +12,6 @@ building, backbone, transformer, IHG and fine matching. Figures go to docs/BENCH
 
 from __future__ import annotations
 
-import dataclasses
 import os
 import time
 
@@ -37,13 +36,13 @@ def _parts(config, model, scene) -> dict:
 
     from plugins.mrg.data import build_inputs
     from plugins.mrg.ihg import generate_hypotheses
-    from plugins.mrg.matching import INFERENCE_FIELDS
+    from plugins.mrg.matching import inference_config
     from plugins.mrg.weights import load_model
 
     from plugins.mrg.runtime import resolve_precision, resolve_threads
 
     network, trained = load_model(config.checkpoint, precision=resolve_precision(config.precision))
-    cfg = dataclasses.replace(trained, **{name: getattr(config, name) for name in INFERENCE_FIELDS})
+    cfg = inference_config(trained, config)
     seconds = {}
     threads = torch.get_num_threads()
     torch.set_num_threads(resolve_threads(config.threads))

@@ -137,7 +137,8 @@ def test_the_main_command_dispatches_compare_configs(tmp_path, monkeypatch):
     ("ablation_ihg", {"MRG, IHG": {"use_ihg": True}, "MRG, top-N_l": {"use_ihg": False},
                       "MRG, IHG, N_l=16": {"use_ihg": True, "num_correspondences": 16},
                       "MRG, top-N_l, N_l=16": {"use_ihg": False, "num_correspondences": 16}}),
-    ("ablation_k", {**{f"k={k} trained at k": {"k": k, "checkpoint": ""} for k in (4, 8, 16, 32, 48, 64)},
+    # trained at k: the matcher leaves k null, the trained network's own
+    ("ablation_k", {**{f"k={k} trained at k": {"k": None, "checkpoint": ""} for k in (4, 8, 16, 32, 48, 64)},
                     **{f"k={k} shipped network": {"k": k} for k in (4, 8, 16, 32, 48, 64)}}),
     ("ablation_modules", {"ID3 backbone + NMM": {"use_ram": False, "use_ihg": False},
                           "ID4 backbone + RAM + NMM": {"use_ihg": False},
@@ -158,7 +159,7 @@ def test_ablation_experiments_vary_the_mrg_estimator_per_row(tmp_path, experimen
         row_cfg = method_config(cfg, compare, label, "filtered")
         assert row_cfg.estimator.stage == "mrg_matching"
         for name, value in fields.items():
-            assert row_cfg.estimator[name] == value
+            assert row_cfg.estimator.get(name) == value  # a field the row leaves out: the schema default, null
         assert "compare" not in row_cfg and row_cfg.filter.stage == "filter_optimize"
     from mrg_pipeline.dag import build_pipeline
 
@@ -197,7 +198,7 @@ def test_table6_rows_train_one_network_per_k_and_the_extras_use_the_shipped_one(
     for k in (4, 8, 16, 32, 48, 64):
         pipeline = build_pipeline(method_config(cfg, compare, f"k={k} trained at k", "filtered"))
         assert pipeline.nodes["estimator"].wiring["weights"] == ("mrg_weights", "weights")
-        assert pipeline.nodes["mrg_weights"].config.model.k == k
+        assert pipeline.nodes["mrg_weights"].config.model.k == k and pipeline.nodes["estimator"].config.k is None
         trained[k] = json.dumps(pipeline.nodes["mrg_weights"].key_config(), sort_keys=True)
         shipped = build_pipeline(method_config(cfg, compare, f"k={k} shipped network", "filtered"))
         assert "weights" not in shipped.nodes["estimator"].wiring and shipped.nodes["estimator"].config.checkpoint

@@ -22,7 +22,7 @@ from plugins.mrg.config import EMBEDDINGS
 from plugins.mrg.fine_matching import log_optimal_transport
 from plugins.mrg.ift import InstanceFocusedTransformer, PairEmbedding
 from plugins.mrg.model import MRGNet
-from plugins.mrg.matching import MRGMatchingConfig
+from plugins.mrg.matching import MRGMatchingConfig, inference_config
 from plugins.mrg.weights import DEFAULT_CHECKPOINT, load_model
 
 from .conftest import tiny_config
@@ -87,9 +87,8 @@ def test_network_outputs_match_the_training_paths(toy_batch, small_chunks, switc
 def test_shipped_checkpoint_gives_the_same_hypotheses(toy_batch, small_chunks):
     """The trained default network (hidden 128, k 16) on the toy scene, both ways."""
     model, trained = load_model(DEFAULT_CHECKPOINT)
-    config = MRGMatchingConfig()
     cfg = dataclasses.replace(trained, k=tiny_config().k)  # the toy batch was built with tiny_config's k
-    cfg = dataclasses.replace(cfg, **{name: getattr(config, name) for name in ("num_correspondences", "tau")})
+    cfg = inference_config(cfg, MRGMatchingConfig())
     reference, fast = _both_ways(lambda: model(toy_batch, cfg))
     assert len(fast["scores"]) > 0
     assert float((reference["inlier_counts"] >= 8).float().mean()) > 0.5   # most poses are compared

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -113,6 +114,31 @@ def test_model_is_loaded_once(checkpoint):
 def test_inference_fields_exist_in_the_network_config():
     names = {f.name for f in dataclasses.fields(tiny_config())}
     assert set(matching.INFERENCE_FIELDS) <= names and set(matching.SWITCH_FIELDS) <= names
+
+
+def test_unset_inference_settings_take_the_networks_own_and_set_ones_replace_them():
+    trained = dataclasses.replace(tiny_config(), k=12, tau=0.3)
+    own = matching.inference_config(trained, MRGMatchingConfig())
+    assert own.k == 12 and own.tau == 0.3 and own.num_correspondences == 256  # N_l is set by default
+    assert matching.inference_config(trained, MRGMatchingConfig(k=4, tau=0.6)).k == 4
+    assert matching.inference_config(trained, MRGMatchingConfig(k=4, tau=0.6)).tau == 0.6
+
+
+@pytest.mark.parametrize("name", ["mrg_default.pt", "mrg_generality.pt"])
+def test_shipped_checkpoints_store_the_inference_settings_the_stage_used_to_default_to(name):
+    """The stage's inference settings that default to null (k, tau, ...) defaulted to MRGConfig's
+    values before; the shipped networks were trained and stored with those, so a default run is
+    the same either way."""
+    from plugins.mrg.config import MRGConfig
+    from plugins.mrg.model import checkpoint_config, read_checkpoint
+
+    path = str(Path(mrg_weights_module.DEFAULT_CHECKPOINT).with_name(name))
+    state = read_checkpoint(path, "checkpoint")
+    stored = checkpoint_config(state, path, "checkpoint")
+    unset = [f for f in matching.INFERENCE_FIELDS if getattr(MRGMatchingConfig(), f) is None]
+    assert "k" in unset and stored.k == 16
+    for field in unset:
+        assert field in state["config"] and getattr(stored, field) == getattr(MRGConfig(), field), field
 
 
 def test_experiment_mrg_drops_fpfh_and_draws_the_networks_matches(tmp_path):
