@@ -126,6 +126,14 @@ SHARED_CODE = ("mrg_pipeline.artefacts", "mrg_pipeline.geometry")
 _CODE_HASHES: dict[str, str] = {}
 
 
+def module_code_hash(module_name: str) -> str:
+    """sha256 over the source of ``module_name`` and of what it imports, as a stage's
+    :attr:`StageSpec.code_hash` covers its module: the key of something a module makes that no
+    stage computes (plugins.dataset's generated datasets), so that editing its code, or what it
+    imports, makes it again."""
+    return _code_hash(module_name)
+
+
 def _code_hash(module_name: str, dependencies: tuple[str, ...] = ()) -> str:
     cache_key = module_name + "|" + ",".join(dependencies)
     if cache_key not in _CODE_HASHES:
@@ -343,8 +351,8 @@ def stage(
         their content hashes enter the cache key (for source stages).
     optional_inputs: input ports that may be left unwired (the stage gets None).
     code_dependencies: modules or packages whose code can change the result although the stage's
-        package does not import them (what it imports is found by itself); their source enters
-        the code hash (the cache key).
+        module does not import them, not even inside a function (what it imports is found by
+        itself: the stages of this repository need none); their source enters the code hash.
     fan_in: input ports wired to a list of sources (``[a.port, b.port]``; a single source is a list
         of one); the stage gets a list of artefacts in wiring order. How a run with several models
         gathers every model's result into one export (see mrg_pipeline/models.py).

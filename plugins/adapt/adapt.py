@@ -371,7 +371,6 @@ def _markdown(report: dict) -> str:
     outputs={"weights": NetworkWeights, "report": FileBundle},
     config=AdaptConfig,
     source_files=("model", "init_weights"),
-    code_dependencies=("plugins.mrg", "plugins.dataset", "plugins.synth", "plugins.preprocess"),
 )
 def adapt_mrg(config: AdaptConfig) -> dict:
     """weights: the shipped network fine-tuned on synthetic cells of ``model`` (the epoch that

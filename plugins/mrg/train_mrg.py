@@ -5,9 +5,9 @@
 
 Its output is the same ``weights`` artefact (NetworkWeights) as the ``mrg_weights`` stage, so
 ``mrg_matching`` takes either. The cache key is the stage's config (``TrainConfig`` without its
-non-key fields: where files go, threads, the progress bar) and the code of this package and of
-everything that makes the training samples (the synthetic generator, the dataset loader,
-preprocess): change any of them and the network is trained again; change nothing and a sweep over
+non-key fields: where files go, threads, the progress bar) and the code it imports, train.py's
+included, so everything that makes the training samples (the synthetic scenes, the dataset
+loader, preprocess): change any of them and the network is trained again; change nothing and a sweep over
 tau, theta or k reuses the trained weights. A dataset root is named by its path: roots written by
 ``plugins.dataset`` live under ``<cache dir>/dataset/<key of their settings and code>``, so the
 path names the content.
@@ -30,10 +30,6 @@ from mrg_pipeline.registry import key_fields, stage
 
 from .config import TrainConfig
 
-# Besides this package: the code that makes the samples the network learns from.
-DATA_CODE = ("plugins.synth", "plugins.dataset", "plugins.preprocess")
-
-
 def run_digest(config: TrainConfig, code_hash: str) -> str:
     """16 hex digits over the key fields of ``config`` and ``code_hash``: the training run's folder name."""
     plain = dataclasses.asdict(config)
@@ -48,7 +44,6 @@ def run_digest(config: TrainConfig, code_hash: str) -> str:
     inputs={},
     outputs={"weights": NetworkWeights},
     config=TrainConfig,
-    code_dependencies=DATA_CODE,
 )
 def train_mrg(config: TrainConfig) -> dict:
     """weights: the network after ``epochs`` epochs (or ``max_steps`` steps) of plugins.mrg.train on

@@ -150,6 +150,19 @@ def code_hash_with_edited(monkeypatch, stage_name: str, edited: Path | None) -> 
     """``stage_name``'s code hash as if ``edited`` (a source file) had one more line."""
     from mrg_pipeline import registry as engine
 
+    return _hash_with_edited(monkeypatch, edited, lambda: engine.REGISTRY.get(stage_name).code_hash)
+
+
+def module_code_hash_with_edited(monkeypatch, module_name: str, edited: Path | None) -> str:
+    """``registry.module_code_hash(module_name)`` as if ``edited`` (a source file) had one more line."""
+    from mrg_pipeline import registry as engine
+
+    return _hash_with_edited(monkeypatch, edited, lambda: engine.module_code_hash(module_name))
+
+
+def _hash_with_edited(monkeypatch, edited: Path | None, code_hash_of) -> str:
+    from mrg_pipeline import registry as engine
+
     read_bytes = Path.read_bytes
 
     def patched(path: Path) -> bytes:
@@ -160,7 +173,7 @@ def code_hash_with_edited(monkeypatch, stage_name: str, edited: Path | None) -> 
         patch.setattr(Path, "read_bytes", patched)
         engine._CODE_HASHES.clear()
         engine._imports_of.cache_clear()
-        code_hash = engine.REGISTRY.get(stage_name).code_hash
+        code_hash = code_hash_of()
     engine._CODE_HASHES.clear()
     engine._imports_of.cache_clear()
     return code_hash

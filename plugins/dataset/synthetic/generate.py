@@ -30,11 +30,11 @@ from tqdm.auto import tqdm
 from mrg_pipeline.artefacts import GroundTruth, PointCloud, TriangleMesh
 from mrg_pipeline.cache import file_content_hash, stage_key
 from mrg_pipeline.codecs import CorruptEntryError, read_metadata
+from mrg_pipeline.registry import module_code_hash
 from plugins.synth.cell import CellConfig
 from plugins.synth.demo import DemoConfig, make_demo_scene
 from plugins.synth.scanner import ScannerConfig
 
-from . import load_scene as _stage
 from .format import (
     FORMAT_NAME, FORMAT_VERSION, SPLITS, read_index, root_lock, scene_file_complete, scene_id, scene_path,
     write_index, write_scene_file,
@@ -238,14 +238,14 @@ def key_config(cfg: DatasetConfig) -> dict:
 
 def dataset_key(cfg: DatasetConfig) -> str:
     """sha256 of what defines the scenes: the key config, the format version, the code hash of
-    this module and what it imports, plugins.synth included (through load_dataset_scene's), and
-    the content of user URDFs."""
+    this module and what it imports (plugins.synth's scene synthesis, the format), and the
+    content of user URDFs."""
     files = {}
     for path in [cfg.robot, *cfg.robots, *cfg.distractors]:
         if path.endswith(".urdf") or os.sep in path:
             files[path] = file_content_hash(path)  # meshes the URDF references are not hashed
-    spec = _stage.load_dataset_scene.stage_spec
-    return stage_key("dataset", f"{FORMAT_NAME}/{FORMAT_VERSION}", spec.code_hash, key_config(cfg), {}, files)
+    return stage_key("dataset", f"{FORMAT_NAME}/{FORMAT_VERSION}", module_code_hash(__name__), key_config(cfg), {},
+                     files)
 
 
 def dataset_root(cfg: DatasetConfig, cache_dir: str | os.PathLike) -> Path:

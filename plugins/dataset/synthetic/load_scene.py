@@ -34,10 +34,6 @@ class DatasetSceneConfig:
     outputs={"scene": PointCloud, "model": TriangleMesh, "ground_truth": GroundTruth},
     config=DatasetSceneConfig,
     source_files=("scene_file",),
-    # The dataset key reuses this stage's code hash: naming the generator (which this stage does
-    # not import) puts it and what it calls (plugins.synth) in that hash, so an edit to either
-    # regenerates the dataset.
-    code_dependencies=("plugins.dataset.synthetic.generate",),
 )
 def load_dataset_scene(config: DatasetSceneConfig) -> dict:
     """Read ``<root>/<split>/<scene_id>.mcap``: the scan (N points, world frame, metres, per-point

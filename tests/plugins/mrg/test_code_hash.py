@@ -9,7 +9,8 @@ from mrg_pipeline.registry import load_plugins
 
 from ..conftest import code_hash_with_edited
 
-MRG = Path(__file__).resolve().parents[3] / "plugins" / "mrg"
+PLUGINS = Path(__file__).resolve().parents[3] / "plugins"
+MRG = PLUGINS / "mrg"
 
 
 @pytest.mark.parametrize("module, changes", [("train.py", False), ("loss.py", False),
@@ -21,7 +22,23 @@ def test_mrg_matching_is_keyed_by_the_modules_it_imports(monkeypatch, module, ch
     assert (code_hash_with_edited(monkeypatch, "mrg_matching", MRG / module) != base) is changes
 
 
-def test_train_mrg_is_keyed_by_the_training_code(monkeypatch):
+@pytest.mark.parametrize("module, changes", [("mrg/train.py", True), ("mrg/loss.py", True),
+                                            # what makes the samples, imported inside train.py's functions
+                                            ("synth/demo.py", True), ("synth/scanner.py", True),
+                                            ("synth/cell.py", True), ("dataset/loader.py", True),
+                                            ("preprocess/preprocess.py", True), ("lib/clouds.py", True),
+                                            ("mrg/matching.py", False), ("export/sim.py", False)])
+def test_train_mrg_is_keyed_by_the_training_code_and_what_makes_its_samples(monkeypatch, module, changes):
     load_plugins()
     base = code_hash_with_edited(monkeypatch, "train_mrg", None)
-    assert code_hash_with_edited(monkeypatch, "train_mrg", MRG / "train.py") != base
+    assert (code_hash_with_edited(monkeypatch, "train_mrg", PLUGINS / module) != base) is changes
+
+
+@pytest.mark.parametrize("module, changes", [("mrg/train.py", True), ("mrg/model.py", True),
+                                            ("dataset/synthetic/generate.py", True), ("synth/cell.py", True),
+                                            ("preprocess/preprocess.py", True), ("io/readers.py", True),
+                                            ("mrg/matching.py", False), ("export/sim.py", False)])
+def test_adapt_mrg_is_keyed_by_the_training_the_generator_and_preprocess(monkeypatch, module, changes):
+    load_plugins()
+    base = code_hash_with_edited(monkeypatch, "adapt_mrg", None)
+    assert (code_hash_with_edited(monkeypatch, "adapt_mrg", PLUGINS / module) != base) is changes

@@ -98,8 +98,9 @@ def test_train_mrg_is_keyed_by_what_shapes_the_weights():
     assert {"model", "lr", "epochs", "scenes", "seed", "source", "init_weights"} <= keys
     assert not {"out_dir", "data_dir", "threads", "workers", "progress", "device", "resume",
                 "checkpoint_every"} & keys
-    # the code that makes the samples is part of the key
-    assert {"plugins.synth", "plugins.dataset", "plugins.preprocess"} <= set(spec.code_dependencies)
+    # the code that makes the samples is part of the key through the imports
+    # (tests/plugins/mrg/test_code_hash.py), with no list by hand
+    assert spec.code_dependencies == ()
     matching = REGISTRY.get("mrg_matching")
     assert matching.inputs["weights"] is NetworkWeights and "weights" in matching.optional_inputs
 
