@@ -223,7 +223,7 @@ def pairs_study(overrides: list[str]) -> None:
 
 
 class HypothesisRecorder:
-    """Wraps plugins.mrg.model.generate_hypotheses: keeps each call's result, the target superpoints
+    """Wraps plugins.mrg.model.generate_hypotheses: keeps each call's result, the scene superpoints
     (local frame) and the size of the grown region."""
 
     def __init__(self) -> None:
@@ -233,16 +233,18 @@ class HypothesisRecorder:
         self.original = model_module.generate_hypotheses
         self.calls: list[dict] = []
 
-    def __call__(self, feats_p, feats_q, points_q, knn_q, mask_q, num_correspondences, use_ihg=True, grow_fraction=1.0):
+    def __call__(self, model_feats, scene_feats, scene_points, scene_knn, scene_mask, num_correspondences,
+                 use_ihg=True, grow_fraction=1.0):
         from plugins.mrg.ihg import grow_regions, matching_scores, top_k_correspondences
 
-        out = self.original(feats_p, feats_q, points_q, knn_q, mask_q, num_correspondences, use_ihg, grow_fraction)
+        out = self.original(model_feats, scene_feats, scene_points, scene_knn, scene_mask, num_correspondences,
+                            use_ihg, grow_fraction)
         region = 0
-        if mask_q is not None:
-            _, tgt, _ = top_k_correspondences(matching_scores(feats_p, feats_q), num_correspondences)
-            region = int(grow_regions(tgt, knn_q, mask_q, grow_fraction).sum())
-        self.calls.append({"tgt": out["tgt"].cpu().numpy(), "grown": bool(out["grown"]), "region": region,
-                           "points_q": points_q.cpu().numpy().astype(np.float64)})
+        if scene_mask is not None:
+            _, seeds, _ = top_k_correspondences(matching_scores(model_feats, scene_feats), num_correspondences)
+            region = int(grow_regions(seeds, scene_knn, scene_mask, grow_fraction).sum())
+        self.calls.append({"scene": out["scene"].cpu().numpy(), "grown": bool(out["grown"]), "region": region,
+                           "scene_points": scene_points.cpu().numpy().astype(np.float64)})
         return out
 
     def __enter__(self):
@@ -253,14 +255,14 @@ class HypothesisRecorder:
         self.module.generate_hypotheses = self.original
 
 
-def _touched(call: dict, truth: GroundTruth, model_points: np.ndarray, target_origin: np.ndarray,
+def _touched(call: dict, truth: GroundTruth, model_points: np.ndarray, scene_origin: np.ndarray,
              model_origin: np.ndarray) -> np.ndarray:
-    """(G,) number of the call's coarse correspondences whose target superpoint lies within 0.1 m of
-    each placed ground-truth robot (coarse model points, local frame of the target)."""
-    targets = call["points_q"][call["tgt"]]
+    """(G,) number of the call's coarse correspondences whose scene superpoint lies within 0.1 m of
+    each placed ground-truth robot (coarse model points, local frame of the scene)."""
+    seeds = call["scene_points"][call["scene"]]
     counts = np.zeros(len(truth), np.int64)
-    for g, transform in enumerate(world_to_local(truth.transforms, model_origin, target_origin)):
-        d, _ = cKDTree(transform_points(transform, model_points)).query(targets, k=1, distance_upper_bound=0.1)
+    for g, transform in enumerate(world_to_local(truth.transforms, model_origin, scene_origin)):
+        d, _ = cKDTree(transform_points(transform, model_points)).query(seeds, k=1, distance_upper_bound=0.1)
         counts[g] = int(np.isfinite(d).sum())
     return counts
 

@@ -39,20 +39,20 @@ def mask_figures(checkpoint: str, points: np.ndarray, labels: np.ndarray, vertic
     scene, model_cloud = clouds["scene_coarse"], clouds["model_coarse"]
     network, trained = load_model(checkpoint)
     cfg = dataclasses.replace(trained, num_correspondences=MRGMatchingConfig().num_correspondences)
-    target = cloud_inputs(scene.points, cfg, scene.labels, 2)
-    source = cloud_inputs(model_cloud.points, cfg, None, 2)
+    scene_inputs = cloud_inputs(scene.points, cfg, scene.labels, 2)
+    model_inputs = cloud_inputs(model_cloud.points, cfg, None, 2)
     with torch.inference_mode():
-        out = network(pair_batch(source, target), cfg)
-    truth = torch.as_tensor(target[1]["gt_mask"]).bool()
+        out = network(pair_batch(model_inputs, scene_inputs), cfg)
+    truth = torch.as_tensor(scene_inputs[1]["gt_mask"]).bool()
     predicted = out["mask"].bool()
-    on_target = torch.as_tensor(target[1]["coarse_labels"]) >= 0
+    on_target = torch.as_tensor(scene_inputs[1]["coarse_labels"]) >= 0
     local = world_to_local(poses, model_cloud.origin, scene.origin)
     estimates = out["transforms"].double().numpy()
     offsets = np.linalg.norm(estimates[:, None, :3, 3] - local[None, :, :3, 3], axis=-1)
     trace = np.einsum("hij,gij->hg", estimates[:, :3, :3], local[:, :3, :3])
     angles = np.degrees(np.arccos(np.clip((trace - 1) / 2, -1, 1)))
     hits = int((torch.as_tensor(truth & predicted).sum()))
-    return {"superpoints": len(target[1]["coarse_points"]), "positive": float(predicted[on_target].float().mean()),
+    return {"superpoints": len(scene_inputs[1]["coarse_points"]), "positive": float(predicted[on_target].float().mean()),
             "truth_positive": float(truth[on_target].float().mean()),
             "precision": hits / max(int(predicted.sum()), 1), "recall": hits / max(int(truth.sum()), 1),
             "hypotheses": len(estimates), "found": int(((offsets < 0.2) & (angles < 15)).any(0).sum()),

@@ -51,13 +51,13 @@ def main(argv: list[str]) -> int:
     import torch
 
     from plugins.mrg.config import MRGConfig
-    from plugins.mrg.data import build_inputs
+    from plugins.mrg.data import build_inputs, load_sample
     from plugins.mrg.loss import MRGLoss
     from plugins.mrg.model import MRGNet
 
     torch.set_num_threads(1)
     folder = Path(argv[0])
-    samples = [torch.load(p, weights_only=False) for p in sorted(folder.glob("sample_*.pt"))]
+    samples = [load_sample(p) for p in sorted(folder.glob("sample_*.pt"))]
     if len(samples) < 2:
         sys.exit(f"{folder}: need at least 2 sample_*.pt (one warm-up step, then timed ones)")
     only = argv[1:]
@@ -72,9 +72,9 @@ def main(argv: list[str]) -> int:
         optimizer = torch.optim.Adam(net.parameters(), lr=1e-4)
         seconds = []
         for index, sample in enumerate(samples):
-            src, tgt, gt = sample["src"], sample["tgt"], sample["gt"]
-            source, target = (cloud["fine_points"].numpy().astype(np.float64) for cloud in (src, tgt))
-            batch = build_inputs(source, target, cfg, target_labels=tgt["fine_labels"].numpy(),
+            model, scene, gt = sample["model"], sample["scene"], sample["gt"]
+            model_points, scene_points = (side["fine_points"].numpy().astype(np.float64) for side in (model, scene))
+            batch = build_inputs(model_points, scene_points, cfg, scene_labels=scene["fine_labels"].numpy(),
                                  gt_transforms=gt["transforms"].numpy())
             tick = time.process_time()
             loss = criterion(net(batch), batch)

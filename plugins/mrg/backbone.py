@@ -9,7 +9,7 @@ Rigid KPConv: 15 fixed kernel points (centre, 6 on the axes, 8 on the cube diago
 the conv radius), linear influence max(0, 1 - |y - x_k| / sigma), output divided by the number of
 real neighbours so sparse and dense regions give comparable responses.
 
-Source and target are processed as one stacked batch (GeoTransformer's practice): the group
+The model and the scene are processed as one stacked batch (GeoTransformer's practice): the group
 normalisation then uses statistics shared by both clouds, so the same geometry gives the same
 feature in the CAD model and in the scan.
 
@@ -119,26 +119,27 @@ def build_pyramid(points: np.ndarray, voxel_size: float, num_levels: int, radius
     return pyramid
 
 
-def stack_pyramids(source: dict, target: dict) -> dict:
-    """Stack two pyramids (source rows first) into one batch for the backbone (torch tensors).
+def stack_pyramids(model: dict, scene: dict) -> dict:
+    """Stack two pyramids (model rows first) into one batch for the backbone (torch tensors).
 
     Indices are offset so both clouds share one index space per level; each shadow index becomes
-    the stacked count. Adds ``lengths`` (L, 2) int64 = [N_source_l, N_target_l].
+    the stacked count. Adds ``lengths`` (L, 2) int64 = [N_model_l, N_scene_l].
     """
-    levels = len(source["points"])
+    levels = len(model["points"])
     out = {"points": [], "neighbours": [], "subsampling": [], "upsampling": []}
-    lengths = np.array([[len(source["points"][l]), len(target["points"][l])] for l in range(levels)], np.int64)
+    lengths = np.array([[len(model["points"][l]), len(scene["points"][l])] for l in range(levels)], np.int64)
     for level in range(levels):
-        n_s, n_t = lengths[level]
-        out["points"].append(torch.from_numpy(np.concatenate([source["points"][level], target["points"][level]])))
-        s_nb = np.where(source["neighbours"][level] == n_s, n_s + n_t, source["neighbours"][level])
-        out["neighbours"].append(torch.from_numpy(np.concatenate([s_nb, target["neighbours"][level] + n_s])))
+        n_model, n_scene = lengths[level]
+        out["points"].append(torch.from_numpy(np.concatenate([model["points"][level], scene["points"][level]])))
+        model_nb = np.where(model["neighbours"][level] == n_model, n_model + n_scene, model["neighbours"][level])
+        out["neighbours"].append(torch.from_numpy(np.concatenate([model_nb, scene["neighbours"][level] + n_model])))
         if level + 1 < levels:
-            s_sub = np.where(source["subsampling"][level] == n_s, n_s + n_t, source["subsampling"][level])
-            out["subsampling"].append(torch.from_numpy(np.concatenate([s_sub, target["subsampling"][level] + n_s])))
+            model_sub = np.where(model["subsampling"][level] == n_model, n_model + n_scene, model["subsampling"][level])
+            out["subsampling"].append(torch.from_numpy(np.concatenate([model_sub,
+                                                                        scene["subsampling"][level] + n_model])))
             up_offset = lengths[level + 1][0]
             out["upsampling"].append(torch.from_numpy(np.concatenate(
-                [source["upsampling"][level], target["upsampling"][level] + up_offset])))
+                [model["upsampling"][level], scene["upsampling"][level] + up_offset])))
     out["lengths"] = torch.from_numpy(lengths)
     return out
 

@@ -5,21 +5,21 @@ with KD-trees: the KPConv pyramid, the superpoint k-NN graph, the point-to-node 
 patches, superpoint normals and curvature (local PCA), geodesic distances along the superpoint
 graph, and, given labels and poses, the ground truth (superpoint overlaps, GT neighbour masks).
 
-Frames: ``source_points`` and ``target_points`` are in whatever local frames the caller uses;
-``gt_transforms`` map source to target in those frames (x_t = R x_s + t).
+Frames: ``model_points`` and ``scene_points`` are in whatever local frames the caller uses;
+``gt_transforms`` map model to scene in those frames (x_scene = R x_model + t).
 
 Batch layout (all torch tensors; nested dicts):
-  backbone: stacked pyramid (backbone.stack_pyramids)
-  src / tgt:
+  backbone: stacked pyramid (backbone.stack_pyramids), model rows first
+  model / scene:
     coarse_points (N_c, 3) float32, knn (N_c, k') int64 (self first; k' = min(k, N_c)),
     normals (N_c, 3) float32 unit (sign-free PCA), curvature (N_c,) float32 surface variation
       (only for an age embedding), geodesic (N_c, k') float32 metres (clamped at geodesic_limit;
       only for a gde or age embedding: ``shape_inputs``),
     fine_points (N_0, 3) float32, patches (N_c, patch_size) int64 into fine points (shadow N_0),
     node_of_fine (N_0,) int64, input_index (N_0,) int64 row of the caller's cloud nearest each fine point
-  tgt only, with labels: fine_labels (N_0,), coarse_labels (N_c,), gt_mask (N_c, k') bool
-  gt (with poses): transforms (J, 4, 4) float32, overlap (N_c^Q, N_c^P) float32,
-    instance (N_c^Q, N_c^P) int8 (GT instance of the best overlap, -1 none; at most 128 instances)
+  scene only, with labels: fine_labels (N_0,), coarse_labels (N_c,), gt_mask (N_c, k') bool
+  gt (with poses): transforms (J, 4, 4) float32, overlap (N_c^scene, N_c^model) float32,
+    instance (N_c^scene, N_c^model) int8 (GT instance of the best overlap, -1 none; at most 128 instances)
 """
 
 from __future__ import annotations
@@ -253,34 +253,34 @@ def cloud_inputs(points: np.ndarray, cfg: MRGConfig, labels: np.ndarray | None =
     return pyramid, cloud
 
 
-def superpoint_overlap(src: dict, tgt: dict, transforms: np.ndarray, radius: float, workers: int = 1):
-    """GT overlap ratio of every (target patch, source patch) pair, best over instances.
+def superpoint_overlap(model: dict, scene: dict, transforms: np.ndarray, radius: float, workers: int = 1):
+    """GT overlap ratio of every (scene patch, model patch) pair, best over instances.
 
-    For instance j (pose T_j, target points labelled j): a source point is matched when a target
+    For instance j (pose T_j, scene points labelled j): a model point is matched when a scene
     point of j lies within ``radius`` of T_j x, and vice versa; overlap_j(a, b) is the mean of the
-    matched fractions of patch a (target) and patch b (source). Returns (N_c^Q, N_c^P) float32
-    overlap and int64 instance (-1 where no overlap).
+    matched fractions of patch a (scene) and patch b (model). Returns (N_c^scene, N_c^model)
+    float32 overlap and int64 instance (-1 where no overlap).
     """
-    n_q, n_p = len(tgt["coarse_points"]), len(src["coarse_points"])
-    best = np.zeros((n_q, n_p), np.float32)
-    instance = np.full((n_q, n_p), -1, np.int64)
-    size_p = np.maximum(src["patch_sizes"], 1).astype(np.float64)
-    size_q = np.maximum(tgt["patch_sizes"], 1).astype(np.float64)
+    n_scene, n_model = len(scene["coarse_points"]), len(model["coarse_points"])
+    best = np.zeros((n_scene, n_model), np.float32)
+    instance = np.full((n_scene, n_model), -1, np.int64)
+    model_sizes = np.maximum(model["patch_sizes"], 1).astype(np.float64)
+    scene_sizes = np.maximum(scene["patch_sizes"], 1).astype(np.float64)
     for j, transform in enumerate(np.asarray(transforms, np.float64)):
-        on_instance = np.flatnonzero(tgt["fine_labels"] == j)
+        on_instance = np.flatnonzero(scene["fine_labels"] == j)
         if len(on_instance) == 0:
             continue
-        moved = src["fine_points"].astype(np.float64) @ transform[:3, :3].T + transform[:3, 3]
-        target = tgt["fine_points"][on_instance].astype(np.float64)
-        counts_p = np.zeros((n_q, n_p))
-        distance, nearest = cKDTree(target).query(moved, k=1, distance_upper_bound=radius, workers=workers)
+        moved = model["fine_points"].astype(np.float64) @ transform[:3, :3].T + transform[:3, 3]
+        instance_points = scene["fine_points"][on_instance].astype(np.float64)
+        model_matched = np.zeros((n_scene, n_model))
+        distance, nearest = cKDTree(instance_points).query(moved, k=1, distance_upper_bound=radius, workers=workers)
         hit = np.isfinite(distance)
-        np.add.at(counts_p, (tgt["node_of_fine"][on_instance[nearest[hit]]], src["node_of_fine"][hit]), 1.0)
-        counts_q = np.zeros((n_q, n_p))
-        distance, nearest = cKDTree(moved).query(target, k=1, distance_upper_bound=radius, workers=workers)
+        np.add.at(model_matched, (scene["node_of_fine"][on_instance[nearest[hit]]], model["node_of_fine"][hit]), 1.0)
+        scene_matched = np.zeros((n_scene, n_model))
+        distance, nearest = cKDTree(moved).query(instance_points, k=1, distance_upper_bound=radius, workers=workers)
         hit = np.isfinite(distance)
-        np.add.at(counts_q, (tgt["node_of_fine"][on_instance[hit]], src["node_of_fine"][nearest[hit]]), 1.0)
-        overlap = (counts_p / size_p[None, :] + counts_q / size_q[:, None]) / 2.0
+        np.add.at(scene_matched, (scene["node_of_fine"][on_instance[hit]], model["node_of_fine"][nearest[hit]]), 1.0)
+        overlap = (model_matched / model_sizes[None, :] + scene_matched / scene_sizes[:, None]) / 2.0
         better = overlap > best
         best[better] = overlap[better]
         instance[better] = j
@@ -299,40 +299,52 @@ def _to_torch(values: dict) -> dict:
     return out
 
 
-def build_inputs(source_points: np.ndarray, target_points: np.ndarray, cfg: MRGConfig,
-                 target_labels: np.ndarray | None = None, gt_transforms: np.ndarray | None = None,
+def build_inputs(model_points: np.ndarray, scene_points: np.ndarray, cfg: MRGConfig,
+                 scene_labels: np.ndarray | None = None, gt_transforms: np.ndarray | None = None,
                  workers: int = 1, every_input: bool = False) -> dict:
     """The network's input dict for one (model, scene) pair (see the module docstring).
 
-    source_points (N, 3), target_points (M, 3): float, local frames, metres.
-    target_labels (M,) int: j >= 0 instance j, -1 background, -2 distractors (training only).
-    gt_transforms (J, 4, 4): source -> target poses of the labelled instances (training only).
+    model_points (N, 3), scene_points (M, 3): float, local frames, metres.
+    scene_labels (M,) int: j >= 0 instance j, -1 background, -2 distractors (training only).
+    gt_transforms (J, 4, 4): model -> scene poses of the labelled instances (training only).
     every_input: compute the optional inputs that this network does not read (``cloud_inputs``).
     """
     check_config(cfg)
     if gt_transforms is not None and len(gt_transforms) > 128:
         raise ValueError(f"build_inputs: gt_transforms holds {len(gt_transforms)} instances; at most 128 are supported")
-    if gt_transforms is not None and target_labels is None:
-        raise ValueError("build_inputs: gt_transforms need target_labels (which points belong to which instance)")
-    source_inputs = cloud_inputs(source_points, cfg, None, workers, every_input)
-    target_inputs = cloud_inputs(target_points, cfg, target_labels, workers, every_input)
-    batch = pair_batch(source_inputs, target_inputs)
-    src, tgt = source_inputs[1], target_inputs[1]
+    if gt_transforms is not None and scene_labels is None:
+        raise ValueError("build_inputs: gt_transforms need scene_labels (which points belong to which instance)")
+    model_inputs = cloud_inputs(model_points, cfg, None, workers, every_input)
+    scene_inputs = cloud_inputs(scene_points, cfg, scene_labels, workers, every_input)
+    batch = pair_batch(model_inputs, scene_inputs)
     if gt_transforms is not None:
         transforms = np.asarray(gt_transforms, np.float64).reshape(-1, 4, 4)
-        overlap, instance = superpoint_overlap(src, tgt, transforms, cfg.matching_radius, workers)
-        # int8 instance ids: the dense (N_Q, N_P) table dominates a sample's size on disk
+        overlap, instance = superpoint_overlap(model_inputs[1], scene_inputs[1], transforms, cfg.matching_radius,
+                                               workers)
+        # int8 instance ids: the dense (N_scene, N_model) table dominates a sample's size on disk
         batch["gt"] = _to_torch({"transforms": transforms, "overlap": overlap,
                                  "instance": np.clip(instance, -1, 127).astype(np.int8)})
     return batch
 
 
-def pair_batch(source_inputs: tuple[dict, dict], target_inputs: tuple[dict, dict]) -> dict:
+def pair_batch(model_inputs: tuple[dict, dict], scene_inputs: tuple[dict, dict]) -> dict:
     """The network's input dict (no ground truth) from the ``cloud_inputs`` (pyramid, cloud) of the
-    source and of the target: one cloud's inputs can serve several pairs (the stage pairs one scan
+    model and of the scene: one cloud's inputs can serve several pairs (the stage pairs one scan
     with the model in several orientations). Neither input is modified."""
-    (src_pyramid, src), (tgt_pyramid, tgt) = source_inputs, target_inputs
-    return {"backbone": stack_pyramids(src_pyramid, tgt_pyramid), "src": _to_torch(src), "tgt": _to_torch(tgt)}
+    (model_pyramid, model), (scene_pyramid, scene) = model_inputs, scene_inputs
+    return {"backbone": stack_pyramids(model_pyramid, scene_pyramid), "model": _to_torch(model),
+            "scene": _to_torch(scene)}
+
+
+# Sample files written before the sides were named model/scene hold them as src/tgt.
+LEGACY_SIDES = {"src": "model", "tgt": "scene"}
+
+
+def load_sample(path) -> dict:
+    """A training sample (``build_inputs`` dict) saved with torch.save; a sample of an older
+    version (sides ``src``/``tgt``) is read with today's names."""
+    batch = torch.load(path, weights_only=False)
+    return {LEGACY_SIDES.get(name, name): value for name, value in batch.items()}
 
 
 def to_device(batch, device):
@@ -355,27 +367,27 @@ def _yaw(angle: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
-def augment(source: np.ndarray, target: np.ndarray, labels: np.ndarray, transforms: np.ndarray,
+def augment(model: np.ndarray, scene: np.ndarray, labels: np.ndarray, transforms: np.ndarray,
             rng: np.random.Generator, crop_radius: float = 0.0, noise_sigma: float = 0.0):
     """Random yaw of both clouds (robots stand upright: z stays up), optional crop of the scene to a
     vertical cylinder of ``crop_radius`` metres around a random instance, Gaussian jitter.
 
-    Returns source (N, 3), target (M', 3), labels (M',), transforms (J, 4, 4) source -> target.
+    Returns model (N, 3), scene (M', 3), labels (M',), transforms (J, 4, 4) model -> scene.
     """
     transforms = np.asarray(transforms, np.float64).reshape(-1, 4, 4)
-    src_rotation, tgt_rotation = _yaw(rng.uniform(0, 2 * np.pi)), _yaw(rng.uniform(0, 2 * np.pi))
-    centre = target.mean(axis=0)
-    source = np.asarray(source, np.float64) @ src_rotation.T
-    target = (np.asarray(target, np.float64) - centre) @ tgt_rotation.T + centre
+    model_rotation, scene_rotation = _yaw(rng.uniform(0, 2 * np.pi)), _yaw(rng.uniform(0, 2 * np.pi))
+    centre = scene.mean(axis=0)
+    model = np.asarray(model, np.float64) @ model_rotation.T
+    scene = (np.asarray(scene, np.float64) - centre) @ scene_rotation.T + centre
     moved = transforms.copy()
-    moved[:, :3, :3] = tgt_rotation @ transforms[:, :3, :3] @ src_rotation.T
-    moved[:, :3, 3] = (transforms[:, :3, 3] - centre) @ tgt_rotation.T + centre
+    moved[:, :3, :3] = scene_rotation @ transforms[:, :3, :3] @ model_rotation.T
+    moved[:, :3, 3] = (transforms[:, :3, 3] - centre) @ scene_rotation.T + centre
     if crop_radius > 0 and len(moved):
         anchor = moved[rng.integers(len(moved)), :3, 3] + rng.normal(0.0, crop_radius / 4, 3)
-        keep = np.linalg.norm((target - anchor)[:, :2], axis=1) <= crop_radius
+        keep = np.linalg.norm((scene - anchor)[:, :2], axis=1) <= crop_radius
         if keep.sum() >= 3:
-            target, labels = target[keep], labels[keep]
+            scene, labels = scene[keep], labels[keep]
     if noise_sigma > 0:
-        source = source + rng.normal(0.0, noise_sigma, source.shape)
-        target = target + rng.normal(0.0, noise_sigma, target.shape)
-    return source, target, labels, moved
+        model = model + rng.normal(0.0, noise_sigma, model.shape)
+        scene = scene + rng.normal(0.0, noise_sigma, scene.shape)
+    return model, scene, labels, moved

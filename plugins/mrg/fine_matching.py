@@ -1,9 +1,9 @@
 """Fine matching (paper Section 3.3, Eq. 11 + optimal transport) and per-candidate pose estimation.
 
-Candidate instance point sets (Eq. 11): for a superpoint correspondence (p_a, q_b), the source
-set is the union of the patches of the first ``expand_k`` neighbours of p_a (the source is one
-instance), the target set the union of the patches of those of the first ``expand_k`` neighbours
-of q_b that the neighbour mask M^Q keeps (same instance as q_b). Patches come from the
+Candidate instance point sets (Eq. 11): for a superpoint correspondence (p_a, q_b) (p_a of the
+model, q_b of the scene), the model set is the union of the patches of the first ``expand_k``
+neighbours of p_a (the model is one instance), the scene set the union of the patches of those of
+the first ``expand_k`` neighbours of q_b that the neighbour mask M^Q keeps (same instance as q_b). Patches come from the
 point-to-node partition, so the dense points of a kept patch share its superpoint's instance.
 With expand_k = 1 this is GeoTransformer's plain patch pair.
 
@@ -141,10 +141,10 @@ class OptimalTransportMatching(nn.Module):
         super().__init__()
         self.slack = nn.Parameter(torch.tensor(1.0))
 
-    def forward(self, feats_src: torch.Tensor, feats_tgt: torch.Tensor, row_valid: torch.Tensor,
+    def forward(self, model_feats: torch.Tensor, scene_feats: torch.Tensor, row_valid: torch.Tensor,
                 col_valid: torch.Tensor, iterations: int) -> torch.Tensor:
-        """feats (B, n, c), (B, m, c); valid (B, n), (B, m) -> (B, n + 1, m + 1) log assignment."""
-        scores = feats_src @ feats_tgt.transpose(1, 2) / math.sqrt(feats_src.shape[-1])
+        """feats (B, n, c) model, (B, m, c) scene; valid (B, n), (B, m) -> (B, n + 1, m + 1) log assignment."""
+        scores = model_feats @ scene_feats.transpose(1, 2) / math.sqrt(model_feats.shape[-1])
         return log_optimal_transport(scores, self.slack, iterations, row_valid, col_valid)
 
 
@@ -152,7 +152,7 @@ def mutual_correspondences(log_assignment: torch.Tensor, row_valid: torch.Tensor
                            threshold: float):
     """Mutual best real entries of (B, n + 1, m + 1) above ``threshold`` probability.
 
-    Returns target column (B, n) int64 per source row, and (B, n) float weight (0 = no match).
+    Returns scene column (B, n) int64 per model row, and (B, n) float weight (0 = no match).
     """
     probability = log_assignment[:, :-1, :-1].exp()
     probability = probability * row_valid[:, :, None] * col_valid[:, None, :]
@@ -163,22 +163,22 @@ def mutual_correspondences(log_assignment: torch.Tensor, row_valid: torch.Tensor
     return column, weight
 
 
-def weighted_svd(src: torch.Tensor, tgt: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
-    """Batched weighted Kabsch: (B, n, 3) source, (B, n, 3) target, (B, n) weights -> (B, 4, 4)
-    rigid transforms taking src onto tgt (reflections corrected). All-zero weights give identity."""
-    weight = weight.to(src.dtype)
+def weighted_svd(model: torch.Tensor, scene: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+    """Batched weighted Kabsch: (B, n, 3) model, (B, n, 3) scene points, (B, n) weights -> (B, 4, 4)
+    rigid transforms taking model onto scene (reflections corrected). All-zero weights give identity."""
+    weight = weight.to(model.dtype)
     total = weight.sum(1, keepdim=True)
     w = weight / total.clamp_min(1e-12)
-    src_centre = (w[..., None] * src).sum(1)
-    tgt_centre = (w[..., None] * tgt).sum(1)
-    covariance = ((src - src_centre[:, None]) * w[..., None]).transpose(1, 2) @ (tgt - tgt_centre[:, None])
+    model_centre = (w[..., None] * model).sum(1)
+    scene_centre = (w[..., None] * scene).sum(1)
+    covariance = ((model - model_centre[:, None]) * w[..., None]).transpose(1, 2) @ (scene - scene_centre[:, None])
     u, _, vt = torch.linalg.svd(covariance)
     sign = torch.sign(torch.det(vt.transpose(1, 2) @ u.transpose(1, 2)))
     sign = torch.where(sign == 0, torch.ones_like(sign), sign)
     correction = torch.diag_embed(torch.stack([torch.ones_like(sign), torch.ones_like(sign), sign], -1))
     rotation = vt.transpose(1, 2) @ correction @ u.transpose(1, 2)
-    translation = tgt_centre - (rotation @ src_centre[..., None]).squeeze(-1)
-    out = torch.eye(4, dtype=src.dtype, device=src.device).repeat(len(src), 1, 1)
+    translation = scene_centre - (rotation @ model_centre[..., None]).squeeze(-1)
+    out = torch.eye(4, dtype=model.dtype, device=model.device).repeat(len(model), 1, 1)
     degenerate = total.squeeze(1) <= 0
     out[:, :3, :3] = torch.where(degenerate[:, None, None], out[:, :3, :3], rotation)
     out[:, :3, 3] = torch.where(degenerate[:, None], out[:, :3, 3], translation)
@@ -190,30 +190,30 @@ def apply_transform(transform: torch.Tensor, points: torch.Tensor) -> torch.Tens
     return points @ transform[:, :3, :3].transpose(1, 2) + transform[:, None, :3, 3]
 
 
-def estimate_poses(src_points: torch.Tensor, tgt_points: torch.Tensor, weight: torch.Tensor,
+def estimate_poses(model_points: torch.Tensor, scene_points: torch.Tensor, weight: torch.Tensor,
                    inlier_threshold: float, refine_iterations: int, min_correspondences: int) -> dict:
     """One pose per candidate from its dense correspondences, then local-to-global refinement.
 
-    src_points, tgt_points (B, n, 3): corresponding points per candidate (weight 0 = none).
+    model_points, scene_points (B, n, 3): corresponding points per candidate (weight 0 = none).
     Returns transforms (H, 4, 4), scores (H,) (sum of confidences of the correspondences of all
-    candidates within inlier_threshold), inlier_counts (H,), candidate (H,) index of the source
-    candidate; candidates with fewer than min_correspondences correspondences are dropped.
+    candidates within inlier_threshold), inlier_counts (H,), candidate (H,) index of the
+    candidate it came from; candidates with fewer than min_correspondences correspondences are dropped.
     """
     count = (weight > 0).sum(1)
     usable = count >= min_correspondences
-    transforms = weighted_svd(src_points[usable], tgt_points[usable], weight[usable])
+    transforms = weighted_svd(model_points[usable], scene_points[usable], weight[usable])
     real = weight > 0
-    all_src, all_tgt, all_w = src_points[real], tgt_points[real], weight[real]          # (C, 3), (C,)
+    all_model, all_scene, all_w = model_points[real], scene_points[real], weight[real]  # (C, 3), (C,)
     inliers = torch.zeros((len(transforms), len(all_w)), dtype=torch.bool, device=weight.device)
     for step in range(refine_iterations + 1):
         if len(transforms) == 0 or len(all_w) == 0:
             break
-        residual = (apply_transform(transforms, all_src) - all_tgt).norm(dim=-1)         # (H, C)
+        residual = (apply_transform(transforms, all_model) - all_scene).norm(dim=-1)     # (H, C)
         inliers = residual < inlier_threshold
         if step == refine_iterations:
             break
         enough = inliers.sum(1) >= min_correspondences
-        refit = weighted_svd(all_src.expand(len(transforms), -1, -1), all_tgt.expand(len(transforms), -1, -1),
+        refit = weighted_svd(all_model.expand(len(transforms), -1, -1), all_scene.expand(len(transforms), -1, -1),
                              all_w * inliers)
         transforms = torch.where(enough[:, None, None], refit, transforms)
     scores = (inliers * all_w).sum(1)
@@ -229,47 +229,52 @@ class FineMatching(nn.Module):
         self.cfg = cfg
         self.transport = OptimalTransportMatching()
 
-    def match(self, coarse_src: torch.Tensor, coarse_tgt: torch.Tensor, fine_p: torch.Tensor, fine_q: torch.Tensor,
-              src: dict, tgt: dict, keep_q: torch.Tensor | None, cfg=None) -> dict:
-        """Candidate sets of the superpoint correspondences (C,), (C,) and their log assignments.
+    def match(self, model_index_coarse: torch.Tensor, scene_index_coarse: torch.Tensor,
+              model_feats_fine: torch.Tensor, scene_feats_fine: torch.Tensor, model: dict, scene: dict,
+              scene_keep: torch.Tensor | None, cfg=None) -> dict:
+        """Candidate sets of the superpoint correspondences (C,) model, (C,) scene and their log
+        assignments.
 
-        fine_p (N_0^P, c), fine_q (N_0^Q, c) dense features. Returns src_index (C, n), tgt_index
-        (C, m) (shadow-padded), row_valid, col_valid and log_assignment (C, n + 1, m + 1).
+        model_feats_fine (N_0^model, c), scene_feats_fine (N_0^scene, c) dense features; scene_keep
+        (N_c^scene, k) bool the scene neighbours the mask keeps, or None. Returns model_index_fine
+        (C, n), scene_index_fine (C, m) (shadow-padded), row_valid, col_valid and log_assignment
+        (C, n + 1, m + 1).
         """
         cfg = cfg or self.cfg
-        src_index = candidate_sets(coarse_src, src, cfg.expand_k, cfg.max_candidate_points, None)
-        tgt_index = candidate_sets(coarse_tgt, tgt, cfg.expand_k, cfg.max_candidate_points, keep_q)
-        row_valid = src_index < len(src["fine_points"])
-        col_valid = tgt_index < len(tgt["fine_points"])
-        log_assignment = self.transport(gather_padded(fine_p, src_index), gather_padded(fine_q, tgt_index),
+        model_index = candidate_sets(model_index_coarse, model, cfg.expand_k, cfg.max_candidate_points, None)
+        scene_index = candidate_sets(scene_index_coarse, scene, cfg.expand_k, cfg.max_candidate_points, scene_keep)
+        row_valid = model_index < len(model["fine_points"])
+        col_valid = scene_index < len(scene["fine_points"])
+        log_assignment = self.transport(gather_padded(model_feats_fine, model_index),
+                                        gather_padded(scene_feats_fine, scene_index),
                                         row_valid, col_valid, cfg.sinkhorn_iterations)
-        return {"src_index": src_index, "tgt_index": tgt_index, "row_valid": row_valid, "col_valid": col_valid,
-                "log_assignment": log_assignment}
+        return {"model_index_fine": model_index, "scene_index_fine": scene_index, "row_valid": row_valid,
+                "col_valid": col_valid, "log_assignment": log_assignment}
 
-    def hypotheses(self, matched: dict, src: dict, tgt: dict, cfg=None) -> dict:
+    def hypotheses(self, matched: dict, model: dict, scene: dict, cfg=None) -> dict:
         """Dense correspondences and one pose per candidate (inference).
 
-        Returns transforms (H, 4, 4) (source -> target, the batch's local frames), scores (H,),
-        inlier_counts (H,), and correspondences: src (C,), tgt (C,) fine point indices, score (C,)
+        Returns transforms (H, 4, 4) (model -> scene, the batch's local frames), scores (H,),
+        inlier_counts (H,), and correspondences: model (C,), scene (C,) fine point indices, score (C,)
         (union over candidates, duplicates merged with their best confidence).
         """
         cfg = cfg or self.cfg
         column, weight = mutual_correspondences(matched["log_assignment"], matched["row_valid"], matched["col_valid"],
                                                 cfg.correspondence_threshold)
-        src_fine = matched["src_index"]                                                    # (B, n)
-        tgt_fine = torch.gather(matched["tgt_index"], 1, column)                           # (B, n)
-        src_xyz = gather_padded(src["fine_points"], src_fine)
-        tgt_xyz = gather_padded(tgt["fine_points"], tgt_fine)
-        poses = estimate_poses(src_xyz, tgt_xyz, weight, cfg.inlier_threshold, cfg.refine_iterations,
+        model_fine = matched["model_index_fine"]                                          # (B, n)
+        scene_fine = torch.gather(matched["scene_index_fine"], 1, column)                 # (B, n)
+        model_xyz = gather_padded(model["fine_points"], model_fine)
+        scene_xyz = gather_padded(scene["fine_points"], scene_fine)
+        poses = estimate_poses(model_xyz, scene_xyz, weight, cfg.inlier_threshold, cfg.refine_iterations,
                                cfg.min_correspondences)
         real = weight > 0
-        pair_src, pair_tgt, pair_w = src_fine[real], tgt_fine[real], weight[real]
-        key = pair_src * (len(tgt["fine_points"]) + 1) + pair_tgt
+        pair_model, pair_scene, pair_w = model_fine[real], scene_fine[real], weight[real]
+        key = pair_model * (len(scene["fine_points"]) + 1) + pair_scene
         unique, inverse = torch.unique(key, return_inverse=True)
         best = torch.zeros(len(unique), dtype=pair_w.dtype, device=pair_w.device).scatter_reduce(
             0, inverse, pair_w, reduce="amax", include_self=False)
         poses["correspondences"] = {
-            "src": unique // (len(tgt["fine_points"]) + 1), "tgt": unique % (len(tgt["fine_points"]) + 1),
+            "model": unique // (len(scene["fine_points"]) + 1), "scene": unique % (len(scene["fine_points"]) + 1),
             "score": best,
         }
         return poses

@@ -1,7 +1,7 @@
 """Instance-focused transformer (paper Section 3.2): regional association module (Eqs. 2-5),
 cross-attention (Eqs. 6-7) and neighbour mask module (Eqs. 8-10).
 
-One block = RAM on P and Q (shared weights; on Q the scores carry the additive mask m_ij of the
+One block = RAM on P (the model) and Q (the scene) (shared weights; on Q the scores carry the additive mask m_ij of the
 previous block's neighbour mask) -> cross-attention both ways -> NMM on Q, which predicts the
 confidences A and, through tau, the mask M^Q for the next block, IHG and fine matching.
 
@@ -428,7 +428,7 @@ def mask_from_confidence(confidence: torch.Tensor, tau: float) -> torch.Tensor:
 
 
 class InstanceFocusedTransformer(nn.Module):
-    """Blocks of RAM -> cross-attention -> NMM on the superpoint features of P and Q."""
+    """Blocks of RAM -> cross-attention -> NMM on the superpoint features of the model (x) and the scene (y)."""
 
     def __init__(self, cfg: MRGConfig, in_dim: int) -> None:
         super().__init__()
@@ -449,14 +449,16 @@ class InstanceFocusedTransformer(nn.Module):
         self.nmm = nn.ModuleList(NeighbourMask(d, cfg.num_heads, nmm_dim) for _ in range(cfg.num_blocks)) \
             if cfg.use_nmm else None
 
-    def forward(self, feats_p: torch.Tensor, feats_q: torch.Tensor, src: dict, tgt: dict, tau: float) -> dict:
-        """feats_p (N_P, C), feats_q (N_Q, C) backbone superpoint features.
+    def forward(self, model_feats: torch.Tensor, scene_feats: torch.Tensor, model: dict, scene: dict,
+                tau: float) -> dict:
+        """model_feats (N_model, C), scene_feats (N_scene, C) backbone superpoint features; model,
+        scene: the batch's sides.
 
-        Returns feats_p (N_P, d), feats_q (N_Q, d) L2-normalised, mask_logits: list (one per block)
-        of (N_Q, k) logits of A, confidence (N_Q, k) = A of the last block, mask (N_Q, k) bool
-        M^Q (a_ij >= tau; None without the NMM).
+        Returns model_feats_coarse (N_model, d), scene_feats_coarse (N_scene, d) L2-normalised,
+        mask_logits: list (one per block) of (N_scene, k) logits of A, confidence (N_scene, k) = A of
+        the last block, mask (N_scene, k) bool M^Q (a_ij >= tau; None without the NMM).
         """
-        x, y = self.input(feats_p), self.input(feats_q)
+        x, y = self.input(model_feats), self.input(scene_feats)
         logits = []
         mask = None
         if self.enabled:
@@ -464,23 +466,24 @@ class InstanceFocusedTransformer(nn.Module):
             # ``blocks_in_dtype`` (inference on a CPU with native bfloat16). The pair embeddings stay
             # float32 (sines of angles of several radians need its mantissa) and are cast after.
             dtype = self.ram[0].norm.weight.dtype
-            g_p = _cast(self.embed_ram(src), dtype)
+            model_pairs = _cast(self.embed_ram(model), dtype)
             if self.embed_nmm is not None:
-                g_q, o_q = (_cast(embedding, dtype) for embedding in self.embed_ram.paired_with(self.embed_nmm, tgt))
+                scene_pairs, scene_mask_pairs = (_cast(embedding, dtype) for embedding
+                                                 in self.embed_ram.paired_with(self.embed_nmm, scene))
             else:
-                g_q, o_q = _cast(self.embed_ram(tgt), dtype), None
+                scene_pairs, scene_mask_pairs = _cast(self.embed_ram(scene), dtype), None
             x, y = x.to(dtype), y.to(dtype)
             for block in range(self.cfg.num_blocks):
-                x = self.ram[block](x, src["knn"], g_p, None)       # the source is one instance: no mask
-                y = self.ram[block](y, tgt["knn"], g_q, mask)
+                x = self.ram[block](x, model["knn"], model_pairs, None)  # the model is one instance: no mask
+                y = self.ram[block](y, scene["knn"], scene_pairs, mask)
                 x, y = self.cross[block](x, y), self.cross[block](y, x)
                 if self.nmm is not None:
-                    logits.append(self.nmm[block](y, tgt["knn"], o_q).float())
+                    logits.append(self.nmm[block](y, scene["knn"], scene_mask_pairs).float())
                     mask = mask_from_confidence(torch.sigmoid(logits[-1]).detach(), tau).to(dtype)
             x, y = x.float(), y.float()
         out = {
-            "feats_p": F.normalize(self.output(x), dim=-1),
-            "feats_q": F.normalize(self.output(y), dim=-1),
+            "model_feats_coarse": F.normalize(self.output(x), dim=-1),
+            "scene_feats_coarse": F.normalize(self.output(y), dim=-1),
             "mask_logits": logits,
             "confidence": torch.sigmoid(logits[-1]) if logits else None,
             "mask": (torch.sigmoid(logits[-1]) >= tau) if logits else None,

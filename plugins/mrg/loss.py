@@ -10,7 +10,7 @@
   the terms of a pair, then over pairs, so candidates of different sizes weigh the same.
 * Neighbour mask loss: BCE + Dice with Laplace smoothing, 1 - (2 m.g + 1) / (|m| + |g| + 1) (the
   smoothed Dice of V-Net; 0 for a perfect mask), averaged over the IFT blocks (every block's mask
-  feeds the next block). The Dice is taken over the whole (N_Q, k) mask of a sample, not per
+  feeds the next block). The Dice is taken over the whole (N_scene, k) mask of a sample, not per
   superpoint row: in a scan most superpoints are background, whose rows are all "other instance",
   and a per-row Dice (0 for an empty row predicted empty) then rewards the all-empty mask as much
   as BCE does. That collapse was measured: a network trained 25 epochs with the per-row Dice
@@ -27,10 +27,11 @@ from .config import MRGConfig
 from .fine_matching import NEG, apply_transform, gather_padded
 
 
-def circle_loss(feats_q: torch.Tensor, feats_p: torch.Tensor, overlap: torch.Tensor, positive_overlap: float,
+def circle_loss(scene_feats: torch.Tensor, model_feats: torch.Tensor, overlap: torch.Tensor, positive_overlap: float,
                 pos_margin: float, neg_margin: float, log_scale: float) -> torch.Tensor:
-    """feats_q (N_Q, d), feats_p (N_P, d) normalised; overlap (N_Q, N_P) in [0, 1] -> scalar."""
-    distance = torch.cdist(feats_q, feats_p)
+    """scene_feats (N_scene, d), model_feats (N_model, d) normalised; overlap (N_scene, N_model) in
+    [0, 1] -> scalar."""
+    distance = torch.cdist(scene_feats, model_feats)
     positive = overlap > positive_overlap
     negative = overlap == 0
     with torch.no_grad():
@@ -49,21 +50,21 @@ def circle_loss(feats_q: torch.Tensor, feats_p: torch.Tensor, overlap: torch.Ten
     return (side(1) + side(0)) / 2.0
 
 
-def fine_ground_truth(matched: dict, instance: torch.Tensor, transforms: torch.Tensor, src: dict, tgt: dict,
+def fine_ground_truth(matched: dict, instance: torch.Tensor, transforms: torch.Tensor, model: dict, scene: dict,
                       radius: float) -> torch.Tensor:
     """(C, n + 1, m + 1) bool labels of the assignment of each candidate pair.
 
     instance (C,) GT instance of each superpoint correspondence; transforms (J, 4, 4) local frames.
-    A (source, target) point pair is positive when the target point carries that instance's label
-    and lies within ``radius`` of the source point moved by the instance's pose.
+    A (model, scene) point pair is positive when the scene point carries that instance's label
+    and lies within ``radius`` of the model point moved by the instance's pose.
     """
-    src_xyz = gather_padded(src["fine_points"], matched["src_index"])                   # (C, n, 3)
-    tgt_xyz = gather_padded(tgt["fine_points"], matched["tgt_index"])
-    tgt_label = gather_padded(tgt["fine_labels"][:, None], matched["tgt_index"]).squeeze(-1)
-    moved = apply_transform(transforms[instance], src_xyz)
-    close = torch.cdist(moved, tgt_xyz) < radius
+    model_xyz = gather_padded(model["fine_points"], matched["model_index_fine"])       # (C, n, 3)
+    scene_xyz = gather_padded(scene["fine_points"], matched["scene_index_fine"])
+    scene_label = gather_padded(scene["fine_labels"][:, None], matched["scene_index_fine"]).squeeze(-1)
+    moved = apply_transform(transforms[instance], model_xyz)
+    close = torch.cdist(moved, scene_xyz) < radius
     row_valid, col_valid = matched["row_valid"], matched["col_valid"]
-    on_instance = tgt_label == instance[:, None]
+    on_instance = scene_label == instance[:, None]
     positive = close & row_valid[:, :, None] & (col_valid & on_instance)[:, None, :]
     c, n, m = positive.shape
     labels = torch.zeros((c, n + 1, m + 1), dtype=torch.bool, device=positive.device)
@@ -84,7 +85,7 @@ def nll_loss(log_assignment: torch.Tensor, labels: torch.Tensor) -> torch.Tensor
 def mask_loss(logits: list[torch.Tensor], gt_mask: torch.Tensor) -> torch.Tensor:
     """BCE (mean over entries) + smoothed Dice over all entries, averaged over blocks.
 
-    logits: list of (N_Q, k) float per block; gt_mask (N_Q, k) bool -> scalar."""
+    logits: list of (N_scene, k) float per block; gt_mask (N_scene, k) bool -> scalar."""
     target = gt_mask.to(torch.float32)
     losses = []
     for block_logits in logits:
@@ -105,15 +106,15 @@ class MRGLoss(nn.Module):
     def forward(self, output: dict, batch: dict) -> dict:
         cfg = self.cfg
         gt = batch["gt"]
-        zero = output["feats_q"].sum() * 0.0
-        circle = circle_loss(output["feats_q"], output["feats_p"], gt["overlap"], cfg.positive_overlap,
-                             cfg.circle_pos_margin, cfg.circle_neg_margin, cfg.circle_log_scale)
+        zero = output["scene_feats_coarse"].sum() * 0.0
+        circle = circle_loss(output["scene_feats_coarse"], output["model_feats_coarse"], gt["overlap"],
+                             cfg.positive_overlap, cfg.circle_pos_margin, cfg.circle_neg_margin, cfg.circle_log_scale)
         nll = zero
         if output.get("fine") is not None:
             with torch.no_grad():
                 labels = fine_ground_truth(output["fine"], output["fine_instance"], gt["transforms"],
-                                           batch["src"], batch["tgt"], cfg.matching_radius)
+                                           batch["model"], batch["scene"], cfg.matching_radius)
             nll = nll_loss(output["fine"]["log_assignment"], labels)
-        mask = mask_loss(output["mask_logits"], batch["tgt"]["gt_mask"]) if output["mask_logits"] else zero
+        mask = mask_loss(output["mask_logits"], batch["scene"]["gt_mask"]) if output["mask_logits"] else zero
         total = cfg.weight_circle * circle + cfg.weight_nll * nll + cfg.weight_mask * mask
         return {"circle": circle, "nll": nll, "mask": mask, "total": total}

@@ -216,7 +216,7 @@ def _run_outputs(out: dict, batch: dict, rotation: np.ndarray) -> dict:
         "transforms": out["transforms"].double().cpu().numpy().reshape(-1, 4, 4) @ turn,
         "scores": out["scores"].double().cpu().numpy(),
         "inlier_counts": out["inlier_counts"].cpu().numpy(),
-        "model_rows": batch["src"]["input_index"].cpu().numpy()[corr["src"].cpu().numpy()],
-        "scene_rows": batch["tgt"]["input_index"].cpu().numpy()[corr["tgt"].cpu().numpy()],
+        "model_rows": batch["model"]["input_index"].cpu().numpy()[corr["model"].cpu().numpy()],
+        "scene_rows": batch["scene"]["input_index"].cpu().numpy()[corr["scene"].cpu().numpy()],
         "corr_scores": corr["score"].cpu().numpy().astype(np.float32),
     }

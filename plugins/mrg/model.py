@@ -1,12 +1,16 @@
 """The MRG network as a chain of named stage modules (GeoTransformer experiments/*/model.py style).
 
-    backbone        KPConvFPN: stacked P and Q -> superpoint features (coarse level), dense features (level 0)
+    backbone        KPConvFPN: stacked model and scene -> superpoint features (coarse level), dense features (level 0)
     transformer     InstanceFocusedTransformer: fused V^P, V^Q (L2-normalised), neighbour mask A / M^Q
     hypothesis      IHG (Algorithm 1), inference only; training samples GT superpoint correspondences
     fine_matching   candidate sets (Eq. 11) -> optimal transport -> dense correspondences -> poses
 
 ``forward(batch)`` in training mode returns what the losses need; in eval mode it returns the
-hypotheses. All poses are source -> target in the batch's local frames.
+hypotheses. All poses are model -> scene in the batch's local frames.
+
+Names: the paper's P is the model (the CAD model's cloud), Q the scene (the scan); a name says
+which with ``model``/``scene`` and, where both levels occur, ``_coarse`` (superpoints) or
+``_fine`` (dense points), as GeoTransformer says ``ref_``/``src_`` and ``_c``/``_f``.
 """
 
 from __future__ import annotations
@@ -24,14 +28,14 @@ from .ihg import generate_hypotheses
 
 
 def sample_gt_correspondences(overlap: torch.Tensor, threshold: float, count: int):
-    """GT superpoint correspondences for the fine-matching loss: up to ``count`` (target, source)
+    """GT superpoint correspondences for the fine-matching loss: up to ``count`` (scene, model)
     pairs with overlap > threshold, drawn without replacement with probability ~ overlap (torch
-    RNG, so a seeded run draws the same pairs). Returns (C,) target, (C,) source indices."""
-    tgt, src = (overlap > threshold).nonzero(as_tuple=True)
-    if len(tgt) > count:
-        pick = torch.multinomial(overlap[tgt, src], count, replacement=False)
-        tgt, src = tgt[pick], src[pick]
-    return tgt, src
+    RNG, so a seeded run draws the same pairs). Returns (C,) scene, (C,) model superpoint indices."""
+    scene, model = (overlap > threshold).nonzero(as_tuple=True)
+    if len(scene) > count:
+        pick = torch.multinomial(overlap[scene, model], count, replacement=False)
+        scene, model = scene[pick], model[pick]
+    return scene, model
 
 
 class MRGNet(nn.Module):
@@ -47,43 +51,46 @@ class MRGNet(nn.Module):
         self.fine_matching = FineMatching(cfg)
 
     def forward(self, batch: dict, cfg: MRGConfig | None = None) -> dict:
-        """``cfg`` replaces the model's config for inference-time settings (k is baked into the
-        batch, tau, IHG, fine matching); architecture fields must equal the model's."""
+        """``cfg`` replaces the network's config for inference-time settings (k is baked into the
+        batch, tau, IHG, fine matching); architecture fields must equal the network's."""
         cfg = cfg or self.cfg
-        src, tgt = batch["src"], batch["tgt"]
+        model, scene = batch["model"], batch["scene"]
         lengths = batch["backbone"]["lengths"]
 
         # stage: backbone
         coarse, fine = self.backbone(batch["backbone"])
-        n_p_coarse, n_p_fine = int(lengths[cfg.coarse_level, 0]), int(lengths[0, 0])
-        fine_p, fine_q = fine[:n_p_fine], fine[n_p_fine:]
+        n_model_coarse, n_model_fine = int(lengths[cfg.coarse_level, 0]), int(lengths[0, 0])
+        model_feats_fine, scene_feats_fine = fine[:n_model_fine], fine[n_model_fine:]
 
         # stage: instance-focused transformer
-        out = self.transformer(coarse[:n_p_coarse], coarse[n_p_coarse:], src, tgt, cfg.tau)
+        out = self.transformer(coarse[:n_model_coarse], coarse[n_model_coarse:], model, scene, cfg.tau)
 
         if self.training:
             # stage: fine matching on sampled GT superpoint correspondences (the NLL's pairs)
             gt = batch["gt"]
-            tgt_idx, src_idx = sample_gt_correspondences(gt["overlap"], cfg.positive_overlap, cfg.num_fine_samples)
+            scene_index_coarse, model_index_coarse = sample_gt_correspondences(
+                gt["overlap"], cfg.positive_overlap, cfg.num_fine_samples)
             out["fine"], out["fine_instance"] = None, None
-            if len(tgt_idx):
-                # A model without a neighbour mask expands candidates over every neighbour, in
+            if len(scene_index_coarse):
+                # A network without a neighbour mask expands candidates over every neighbour, in
                 # training as at inference; with one, teacher forcing uses the GT mask.
                 keep = None
                 if cfg.use_ift and cfg.use_nmm:
-                    keep = tgt["gt_mask"] if cfg.train_with_gt_mask else out["mask"]
-                out["fine"] = self.fine_matching.match(src_idx, tgt_idx, fine_p, fine_q, src, tgt, keep, cfg)
-                out["fine_instance"] = gt["instance"][tgt_idx, src_idx].long()
+                    keep = scene["gt_mask"] if cfg.train_with_gt_mask else out["mask"]
+                out["fine"] = self.fine_matching.match(model_index_coarse, scene_index_coarse, model_feats_fine,
+                                                       scene_feats_fine, model, scene, keep, cfg)
+                out["fine_instance"] = gt["instance"][scene_index_coarse, model_index_coarse].long()
             return out
 
         # stage: instance hypothesis generation (Algorithm 1)
-        coarse_corr = generate_hypotheses(out["feats_p"], out["feats_q"], tgt["coarse_points"], tgt["knn"],
-                                          out["mask"], cfg.num_correspondences, cfg.use_ihg, cfg.grow_fraction)
+        coarse_corr = generate_hypotheses(out["model_feats_coarse"], out["scene_feats_coarse"], scene["coarse_points"],
+                                          scene["knn"], out["mask"], cfg.num_correspondences, cfg.use_ihg,
+                                          cfg.grow_fraction)
         out["coarse"] = coarse_corr
         # stage: fine matching + pose per candidate
-        matched = self.fine_matching.match(coarse_corr["src"], coarse_corr["tgt"], fine_p, fine_q, src, tgt,
-                                           out["mask"], cfg)
-        out.update(self.fine_matching.hypotheses(matched, src, tgt, cfg))
+        matched = self.fine_matching.match(coarse_corr["model"], coarse_corr["scene"], model_feats_fine,
+                                           scene_feats_fine, model, scene, out["mask"], cfg)
+        out.update(self.fine_matching.hypotheses(matched, model, scene, cfg))
         return out
 
 

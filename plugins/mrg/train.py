@@ -49,7 +49,7 @@ import numpy as np
 import torch
 
 from .config import ARCHITECTURE_FIELDS, MRGConfig, TrainConfig, check_config, config_to_dict  # noqa: F401
-from .data import augment, build_inputs
+from .data import augment, build_inputs, load_sample
 from .loss import MRGLoss
 from .model import CheckpointError, MRGNet, check_weights, checkpoint_config, load_weights, read_checkpoint
 
@@ -153,9 +153,10 @@ def prepare_samples(cfg: TrainConfig, split: str = "train") -> list[Path]:
             if path.is_file():
                 continue
             rng = np.random.default_rng([cfg.seed, index, a, 0 if split == "train" else 1])
-            src, tgt, lab, transforms = augment(model.points, scene.points, scene.labels, local, rng,
-                                                crop_radius, cfg.noise_sigma)
-            batch = build_inputs(src, tgt, cfg.model, lab, transforms, cfg.workers, every_input=True)
+            model_points, scene_points, scene_labels, transforms = augment(
+                model.points, scene.points, scene.labels, local, rng, crop_radius, cfg.noise_sigma)
+            batch = build_inputs(model_points, scene_points, cfg.model, scene_labels, transforms, cfg.workers,
+                                 every_input=True)
             _save_atomic(batch, path)
     missing = [p for p in expected if not p.is_file()]
     if missing:
@@ -210,10 +211,10 @@ def evaluate_samples(model: MRGNet, samples: list[Path], cfg: TrainConfig, devic
     recall, inliers, grown, hypotheses, mask_hits, mask_predicted, mask_true = [], [], [], [], 0, 0, 0
     try:
         for path in samples:
-            batch = to_device(torch.load(path, weights_only=False), device)
+            batch = to_device(load_sample(path), device)
             with torch.no_grad():
                 out = model(batch)
-            present = torch.unique(batch["tgt"]["fine_labels"])
+            present = torch.unique(batch["scene"]["fine_labels"])
             present = present[(present >= 0) & (present < len(batch["gt"]["transforms"]))]
             truth = batch["gt"]["transforms"][present].double()
             found = torch.zeros(len(present), dtype=torch.bool)
@@ -226,11 +227,11 @@ def evaluate_samples(model: MRGNet, samples: list[Path], cfg: TrainConfig, devic
             if len(present):
                 recall.append(found.float().mean().item())
             coarse = out["coarse"]
-            inliers.append((batch["gt"]["overlap"][coarse["tgt"], coarse["src"]] > 0).float().mean().item())
+            inliers.append((batch["gt"]["overlap"][coarse["scene"], coarse["model"]] > 0).float().mean().item())
             grown.append(float(coarse["grown"]))
             hypotheses.append(len(out["transforms"]))
             if out.get("mask") is not None:
-                truth_mask = batch["tgt"]["gt_mask"]
+                truth_mask = batch["scene"]["gt_mask"]
                 mask_hits += int((out["mask"] & truth_mask).sum())
                 mask_predicted += int(out["mask"].sum())
                 mask_true += int(truth_mask.sum())
@@ -251,7 +252,7 @@ def calibrate_norms(net: MRGNet, samples: list[Path], device) -> None:
 
     with torch.no_grad(), NormCalibration(net.backbone):
         for path in samples:
-            net.backbone(to_device(torch.load(path, weights_only=False)["backbone"], device))
+            net.backbone(to_device(load_sample(path)["backbone"], device))
 
 
 def _check(cfg: TrainConfig) -> None:
@@ -506,7 +507,7 @@ def _train_ranked(cfg: TrainConfig, samples: list[Path] | None, stop_after: int 
         if position == 0 and cfg.model.norm_statistics == "fixed":
             calibrate_norms(net, samples[: cfg.calibration_samples], device)
         order = epoch_order(cfg.seed, epoch, len(samples))
-        batch = to_device(torch.load(samples[order[(position * world + rank) % len(samples)]], weights_only=False),
+        batch = to_device(load_sample(samples[order[(position * world + rank) % len(samples)]]),
                           device)
         started = time.perf_counter()
         output = model(batch)

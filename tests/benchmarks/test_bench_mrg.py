@@ -50,23 +50,24 @@ def _parts(config, model, scene) -> dict:
         start = time.perf_counter()
         batch = build_inputs(model.points, scene.points, cfg, workers=config.workers)
         seconds["inputs"] = time.perf_counter() - start
-        src, tgt, lengths = batch["src"], batch["tgt"], batch["backbone"]["lengths"]
+        model_side, scene_side, lengths = batch["model"], batch["scene"], batch["backbone"]["lengths"]
         with torch.inference_mode():
             start = time.perf_counter()
             coarse, fine = network.backbone(batch["backbone"])
             seconds["backbone"] = time.perf_counter() - start
             n_coarse, n_fine = int(lengths[cfg.coarse_level, 0]), int(lengths[0, 0])
             start = time.perf_counter()
-            out = network.transformer(coarse[:n_coarse], coarse[n_coarse:], src, tgt, cfg.tau)
+            out = network.transformer(coarse[:n_coarse], coarse[n_coarse:], model_side, scene_side, cfg.tau)
             seconds["transformer"] = time.perf_counter() - start
             start = time.perf_counter()
-            seeds = generate_hypotheses(out["feats_p"], out["feats_q"], tgt["coarse_points"], tgt["knn"], out["mask"],
-                                        cfg.num_correspondences, cfg.use_ihg, cfg.grow_fraction)
+            seeds = generate_hypotheses(out["model_feats_coarse"], out["scene_feats_coarse"], scene_side["coarse_points"],
+                                        scene_side["knn"], out["mask"], cfg.num_correspondences, cfg.use_ihg,
+                                        cfg.grow_fraction)
             seconds["ihg"] = time.perf_counter() - start
             start = time.perf_counter()
-            matched = network.fine_matching.match(seeds["src"], seeds["tgt"], fine[:n_fine], fine[n_fine:], src, tgt,
-                                                out["mask"], cfg)
-            network.fine_matching.hypotheses(matched, src, tgt, cfg)
+            matched = network.fine_matching.match(seeds["model"], seeds["scene"], fine[:n_fine], fine[n_fine:],
+                                                  model_side, scene_side, out["mask"], cfg)
+            network.fine_matching.hypotheses(matched, model_side, scene_side, cfg)
             seconds["fine_matching"] = time.perf_counter() - start
     finally:
         torch.set_num_threads(threads)

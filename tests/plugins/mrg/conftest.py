@@ -42,9 +42,11 @@ def toy_sample_files(toy_local, tmp_path_factory):
     paths = []
     for index in range(3):
         rng = np.random.default_rng(index)
-        src, tgt, lab, transforms = augment(model, scene, labels, poses, rng, crop_radius=2.0)
+        model_points, scene_points, scene_labels, transforms = augment(model, scene, labels, poses, rng,
+                                                                       crop_radius=2.0)
         path = folder / f"sample_{index:04d}.pt"
-        torch.save(build_inputs(src, tgt, tiny_config(), lab, transforms, every_input=True), path)
+        torch.save(build_inputs(model_points, scene_points, tiny_config(), scene_labels, transforms, every_input=True),
+                   path)
         paths.append(path)
     return paths
 

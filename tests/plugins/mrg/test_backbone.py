@@ -39,21 +39,21 @@ def test_shadow_neighbours_have_no_influence():
 
 def test_stacked_pyramid_offsets_and_backbone_shapes():
     rng = np.random.default_rng(0)
-    source = rng.random((300, 3)) * [1.0, 1.0, 0.3]
-    target = rng.random((500, 3)) * [2.0, 1.0, 0.3]
+    model = rng.random((300, 3)) * [1.0, 1.0, 0.3]
+    scene = rng.random((500, 3)) * [2.0, 1.0, 0.3]
     levels, voxel = 3, 0.05
-    ps = build_pyramid(source, voxel, levels, 2.5, 12)
-    pt = build_pyramid(target, voxel, levels, 2.5, 12)
-    batch = stack_pyramids(ps, pt)
+    model_pyramid = build_pyramid(model, voxel, levels, 2.5, 12)
+    scene_pyramid = build_pyramid(scene, voxel, levels, 2.5, 12)
+    batch = stack_pyramids(model_pyramid, scene_pyramid)
     for level in range(levels):
-        n_s, n_t = batch["lengths"][level].tolist()
-        assert n_s == len(ps["points"][level]) and n_t == len(pt["points"][level])
+        n_model, n_scene = batch["lengths"][level].tolist()
+        assert n_model == len(model_pyramid["points"][level]) and n_scene == len(scene_pyramid["points"][level])
         neighbours = batch["neighbours"][level]
-        assert neighbours.shape == (n_s + n_t, 12)
-        # source rows only point at source rows (or the shadow), target rows at target rows
-        src_nb, tgt_nb = neighbours[:n_s], neighbours[n_s:]
-        assert bool(((src_nb < n_s) | (src_nb == n_s + n_t)).all())
-        assert bool(((tgt_nb >= n_s) & (tgt_nb <= n_s + n_t)).all())
+        assert neighbours.shape == (n_model + n_scene, 12)
+        # model rows only point at model rows (or the shadow), scene rows at scene rows
+        model_nb, scene_nb = neighbours[:n_model], neighbours[n_model:]
+        assert bool(((model_nb < n_model) | (model_nb == n_model + n_scene)).all())
+        assert bool(((scene_nb >= n_model) & (scene_nb <= n_model + n_scene)).all())
     fpn = KPConvFPN(levels, coarse_level=1, init_dim=8, voxel_size=voxel, radius_factor=2.5, sigma_factor=2.0)
     coarse, fine = fpn(batch)
     assert coarse.shape == (int(batch["lengths"][1].sum()), fpn.coarse_dim) and fpn.coarse_dim == 32
@@ -61,13 +61,13 @@ def test_stacked_pyramid_offsets_and_backbone_shapes():
     assert torch.isfinite(coarse).all() and torch.isfinite(fine).all()
 
 
-def test_source_features_do_not_depend_on_target_geometry_through_convolutions():
+def test_model_features_do_not_depend_on_scene_geometry_through_convolutions():
     # Convolutions never mix the two clouds (only the shared group norm statistics do): moving the
-    # target far away leaves every neighbourhood, hence every influence, unchanged.
+    # scene far away leaves every neighbourhood, hence every influence, unchanged.
     rng = np.random.default_rng(1)
-    source, target = rng.random((200, 3)) * 0.6, rng.random((200, 3)) * 0.6
-    a = stack_pyramids(build_pyramid(source, 0.05, 2, 2.5, 10), build_pyramid(target, 0.05, 2, 2.5, 10))
-    b = stack_pyramids(build_pyramid(source, 0.05, 2, 2.5, 10), build_pyramid(target + 0.05 * 400, 0.05, 2, 2.5, 10))
+    model, scene = rng.random((200, 3)) * 0.6, rng.random((200, 3)) * 0.6
+    a = stack_pyramids(build_pyramid(model, 0.05, 2, 2.5, 10), build_pyramid(scene, 0.05, 2, 2.5, 10))
+    b = stack_pyramids(build_pyramid(model, 0.05, 2, 2.5, 10), build_pyramid(scene + 0.05 * 400, 0.05, 2, 2.5, 10))
     for level in range(2):
         assert torch.equal(a["neighbours"][level], b["neighbours"][level])
 

@@ -32,49 +32,49 @@ def test_geodesic_follows_the_surface_and_saturates_across_gaps():
 
 
 def test_ground_truth_overlap_and_masks(toy_batch):
-    gt, tgt = toy_batch["gt"], toy_batch["tgt"]
-    n_q, n_p = len(tgt["coarse_points"]), len(toy_batch["src"]["coarse_points"])
-    assert gt["overlap"].shape == (n_q, n_p) and gt["instance"].shape == (n_q, n_p)
-    labels = tgt["coarse_labels"]
+    gt, scene = toy_batch["gt"], toy_batch["scene"]
+    n_scene, n_model = len(scene["coarse_points"]), len(toy_batch["model"]["coarse_points"])
+    assert gt["overlap"].shape == (n_scene, n_model) and gt["instance"].shape == (n_scene, n_model)
+    labels = scene["coarse_labels"]
     positive = gt["overlap"] > 0.1
     rows = positive.any(1)
-    # every target superpoint with a positive patch lies on an instance, and its best instance is its label
+    # every scene superpoint with a positive patch lies on an instance, and its best instance is its label
     assert bool((labels[rows] >= 0).all())
     q, p = positive.nonzero(as_tuple=True)
     assert (gt["instance"][q, p] == labels[q]).float().mean() > 0.9
     # every instance has superpoint correspondences
     assert set(gt["instance"][q, p].tolist()) == {0, 1, 2}
     # background superpoints are never "same instance", not even with each other
-    mask = tgt["gt_mask"]
+    mask = scene["gt_mask"]
     assert not bool(mask[labels < 0].any())
-    same = labels[:, None] == labels[tgt["knn"]]
+    same = labels[:, None] == labels[scene["knn"]]
     assert torch.equal(mask, same & (labels[:, None] >= 0))
 
 
 def test_overlap_of_an_exact_copy_is_high_on_the_matching_patches():
     rng = np.random.default_rng(0)
-    source = rng.random((3000, 3)) * [0.8, 0.8, 0.02]  # a thin slab: every patch sees its copy
+    model = rng.random((3000, 3)) * [0.8, 0.8, 0.02]  # a thin slab: every patch sees its copy
     pose = make_transform(yaw_rotation(0.7), [3.0, -1.0, 0.5])
-    target = source @ pose[:3, :3].T + pose[:3, 3]
-    batch = build_inputs(source, target, tiny_config(), np.zeros(len(target), np.int64), pose[None])
-    src_xyz = batch["src"]["coarse_points"].double()
-    tgt_xyz = batch["tgt"]["coarse_points"].double()
-    moved = src_xyz @ torch.from_numpy(pose[:3, :3]).T + torch.from_numpy(pose[:3, 3])
-    nearest = torch.cdist(tgt_xyz, moved).argmin(1)
+    scene = model @ pose[:3, :3].T + pose[:3, 3]
+    batch = build_inputs(model, scene, tiny_config(), np.zeros(len(scene), np.int64), pose[None])
+    model_xyz = batch["model"]["coarse_points"].double()
+    scene_xyz = batch["scene"]["coarse_points"].double()
+    moved = model_xyz @ torch.from_numpy(pose[:3, :3]).T + torch.from_numpy(pose[:3, 3])
+    nearest = torch.cdist(scene_xyz, moved).argmin(1)
     best = batch["gt"]["overlap"].argmax(1)
-    # the best-overlapping source patch of (almost) every target patch is its geometric twin
+    # the best-overlapping model patch of (almost) every scene patch is its geometric twin
     assert (best == nearest).float().mean() > 0.8
     assert batch["gt"]["overlap"].max(1).values.median() > 0.5
 
 
 def test_augment_keeps_ground_truth_consistent():
     rng = np.random.default_rng(3)
-    source = rng.random((200, 3))
+    model = rng.random((200, 3))
     pose = make_transform(yaw_rotation(0.4), [1.0, 2.0, 0.0])
-    target = source @ pose[:3, :3].T + pose[:3, 3]
-    src, tgt, labels, transforms = augment(source, target, np.zeros(200, np.int64), pose[None], rng)
-    moved = src @ transforms[0, :3, :3].T + transforms[0, :3, 3]
-    assert np.allclose(moved, tgt, atol=1e-9)
+    scene = model @ pose[:3, :3].T + pose[:3, 3]
+    model_moved, scene_moved, labels, transforms = augment(model, scene, np.zeros(200, np.int64), pose[None], rng)
+    moved = model_moved @ transforms[0, :3, :3].T + transforms[0, :3, 3]
+    assert np.allclose(moved, scene_moved, atol=1e-9)
     assert np.allclose(transforms[0, 2, :3], [0, 0, 1])  # yaw only: z stays up
 
 
@@ -105,13 +105,25 @@ def test_inputs_only_hold_the_shape_inputs_the_embeddings_read(toy_local):
     assert shape_inputs(tiny_config(embedding_ram="age", use_ift=False)) == set()
     geo = tiny_config(embedding_nmm="geo")
     lean = build_inputs(model, scene, geo)
-    assert not {"normals", "curvature", "geodesic"} & (set(lean["tgt"]) | set(lean["src"]))
+    assert not {"normals", "curvature", "geodesic"} & (set(lean["scene"]) | set(lean["model"]))
     full = build_inputs(model, scene, geo, every_input=True)
-    assert {"normals", "curvature", "geodesic"} <= set(full["tgt"]) & set(full["src"])
-    assert torch.equal(lean["tgt"]["knn"], full["tgt"]["knn"])
+    assert {"normals", "curvature", "geodesic"} <= set(full["scene"]) & set(full["model"])
+    assert torch.equal(lean["scene"]["knn"], full["scene"]["knn"])
     # the network runs on the lean inputs
     from plugins.mrg.model import MRGNet
 
     with torch.inference_mode():
         out = MRGNet(geo).eval()(lean, geo)
     assert out["transforms"].shape[1:] == (4, 4)
+
+
+def test_a_sample_saved_with_the_old_side_names_loads_with_the_new_ones(toy_batch, tmp_path):
+    from plugins.mrg.data import load_sample
+
+    path = tmp_path / "sample_0000.pt"
+    old = {"src" if name == "model" else "tgt" if name == "scene" else name: value for name, value in toy_batch.items()}
+    torch.save(old, path)
+    loaded = load_sample(path)
+    assert list(loaded) == list(toy_batch)
+    assert torch.equal(loaded["scene"]["knn"], toy_batch["scene"]["knn"])
+    assert torch.equal(loaded["model"]["fine_points"], toy_batch["model"]["fine_points"])

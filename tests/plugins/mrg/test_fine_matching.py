@@ -60,42 +60,42 @@ def test_unmatched_rows_go_to_the_slack():
 
 def test_weighted_svd_recovers_a_known_transform():
     generator = torch.Generator().manual_seed(2)
-    src = torch.randn(4, 30, 3, generator=generator, dtype=torch.float64)
+    model = torch.randn(4, 30, 3, generator=generator, dtype=torch.float64)
     rotation, translation = _rotation(0.8, -0.4), torch.tensor([1.0, -2.0, 0.5], dtype=torch.float64)
-    tgt = src @ rotation.T + translation
+    scene = model @ rotation.T + translation
     weight = torch.rand(4, 30, generator=generator, dtype=torch.float64)
     weight[1, 10:] = 0.0                            # fewer correspondences still determine the pose
-    tgt[2, 20:] += 5.0                               # outliers with zero weight do not matter
+    scene[2, 20:] += 5.0                               # outliers with zero weight do not matter
     weight[2, 20:] = 0.0
-    transform = weighted_svd(src, tgt, weight)
+    transform = weighted_svd(model, scene, weight)
     assert torch.allclose(transform[:, :3, :3], rotation.expand(4, 3, 3), atol=1e-9)
     assert torch.allclose(transform[:, :3, 3], translation.expand(4, 3), atol=1e-9)
     assert torch.allclose(torch.det(transform[:, :3, :3]), torch.ones(4, dtype=torch.float64))
 
 
 def test_weighted_svd_never_returns_a_reflection():
-    src = torch.tensor([[[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]]], dtype=torch.float64)
-    mirrored = src * torch.tensor([1.0, 1.0, -1.0], dtype=torch.float64)
-    transform = weighted_svd(src, mirrored, torch.ones(1, 4, dtype=torch.float64))
+    model = torch.tensor([[[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]]], dtype=torch.float64)
+    mirrored = model * torch.tensor([1.0, 1.0, -1.0], dtype=torch.float64)
+    transform = weighted_svd(model, mirrored, torch.ones(1, 4, dtype=torch.float64))
     assert torch.det(transform[0, :3, :3]) > 0
 
 
 def test_estimate_poses_refines_on_global_inliers():
     generator = torch.Generator().manual_seed(3)
     pose = torch.tensor(make_transform(yaw_rotation(1.1), [2.0, 0.5, 0.0]), dtype=torch.float32)
-    src = torch.rand(2, 40, 3, generator=generator)
-    tgt = src @ pose[:3, :3].T + pose[:3, 3]
-    tgt[0, :4] += torch.tensor([0.4, 0.0, 0.0])      # candidate 0 has 10 % outliers: its own SVD is off
+    model = torch.rand(2, 40, 3, generator=generator)
+    scene = model @ pose[:3, :3].T + pose[:3, 3]
+    scene[0, :4] += torch.tensor([0.4, 0.0, 0.0])      # candidate 0 has 10 % outliers: its own SVD is off
     weight = torch.ones(2, 40)
     weight[1, 3:] = 0.0                               # candidate 1 has only 3 correspondences (kept)
-    unrefined = estimate_poses(src, tgt, weight, inlier_threshold=0.1, refine_iterations=0, min_correspondences=3)
+    unrefined = estimate_poses(model, scene, weight, inlier_threshold=0.1, refine_iterations=0, min_correspondences=3)
     assert not torch.allclose(unrefined["transforms"][0], pose, atol=1e-3)
-    out = estimate_poses(src, tgt, weight, inlier_threshold=0.1, refine_iterations=2, min_correspondences=3)
+    out = estimate_poses(model, scene, weight, inlier_threshold=0.1, refine_iterations=2, min_correspondences=3)
     assert out["transforms"].shape == (2, 4, 4)
     for transform in out["transforms"]:
         assert torch.allclose(transform, pose, atol=1e-4)   # refit on the agreeing correspondences of both
     assert out["inlier_counts"].tolist() == [36 + 3, 36 + 3]
-    dropped = estimate_poses(src, tgt, weight, 0.1, 2, min_correspondences=4)
+    dropped = estimate_poses(model, scene, weight, 0.1, 2, min_correspondences=4)
     assert dropped["candidate"].tolist() == [0]
 
 

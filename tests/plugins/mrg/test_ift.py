@@ -15,18 +15,18 @@ from .conftest import tiny_config
 
 def _features(batch, dim=24, seed=0):
     generator = torch.Generator().manual_seed(seed)
-    n_p, n_q = len(batch["src"]["coarse_points"]), len(batch["tgt"]["coarse_points"])
-    return torch.randn(n_p, dim, generator=generator), torch.randn(n_q, dim, generator=generator)
+    n_model, n_scene = len(batch["model"]["coarse_points"]), len(batch["scene"]["coarse_points"])
+    return torch.randn(n_model, dim, generator=generator), torch.randn(n_scene, dim, generator=generator)
 
 
 @pytest.mark.parametrize("kind", EMBEDDINGS)
 def test_pair_embedding_shapes(toy_batch, kind):
     cfg = tiny_config()
-    out = PairEmbedding(kind, cfg)(toy_batch["tgt"])
+    out = PairEmbedding(kind, cfg)(toy_batch["scene"])
     if kind == "none":
         assert out is None
     else:
-        n, k = toy_batch["tgt"]["knn"].shape
+        n, k = toy_batch["scene"]["knn"].shape
         assert out.shape == (n, k, cfg.embedding_dim) and torch.isfinite(out).all()
 
 
@@ -36,16 +36,16 @@ def test_pair_embedding_shapes(toy_batch, kind):
 ])
 def test_transformer_shapes(toy_batch, switches):
     cfg = tiny_config(**switches)
-    feats_p, feats_q = _features(toy_batch)
+    model_feats, scene_feats = _features(toy_batch)
     torch.manual_seed(0)
-    out = InstanceFocusedTransformer(cfg, 24)(feats_p, feats_q, toy_batch["src"], toy_batch["tgt"], cfg.tau)
-    n_q, k = toy_batch["tgt"]["knn"].shape
-    assert out["feats_p"].shape == (len(feats_p), cfg.hidden_dim)
-    assert out["feats_q"].shape == (n_q, cfg.hidden_dim)
-    assert torch.allclose(out["feats_q"].norm(dim=1), torch.ones(n_q), atol=1e-5)
+    out = InstanceFocusedTransformer(cfg, 24)(model_feats, scene_feats, toy_batch["model"], toy_batch["scene"], cfg.tau)
+    n_scene, k = toy_batch["scene"]["knn"].shape
+    assert out["model_feats_coarse"].shape == (len(model_feats), cfg.hidden_dim)
+    assert out["scene_feats_coarse"].shape == (n_scene, cfg.hidden_dim)
+    assert torch.allclose(out["scene_feats_coarse"].norm(dim=1), torch.ones(n_scene), atol=1e-5)
     if cfg.use_ift and cfg.use_nmm:
         assert len(out["mask_logits"]) == cfg.num_blocks
-        assert out["confidence"].shape == (n_q, k) and out["mask"].dtype == torch.bool
+        assert out["confidence"].shape == (n_scene, k) and out["mask"].dtype == torch.bool
         assert bool(((out["confidence"] >= cfg.tau) == out["mask"]).all())
     else:
         assert out["mask"] is None and out["mask_logits"] == []
@@ -85,7 +85,7 @@ def test_mask_keeps_the_self_entry():
 def test_neighbour_mask_logits_shape(toy_batch):
     cfg = tiny_config()
     module = NeighbourMask(16, 2, cfg.embedding_dim)
-    emb = PairEmbedding("age", cfg)(toy_batch["tgt"])
-    n, k = toy_batch["tgt"]["knn"].shape
-    logits = module(torch.randn(n, 16), toy_batch["tgt"]["knn"], emb)
+    emb = PairEmbedding("age", cfg)(toy_batch["scene"])
+    n, k = toy_batch["scene"]["knn"].shape
+    logits = module(torch.randn(n, 16), toy_batch["scene"]["knn"], emb)
     assert logits.shape == (n, k) and torch.isfinite(logits).all()

@@ -57,15 +57,15 @@ def test_generate_hypotheses_branches():
     knn, mask = _chain_graph()
     points = torch.arange(8, dtype=torch.float32)[:, None].repeat(1, 3)
     angles = torch.arange(8, dtype=torch.float32) * 0.2
-    feats_q = torch.stack([angles.cos(), angles.sin()], 1)
-    feats_p = torch.tensor([[1.0, 0.0]])            # scores fall with the target index: 0 best, then 1, ...
+    scene_feats = torch.stack([angles.cos(), angles.sin()], 1)
+    model_feats = torch.tensor([[1.0, 0.0]])            # scores fall with the scene index: 0 best, then 1, ...
     # N_l = 2: seeds 0 and 1; growth gives {0, 1, 2} >= 2 entries -> FPS branch
-    out = generate_hypotheses(feats_p, feats_q, points, knn, mask, num_correspondences=2)
-    assert out["grown"] and sorted(out["tgt"].tolist()) == [0, 2]   # FPS over {0, 1, 2}: the two ends
-    assert out["src"].tolist() == [0, 0] and out["score"].shape == (2,)
+    out = generate_hypotheses(model_feats, scene_feats, points, knn, mask, num_correspondences=2)
+    assert out["grown"] and sorted(out["scene"].tolist()) == [0, 2]   # FPS over {0, 1, 2}: the two ends
+    assert out["model"].tolist() == [0, 0] and out["score"].shape == (2,)
     # N_l = 4 > |L_Q| = 3: plain top-k
-    out = generate_hypotheses(feats_p, feats_q, points, knn, mask, num_correspondences=4)
-    assert not out["grown"] and out["tgt"][0].item() == 0 and len(out["tgt"]) == 4
+    out = generate_hypotheses(model_feats, scene_feats, points, knn, mask, num_correspondences=4)
+    assert not out["grown"] and out["scene"][0].item() == 0 and len(out["scene"]) == 4
     # switched off or no mask: plain top-k
-    assert not generate_hypotheses(feats_p, feats_q, points, knn, mask, 2, use_ihg=False)["grown"]
-    assert not generate_hypotheses(feats_p, feats_q, points, knn, None, 2)["grown"]
+    assert not generate_hypotheses(model_feats, scene_feats, points, knn, mask, 2, use_ihg=False)["grown"]
+    assert not generate_hypotheses(model_feats, scene_feats, points, knn, None, 2)["grown"]

@@ -53,8 +53,8 @@ def _close(a: torch.Tensor, b: torch.Tensor, atol: float = 1e-4, rtol: float = 1
 
 def _assert_same_outputs(reference: dict, fast: dict) -> None:
     """Hypotheses and correspondences of MRGNet's inference forward agree."""
-    assert reference["coarse"]["src"].tolist() == fast["coarse"]["src"].tolist()
-    assert reference["coarse"]["tgt"].tolist() == fast["coarse"]["tgt"].tolist()
+    assert reference["coarse"]["model"].tolist() == fast["coarse"]["model"].tolist()
+    assert reference["coarse"]["scene"].tolist() == fast["coarse"]["scene"].tolist()
     # A pose fitted to a handful of dense matches can be ill-posed (near-collinear points leave a
     # rotation about their line free), and float rounding then picks another one: compare the poses
     # of fits with enough support; the counts and the matches themselves must agree everywhere.
@@ -62,7 +62,7 @@ def _assert_same_outputs(reference: dict, fast: dict) -> None:
     _close(reference["transforms"][supported], fast["transforms"][supported], atol=1e-4)
     _close(reference["scores"][supported], fast["scores"][supported], atol=1e-3)
     assert reference["inlier_counts"].tolist() == fast["inlier_counts"].tolist()
-    for name in ("src", "tgt"):
+    for name in ("model", "scene"):
         assert reference["correspondences"][name].tolist() == fast["correspondences"][name].tolist()
     _close(reference["correspondences"]["score"], fast["correspondences"]["score"], atol=1e-4)
 
@@ -76,8 +76,8 @@ def test_network_outputs_match_the_training_paths(toy_batch, small_chunks, switc
     torch.manual_seed(0)
     model = MRGNet(cfg).eval()
     reference, fast = _both_ways(lambda: model(toy_batch, cfg))
-    _close(reference["feats_p"], fast["feats_p"], atol=1e-5)
-    _close(reference["feats_q"], fast["feats_q"], atol=1e-5)
+    _close(reference["model_feats_coarse"], fast["model_feats_coarse"], atol=1e-5)
+    _close(reference["scene_feats_coarse"], fast["scene_feats_coarse"], atol=1e-5)
     for a, b in zip(reference["mask_logits"], fast["mask_logits"]):
         _close(a, b, atol=1e-4)
     assert len(reference["mask_logits"]) == len(fast["mask_logits"])
@@ -107,7 +107,7 @@ def test_backbone_matches_the_training_path(toy_batch, small_chunks):
 def test_pair_embeddings_match_the_layer_by_layer_form(toy_batch, small_chunks, kind):
     torch.manual_seed(2)
     module = PairEmbedding(kind, tiny_config(embedding_dim=7))  # odd width: the zero channel too
-    reference, fast = _both_ways(lambda: module(toy_batch["tgt"]))
+    reference, fast = _both_ways(lambda: module(toy_batch["scene"]))
     _close(reference, fast, atol=1e-5)
 
 
@@ -118,9 +118,9 @@ def test_paired_embeddings_are_the_two_embeddings(toy_batch, small_chunks, other
     torch.manual_seed(4)
     cfg = tiny_config(embedding_dim=7)
     first, second = PairEmbedding("geo", cfg), PairEmbedding(other, cfg)
-    reference, fast = _both_ways(lambda: first.paired_with(second, toy_batch["tgt"]))
+    reference, fast = _both_ways(lambda: first.paired_with(second, toy_batch["scene"]))
     with torch.inference_mode():
-        apart = first(toy_batch["tgt"]), second(toy_batch["tgt"])
+        apart = first(toy_batch["scene"]), second(toy_batch["scene"])
     for index in range(2):
         _close(reference[index], fast[index], atol=1e-5)
         _close(apart[index], fast[index], atol=1e-6)
@@ -130,12 +130,12 @@ def test_paired_embeddings_are_the_two_embeddings(toy_batch, small_chunks, other
 def test_transformer_with_a_mask_matches(toy_batch, small_chunks):
     cfg = tiny_config(num_blocks=3)
     generator = torch.Generator().manual_seed(3)
-    n_p, n_q = len(toy_batch["src"]["coarse_points"]), len(toy_batch["tgt"]["coarse_points"])
-    feats_p, feats_q = torch.randn(n_p, 24, generator=generator), torch.randn(n_q, 24, generator=generator)
+    n_model, n_scene = len(toy_batch["model"]["coarse_points"]), len(toy_batch["scene"]["coarse_points"])
+    model_feats, scene_feats = torch.randn(n_model, 24, generator=generator), torch.randn(n_scene, 24, generator=generator)
     torch.manual_seed(3)
     module = InstanceFocusedTransformer(cfg, 24).eval()
-    reference, fast = _both_ways(lambda: module(feats_p, feats_q, toy_batch["src"], toy_batch["tgt"], 0.5))
-    _close(reference["feats_q"], fast["feats_q"], atol=1e-5)
+    reference, fast = _both_ways(lambda: module(model_feats, scene_feats, toy_batch["model"], toy_batch["scene"], 0.5))
+    _close(reference["scene_feats_coarse"], fast["scene_feats_coarse"], atol=1e-5)
     assert torch.equal(reference["mask"], fast["mask"])
 
 

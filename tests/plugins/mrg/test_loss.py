@@ -14,14 +14,14 @@ from .conftest import tiny_config
 
 def test_circle_loss_prefers_matching_features():
     generator = torch.Generator().manual_seed(0)
-    feats_p = F.normalize(torch.randn(6, 16, generator=generator), dim=1)
+    feats = F.normalize(torch.randn(6, 16, generator=generator), dim=1)
     overlap = torch.zeros(6, 6)
-    overlap[torch.arange(6), torch.arange(6)] = 0.8        # target i overlaps source i
-    aligned = circle_loss(feats_p.clone(), feats_p, overlap, 0.1, 0.1, 1.4, 24.0)
-    shuffled = circle_loss(feats_p[torch.tensor([1, 2, 3, 4, 5, 0])], feats_p, overlap, 0.1, 0.1, 1.4, 24.0)
+    overlap[torch.arange(6), torch.arange(6)] = 0.8        # scene superpoint i overlaps model superpoint i
+    aligned = circle_loss(feats.clone(), feats, overlap, 0.1, 0.1, 1.4, 24.0)
+    shuffled = circle_loss(feats[torch.tensor([1, 2, 3, 4, 5, 0])], feats, overlap, 0.1, 0.1, 1.4, 24.0)
     assert aligned < shuffled
     # no positive pair at all: zero loss with a gradient path
-    empty = circle_loss(feats_p, feats_p, torch.zeros(6, 6), 0.1, 0.1, 1.4, 24.0)
+    empty = circle_loss(feats, feats, torch.zeros(6, 6), 0.1, 0.1, 1.4, 24.0)
     assert empty.item() == 0.0
 
 
@@ -102,10 +102,10 @@ def test_model_outputs_in_both_modes(toy_batch, switches):
         out = model(toy_batch)
     h = len(out["transforms"])
     assert out["transforms"].shape == (h, 4, 4) and out["scores"].shape == (h,) and out["inlier_counts"].shape == (h,)
-    assert len(out["coarse"]["src"]) == cfg.num_correspondences
+    assert len(out["coarse"]["model"]) == cfg.num_correspondences
     corr = out["correspondences"]
-    assert corr["src"].shape == corr["tgt"].shape == corr["score"].shape
+    assert corr["model"].shape == corr["scene"].shape == corr["score"].shape
     if len(corr["score"]):
         assert float(corr["score"].min()) > 0 and float(corr["score"].max()) <= 1
-        assert int(corr["src"].max()) < len(toy_batch["src"]["fine_points"])
-        assert int(corr["tgt"].max()) < len(toy_batch["tgt"]["fine_points"])
+        assert int(corr["model"].max()) < len(toy_batch["model"]["fine_points"])
+        assert int(corr["scene"].max()) < len(toy_batch["scene"]["fine_points"])

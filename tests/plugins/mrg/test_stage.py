@@ -71,7 +71,7 @@ def test_hypotheses_are_world_frame(checkpoint, toy_preprocessed, toy_poses, mon
         j = len(local)
         return {"transforms": torch.tensor(local, dtype=torch.float32), "scores": torch.arange(j, 0, -1).float(),
                 "inlier_counts": torch.full((j,), 7), "correspondences": {
-                    "src": torch.zeros(0, dtype=torch.long), "tgt": torch.zeros(0, dtype=torch.long),
+                    "model": torch.zeros(0, dtype=torch.long), "scene": torch.zeros(0, dtype=torch.long),
                     "score": torch.zeros(0)}}
 
     monkeypatch.setattr(MRGNet, "forward", fake_forward)

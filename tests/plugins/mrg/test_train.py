@@ -223,11 +223,11 @@ def test_evaluation_counts_recalled_instances(toy_sample_files):
             tilt = torch.tensor([[1.0, 0, 0], [0, 0.9, -0.4359], [0, 0.4359, 0.9]])  # ~25.8 deg about x
             truth[0, :3, :3] = truth[0, :3, :3] @ tilt
             n_q, n_p = batch["gt"]["overlap"].shape
-            return {"transforms": truth, "coarse": {"src": torch.zeros(4, dtype=torch.long),
-                                                    "tgt": torch.zeros(4, dtype=torch.long), "grown": True}}
+            return {"transforms": truth, "coarse": {"model": torch.zeros(4, dtype=torch.long),
+                                                    "scene": torch.zeros(4, dtype=torch.long), "grown": True}}
 
     metrics = evaluate_samples(Oracle(tiny_config()), toy_sample_files[:1], _config("unused"), "cpu")
-    present = torch.unique(torch.load(toy_sample_files[0], weights_only=False)["tgt"]["fine_labels"])
+    present = torch.unique(torch.load(toy_sample_files[0], weights_only=False)["scene"]["fine_labels"])
     present = present[present >= 0]
     expected = (len(present) - int(0 in present.tolist())) / len(present)   # instance 0 is 25 deg off
     assert metrics["recall"] == pytest.approx(expected)
