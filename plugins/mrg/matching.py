@@ -1,6 +1,6 @@
 """``mrg_matching``: the MRG network as a pipeline stage.
 
-source (the CAD model's coarse cloud, ``preprocess.model_coarse``), target (the scan's coarse
+model (the CAD model's coarse cloud, ``preprocess.model_coarse``), scene (the scan's coarse
 cloud, ``preprocess.scene_coarse``) and optionally weights -> hypotheses (one pose per candidate
 instance, for ``filter_optimize``) and correspondences (the dense matches they came from). Without
 a wired ``weights`` port it reads ``checkpoint`` itself (weights.py); runtime.py picks its threads
@@ -27,11 +27,10 @@ from .config import ARCHITECTURE_FIELDS, MRGConfig, check_config
 from .orientations import model_orientations
 from .weights import DEFAULT_CHECKPOINT, load_model, model_from_weights
 
-_DEFAULTS = MRGConfig()
 
-
-def _inference(default):
-    """A network setting applied at inference: its value replaces the checkpoint's (INFERENCE_FIELDS)."""
+def _inference(default=None):
+    """A network setting applied at inference (INFERENCE_FIELDS): None takes the network's own (what
+    the checkpoint was trained with), a value replaces it at inference only."""
     return dataclasses.field(default=default, metadata={"network": "inference"})
 
 
@@ -53,21 +52,24 @@ class MRGMatchingConfig:
     # invalidates cached results and moving the file does not. With weights wired (an
     # ``mrg_weights`` or ``train_mrg`` node) leave it "".
     checkpoint: str = non_key(DEFAULT_CHECKPOINT)
-    # Inference-time settings (the checkpoint's values are replaced by these):
-    k: int = _inference(_DEFAULTS.k)                  # superpoint k-NN of IFT, mask and IHG
-    tau: float = _inference(_DEFAULTS.tau)            # mask confidence threshold
-    use_ihg: bool = _inference(_DEFAULTS.use_ihg)     # False: plain top-N_l (paper Table 7)
+    # Inference-time settings: null takes the network's own (the value its checkpoint was trained
+    # and stored with, MRGConfig); a value replaces it at inference only, an ablation of the
+    # trained network (the network is not retrained: to train at another k, set it in the
+    # training config, mrg_weights.model.k, and leave this null).
+    k: Optional[int] = _inference()                   # superpoint k-NN of IFT, mask and IHG
+    tau: Optional[float] = _inference()               # mask confidence threshold
+    use_ihg: Optional[bool] = _inference()            # False: plain top-N_l (paper Table 7)
     # N_l seeds of IHG. The network trains with 128; at inference more seeds reach the robots the
     # network is less sure of (unseen arms, single-station scans) for little more fine matching,
     # and the filter drops the extra hypotheses that are wrong (chosen on the val splits).
-    num_correspondences: int = _inference(256)
-    grow_fraction: float = _inference(_DEFAULTS.grow_fraction)
-    expand_k: int = _inference(_DEFAULTS.expand_k)
-    max_candidate_points: int = _inference(_DEFAULTS.max_candidate_points)
-    sinkhorn_iterations: int = _inference(_DEFAULTS.sinkhorn_iterations)
-    correspondence_threshold: float = _inference(_DEFAULTS.correspondence_threshold)
-    inlier_threshold: float = _inference(_DEFAULTS.inlier_threshold)
-    refine_iterations: int = _inference(_DEFAULTS.refine_iterations)
+    num_correspondences: Optional[int] = _inference(256)
+    grow_fraction: Optional[float] = _inference()
+    expand_k: Optional[int] = _inference()
+    max_candidate_points: Optional[int] = _inference()
+    sinkhorn_iterations: Optional[int] = _inference()
+    correspondence_threshold: Optional[float] = _inference()
+    inlier_threshold: Optional[float] = _inference()
+    refine_iterations: Optional[int] = _inference()
     # Architecture switches: null takes the network's own (what the checkpoint was trained with);
     # a value states what the network must be (an ablation row trains its own), and a network
     # trained otherwise is an error naming the field rather than silently other weights.
@@ -105,6 +107,12 @@ SWITCH_FIELDS = tuple(f.name for f in dataclasses.fields(MRGMatchingConfig) if f
 assert set(SWITCH_FIELDS) <= set(ARCHITECTURE_FIELDS)
 
 
+def inference_config(trained: MRGConfig, config: MRGMatchingConfig) -> MRGConfig:
+    """The network's config ``trained`` with the inference settings of ``config`` that are set (not None)."""
+    return dataclasses.replace(trained, **{name: getattr(config, name) for name in INFERENCE_FIELDS
+                                           if getattr(config, name) is not None})
+
+
 def _check(config: MRGMatchingConfig) -> None:
     model_orientations(config.orientations)
     if config.num_hypotheses < 1:
@@ -116,13 +124,13 @@ def _check(config: MRGMatchingConfig) -> None:
 @stage(
     "mrg_matching",
     version="1",
-    inputs={"source": PointCloud, "target": PointCloud, "weights": NetworkWeights},
+    inputs={"model": PointCloud, "scene": PointCloud, "weights": NetworkWeights},
     outputs={"hypotheses": InstanceHypotheses, "correspondences": Correspondences},
     config=MRGMatchingConfig,
     source_files=("checkpoint",),
     optional_inputs=("weights",),
 )
-def mrg_matching(config: MRGMatchingConfig, source: PointCloud, target: PointCloud,
+def mrg_matching(config: MRGMatchingConfig, model: PointCloud, scene: PointCloud,
                  weights: NetworkWeights | None = None) -> dict:
     """The MRG network (backbone, instance-focused transformer, IHG, fine matching, weighted SVD).
 
@@ -130,7 +138,7 @@ def mrg_matching(config: MRGMatchingConfig, source: PointCloud, target: PointClo
         applied), one per candidate instance that had >= min_correspondences dense matches, best
         ``num_hypotheses`` by score; score = summed confidence of the dense correspondences (of all
         candidates) within inlier_threshold of the pose, inlier_counts = their number.
-    correspondences: dense matches of all candidates, rows of ``source`` / ``target``; score is
+    correspondences: dense matches of all candidates, rows of ``model`` / ``scene``; score is
         the optimal-transport assignment probability in [0, 1] (best over candidates).
     """
     import torch
@@ -140,10 +148,10 @@ def mrg_matching(config: MRGMatchingConfig, source: PointCloud, target: PointClo
     _check(config)
     precision = runtime.resolve_precision(config.precision, config.device)
     if weights is not None:
-        model, trained = model_from_weights(weights, "mrg_matching.weights", config.device, precision)
+        network, trained = model_from_weights(weights, "mrg_matching.weights", config.device, precision)
         origin = f"weights '{weights.metadata.get('source', 'input')}'"
     elif config.checkpoint:
-        model, trained = load_model(config.checkpoint, config.device, precision)
+        network, trained = load_model(config.checkpoint, config.device, precision)
         origin = f"checkpoint '{config.checkpoint}'"
     else:
         raise ValueError("mrg_matching: no network: wire its weights input (an mrg_weights or train_mrg node) "
@@ -154,7 +162,7 @@ def mrg_matching(config: MRGMatchingConfig, source: PointCloud, target: PointClo
                 f"mrg_matching.{name}={getattr(config, name)!r} but the {origin} was trained "
                 f"with {name}={getattr(trained, name)!r}; set the field to match or use a network trained so"
             )
-    cfg = dataclasses.replace(trained, **{name: getattr(config, name) for name in INFERENCE_FIELDS})
+    cfg = inference_config(trained, config)
     check_config(cfg, "mrg_matching")
 
     threads = torch.get_num_threads()
@@ -162,14 +170,14 @@ def mrg_matching(config: MRGMatchingConfig, source: PointCloud, target: PointClo
     runs = []
     try:
         # The scan's inputs are built once and paired with the model in each orientation.
-        target_inputs = cloud_inputs(target.points, cfg, None, config.workers)
+        scene_inputs = cloud_inputs(scene.points, cfg, None, config.workers)
         for rotation in model_orientations(config.orientations):
-            source_inputs = cloud_inputs(source.points.astype(np.float64) @ rotation.T, cfg, None, config.workers)
-            batch = to_device(pair_batch(source_inputs, target_inputs), config.device)
+            model_inputs = cloud_inputs(model.points.astype(np.float64) @ rotation.T, cfg, None, config.workers)
+            batch = to_device(pair_batch(model_inputs, scene_inputs), config.device)
             if not runs:  # the first network run: the inputs have been built, the probe has sampled
                 torch.set_num_threads(config.threads or probe.threads())
             with torch.inference_mode():  # no autograd bookkeeping; the modules take their inference paths
-                out = model(batch, cfg)
+                out = network(batch, cfg)
             runs.append(_run_outputs(out, batch, rotation))
     finally:
         torch.set_num_threads(threads)
@@ -180,27 +188,27 @@ def mrg_matching(config: MRGMatchingConfig, source: PointCloud, target: PointClo
     scores = np.concatenate([run["scores"] for run in kept])
     order = np.argsort(-scores, kind="stable")[: config.num_hypotheses]
     local = np.concatenate([run["transforms"] for run in kept])[order]
-    transforms = local_to_world(local, source.origin, target.origin)
+    transforms = local_to_world(local, model.origin, scene.origin)
     inlier_counts = np.concatenate([run["inlier_counts"] for run in kept])[order]
     hypotheses = InstanceHypotheses(transforms.reshape(-1, 4, 4), scores[order], inlier_counts)
 
-    src_rows = np.concatenate([run["src_rows"] for run in kept])
-    tgt_rows = np.concatenate([run["tgt_rows"] for run in kept])
+    model_rows = np.concatenate([run["model_rows"] for run in kept])
+    scene_rows = np.concatenate([run["scene_rows"] for run in kept])
     score = np.concatenate([run["corr_scores"] for run in kept])
     # Two dense points can share their nearest input row (and orientations can repeat a match):
     # keep one pair per row pair, best score first.
-    key = src_rows * (len(target) + 1) + tgt_rows
+    key = model_rows * (len(scene) + 1) + scene_rows
     order = np.lexsort((-score, key))
     first = np.r_[True, key[order][1:] != key[order][:-1]] if len(key) else np.zeros(0, bool)
     pick = order[first]
-    correspondences = Correspondences(src_rows[pick], tgt_rows[pick], np.clip(score[pick], 0.0, 1.0))
+    correspondences = Correspondences(model_rows[pick], scene_rows[pick], np.clip(score[pick], 0.0, 1.0))
     return {"hypotheses": hypotheses, "correspondences": correspondences}
 
 
 def _run_outputs(out: dict, batch: dict, rotation: np.ndarray) -> dict:
     """One network run as numpy: transforms (H, 4, 4) local model -> local scene with the model's
     ``rotation`` folded in (so they apply to the unrotated model), scores (H,), inlier_counts (H,),
-    and the dense matches as input rows src_rows / tgt_rows (C,) with corr_scores (C,) float32."""
+    and the dense matches as input rows model_rows / scene_rows (C,) with corr_scores (C,) float32."""
     turn = np.eye(4)
     turn[:3, :3] = rotation
     corr = out["correspondences"]
@@ -208,7 +216,7 @@ def _run_outputs(out: dict, batch: dict, rotation: np.ndarray) -> dict:
         "transforms": out["transforms"].double().cpu().numpy().reshape(-1, 4, 4) @ turn,
         "scores": out["scores"].double().cpu().numpy(),
         "inlier_counts": out["inlier_counts"].cpu().numpy(),
-        "src_rows": batch["src"]["input_index"].cpu().numpy()[corr["src"].cpu().numpy()],
-        "tgt_rows": batch["tgt"]["input_index"].cpu().numpy()[corr["tgt"].cpu().numpy()],
+        "model_rows": batch["model"]["input_index"].cpu().numpy()[corr["model"].cpu().numpy()],
+        "scene_rows": batch["scene"]["input_index"].cpu().numpy()[corr["scene"].cpu().numpy()],
         "corr_scores": corr["score"].cpu().numpy().astype(np.float32),
     }
