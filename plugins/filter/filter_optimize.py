@@ -72,6 +72,13 @@ class FilterOptimizeConfig:
     # coarse d_th is 2-3 times the fine one, so such a fit is far below min_overlap_explained at
     # the fine one. 0 refines every survivor.
     refine_min_overlap: float = 0.2
+    # After that refinement, before any ICP: survivors ranked by their refined coarse overlap, one
+    # whose coarse scene inliers (within d_th) are more than this fraction those of a better-ranked
+    # survivor is a second fit of the same robot (shifted along a link, flipped) and is not refined
+    # further: ICP is most of the stage's time, and such a fit ends either on the better one's pose
+    # or on its points (max_shared rejects it there). Real robots side by side share almost no
+    # coarse inliers, second fits most of them. 1 refines every survivor.
+    refine_max_shared: float = 0.5
     # ICP on the fine clouds: point_to_plane converges in a few iterations on planar robot links;
     # point_to_point is the fallback for scenes without normals; "none" skips ICP.
     icp: str = "point_to_plane"
@@ -142,6 +149,9 @@ def _check(config: FilterOptimizeConfig, model: PointCloud, scene: PointCloud, m
     if config.explain_band_factor <= 1 or config.max_unexplained < 0 or config.unexplained_slope < 0:
         raise ValueError(f"filter_optimize: need explain_band_factor > 1, max_unexplained >= 0 and unexplained_slope >= 0, "
                          f"got {config.explain_band_factor}, {config.max_unexplained} and {config.unexplained_slope}")
+    if not 0 <= config.refine_max_shared <= 1:
+        raise ValueError(f"filter_optimize.refine_max_shared must be in [0, 1] (1 refines every survivor), "
+                         f"got {config.refine_max_shared}")
     if not 0 < config.theta <= 1:
         raise ValueError(f"filter_optimize.theta must be in (0, 1], got {config.theta}")
     for name, cloud in (("model", model), ("scene", scene), ("model_fine", model_fine), ("scene_fine", scene_fine)):
@@ -256,6 +266,22 @@ def _refine_inliers(transform: np.ndarray, overlap: _Overlap, config: FilterOpti
         weights = (1.0 - (d / threshold) ** 2) ** 2 + 1e-6
         transform = kabsch(overlap.model[rows], overlap.scene[scene_rows], weights)
     return transform
+
+
+def _distinct_fits(scene_rows: list[np.ndarray], ratios: np.ndarray, n_scene: int, max_shared: float) -> np.ndarray:
+    """(K,) ascending indices of the fits to refine further: greedily in descending ``ratios`` (H,)
+    (stable), a fit is dropped when more than ``max_shared`` of its scene inliers ``scene_rows``
+    (H arrays of rows into a scene of ``n_scene`` points) are claimed by fits kept before it; a
+    kept fit claims its inliers."""
+    claimed = np.zeros(n_scene, bool)
+    keep = []
+    for i in np.argsort(-ratios, kind="stable"):
+        rows = scene_rows[i]
+        if len(rows) and claimed[rows].mean() > max_shared:
+            continue
+        claimed[rows] = True
+        keep.append(int(i))
+    return np.sort(np.asarray(keep, np.int64))
 
 
 def _icp(transform_fine: np.ndarray, model_fine: np.ndarray, slab: BoxCrop, tree: cKDTree, scene_normals: np.ndarray | None,
@@ -382,11 +408,19 @@ def filter_optimize(config: FilterOptimizeConfig, hypotheses: InstanceHypotheses
     # on a similar robot or on clutter still "overlaps" 40 %, at the fine grid's it does not.
     fine_overlap = _Overlap(fine_model, fine_scene, config.overlap_factor * fine_resolution, config.workers, fine_tree,
                             fine_normals if plane else None)
+    # 3a: the cheap coarse refinement of every survivor, then the gate and the second fits out.
+    coarse = [_refine_inliers(local[i], overlap, config) for i in kept]
+    coarse_pairs = [overlap.pairs(transform) for transform in coarse]
+    coarse_ratios = np.array([len(rows) / len(model_points) for rows, _, _ in coarse_pairs])
+    passing = np.flatnonzero(coarse_ratios >= config.refine_min_overlap) if config.refine_min_overlap > 0 \
+        else np.arange(len(coarse))
+    passing = passing[_distinct_fits([np.unique(coarse_pairs[i][1]) for i in passing], coarse_ratios[passing],
+                                     len(scene_points), config.refine_max_shared)]
+
+    # 3b: ICP of the rest, in the fine clouds' frames.
     refined = []
-    for i in kept:
-        transform = _refine_inliers(local[i], overlap, config)
-        if config.refine_min_overlap > 0 and overlap.ratio(transform) < config.refine_min_overlap:
-            continue
+    for i in passing:
+        transform = coarse[i]
         if config.icp != "none":
             fine_before = world_to_local(local_to_world(transform, model.origin, scene.origin), model_fine.origin,
                                          scene_fine.origin)
