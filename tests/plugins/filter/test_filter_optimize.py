@@ -160,3 +160,60 @@ def test_bad_explanation_config_names_the_field(toy_preprocessed, toy_poses):
         _run(toy_preprocessed, toy_poses[0], min_overlap_explained=1.5)
     with pytest.raises(ValueError, match="explain_band_factor"):
         _run(toy_preprocessed, toy_poses[0], explain_band_factor=0.5)
+
+
+def _second_fits(poses, rng, per_robot):
+    """Each pose (J, 4, 4) and ``per_robot`` second fits of it: turned 75-180 degrees about its
+    base and shifted up to 3 cm, as an estimator's weaker hypotheses of one robot are (too far
+    apart for the first suppression, sim 0.6-0.76, but on the same robot's base and column).
+    Returns (J x (1 + per_robot), 4, 4)."""
+    out = []
+    for pose in poses:
+        out.append(pose)
+        for _ in range(per_robot):
+            yaw = Rotation.from_euler("z", rng.uniform(75, 180) * rng.choice([-1, 1]), degrees=True).as_matrix()
+            out.append(pose @ make_transform(yaw, np.r_[rng.uniform(-0.03, 0.03, 2), 0.0]))
+    return np.stack(out)
+
+
+def _count_icp(monkeypatch):
+    import plugins.filter.filter_optimize as module
+
+    calls = {"wide": 0, "final": 0}
+    for name, key in (("icp_model_to_scene", "wide"), ("icp_scene_to_model", "final")):
+        original = getattr(module, name)
+
+        def counted(*args, _original=original, _key=key, **kwargs):
+            calls[_key] += 1
+            return _original(*args, **kwargs)
+
+        monkeypatch.setattr(module, name, counted)
+    return calls
+
+
+def test_second_fits_of_a_robot_are_not_refined_by_icp(toy_preprocessed, toy_poses, monkeypatch):
+    # Many hypotheses of the same three robots: ICP runs about once per robot, not once per hypothesis.
+    starts = _second_fits(toy_poses, np.random.default_rng(8), per_robot=6)
+    calls = _count_icp(monkeypatch)
+    out = _run(toy_preprocessed, starts)
+    assert len(out) == 3
+    assert calls["wide"] == calls["final"] == len(toy_poses), calls
+    # Refining every survivor (the switch off) runs ICP on the second fits too: the test above
+    # is not vacuous.
+    calls["wide"] = calls["final"] = 0
+    _run(toy_preprocessed, starts, refine_max_shared=1.0)
+    assert calls["final"] >= 2 * len(toy_poses), calls
+
+
+def test_dropping_second_fits_gives_the_registrations_of_refining_every_survivor(toy_preprocessed, toy_poses):
+    rng = np.random.default_rng(9)
+    starts = _second_fits(np.stack([_perturb(p, 0.03, 2.0, rng) for p in toy_poses]), rng, per_robot=4)
+    dropped, everything = _run(toy_preprocessed, starts), _run(toy_preprocessed, starts, refine_max_shared=1.0)
+    assert len(dropped) == len(everything) == 3
+    for field in ("transforms", "scores", "overlap", "rmse", "inlier_counts"):
+        np.testing.assert_array_equal(getattr(dropped, field), getattr(everything, field))
+
+
+def test_bad_refine_max_shared_names_the_field(toy_preprocessed, toy_poses):
+    with pytest.raises(ValueError, match="refine_max_shared"):
+        _run(toy_preprocessed, toy_poses[0], refine_max_shared=1.5)
