@@ -7,9 +7,15 @@ From any estimator's hypotheses to final registrations:
 2. rank by overlap and suppress duplicates: sim(Ti, Tj) = 1 - ADD(Ti, Tj) / r >= theta, with r
    the model diameter (the better-overlapping one survives);
 3. refine each survivor: iterative inlier selection with a shrinking distance threshold and
-   weighted Kabsch on nearest-neighbour pairs (coarse clouds), then ICP on the fine clouds
-   cropped around the instance, whose last passes pair each scene point with the model surface
-   (pairs from the complete model into a one-sided scan would pull the pose towards the scanner);
+   weighted Kabsch on nearest-neighbour pairs (coarse clouds); drop those whose coarse overlap
+   is still low, and the second fits of a robot: ranked by their refined coarse overlap, a fit
+   whose coarse scene inliers mostly belong to a better one (``refine_max_shared``). Only the
+   rest get ICP on the fine clouds cropped around the instance, whose last passes pair each scene
+   point with the model surface (pairs from the complete model into a one-sided scan would pull
+   the pose towards the scanner). ICP is most of the stage's time, so its cost follows the
+   robots in the scan (and the fits that look like one), not the estimator's hypotheses: an
+   estimator proposes a robot several times, turned about its base or shifted along a link,
+   and those fits would end on the best one's pose or on its points, where step 4 rejects them;
 4. re-measure the overlap on the fine clouds (a much sharper test than the coarse d_th), re-check
    duplicates, reject fits whose overlap is below ``min_overlap_explained``, fits whose scene
    around them the model does not explain (:func:`unexplained_ratio` above a bound that rises
@@ -352,7 +358,7 @@ def _icp_scene_to_model(transform_fine: np.ndarray, model_tree: cKDTree, model_f
 
 @stage(
     "filter_optimize",
-    version="4",
+    version="5",
     inputs={"hypotheses": InstanceHypotheses, "model": PointCloud, "scene": PointCloud,
             "model_fine": PointCloud, "scene_fine": PointCloud},
     outputs={"registrations": Registrations},
