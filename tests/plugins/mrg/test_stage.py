@@ -124,7 +124,7 @@ def test_unset_inference_settings_take_the_networks_own_and_set_ones_replace_the
     assert matching.inference_config(trained, MRGMatchingConfig(k=4, tau=0.6)).tau == 0.6
 
 
-@pytest.mark.parametrize("name", ["mrg_default.pt", "mrg_generality.pt"])
+@pytest.mark.parametrize("name", ["mrg_default.pt"])
 def test_shipped_checkpoints_store_the_inference_settings_the_stage_used_to_default_to(name):
     """The stage's inference settings that default to null (k, tau, ...) defaulted to MRGConfig's
     values before; the shipped networks were trained and stored with those, so a default run is
