@@ -15,7 +15,12 @@ From any estimator's hypotheses to final registrations:
    the pose towards the scanner). ICP is most of the stage's time, so its cost follows the
    robots in the scan (and the fits that look like one), not the estimator's hypotheses: an
    estimator proposes a robot several times, turned about its base or shifted along a link,
-   and those fits would end on the best one's pose or on its points, where step 4 rejects them;
+   and those fits would end on the best one's pose or on its points, where step 4 rejects them.
+   On a scan the estimator does not know most ICP runs are still false fits, so the wide passes
+   (a 1000-point model subsample, at most icp_wide_iterations updates per distance) give a fit
+   up, and it is rejected, when it slides far from where it was proposed or ends a pass with too
+   little of the model near the scene to reach min_overlap_explained: a real robot starts within
+   a few cm and overlaps from the first updates;
 4. re-measure the overlap on the fine clouds (a much sharper test than the coarse d_th), re-check
    duplicates, reject fits whose overlap is below ``min_overlap_explained``, fits whose scene
    around them the model does not explain (:func:`unexplained_ratio` above a bound that rises
