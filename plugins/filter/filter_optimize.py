@@ -15,12 +15,7 @@ From any estimator's hypotheses to final registrations:
    the pose towards the scanner). ICP is most of the stage's time, so its cost follows the
    robots in the scan (and the fits that look like one), not the estimator's hypotheses: an
    estimator proposes a robot several times, turned about its base or shifted along a link,
-   and those fits would end on the best one's pose or on its points, where step 4 rejects them.
-   On a scan the estimator does not know most ICP runs are still false fits, so the wide passes
-   (a 1000-point model subsample, at most icp_wide_iterations updates per distance) give a fit
-   up, and it is rejected, when it slides far from where it was proposed or ends a pass with too
-   little of the model near the scene to reach min_overlap_explained: a real robot starts within
-   a few cm and overlaps from the first updates;
+   and those fits would end on the best one's pose or on its points, where step 4 rejects them;
 4. re-measure the overlap on the fine clouds (a much sharper test than the coarse d_th), re-check
    duplicates, reject fits whose overlap is below ``min_overlap_explained``, fits whose scene
    around them the model does not explain (:func:`unexplained_ratio` above a bound that rises
@@ -43,7 +38,7 @@ from mrg_pipeline.geometry import (
 )
 from mrg_pipeline.registry import non_key, stage
 from plugins.lib import clouds as ops
-from plugins.lib.icp import BoxCrop, icp_model_to_scene, icp_model_to_scene_bounded, icp_scene_to_model
+from plugins.lib.icp import BoxCrop, icp_model_to_scene, icp_scene_to_model
 
 ICP_METHODS = ("point_to_plane", "point_to_point", "none")
 ICP_PAIRS = ("final_scene_to_model", "scene_to_model", "model_to_scene")
@@ -107,23 +102,11 @@ class FilterOptimizeConfig:
     # scanner: its hidden faces snap onto the nearest visible points.
     icp_pairs: str = "final_scene_to_model"
     # The wide ICP passes (before the final ones, with final_scene_to_model) use about this many
-    # model points, an evenly strided subsample: they only pull the pose to within the final
-    # passes' reach, and their cost is these points' queries times the iterations.
-    icp_wide_points: int = 1000
-    # ... and stop when an update moves no point by more than this (metres), or after this many
-    # updates per distance: the final passes converge to a micrometre from wherever they start
-    # within their reach, and a fit still creeping after that many is sliding along a surface.
+    # model points, an evenly strided subsample.
+    icp_wide_points: int = 3000
+    # ... and stop when an update moves no point by more than this (metres): the final passes
+    # converge to a micrometre from wherever they start.
     icp_wide_tolerance: float = 1e-4
-    icp_wide_iterations: int = 15
-    # A fit is given up during the wide passes, and rejected, when its model points' RMS
-    # displacement from the coarse pose exceeds icp_max_slide_factor x the widest ICP distance
-    # (it has left what it was proposed on: a real robot starts within a few cm), or when at the
-    # end of a wide pass fewer than icp_abort_overlap x min_overlap_explained of the subsample lie
-    # within the final overlap distance (the final passes move a pose by a cm or two, too little
-    # to reach min_overlap_explained from there). False fits are most of the ICP runs on a scan
-    # the estimator does not know; 0 turns either check off.
-    icp_max_slide_factor: float = 5.0
-    icp_abort_overlap: float = 0.5
     # An extra last pass at this many fine resolutions (0: none).
     icp_final_factor: float = 0.0
     # The fine scene is cropped to the placed model's bounding box grown by this many d_th.
@@ -153,9 +136,7 @@ class FilterOptimizeConfig:
     # Reject an instance when more than this fraction of its scene inliers already belong to a
     # better instance (a second fit of the same robot, flipped or shifted along a link).
     max_shared: float = 0.5
-    # KD-tree query threads: the per-fit queries are small, and threads cost more than they save
-    # on a busy machine; the outputs do not depend on it.
-    workers: int = non_key(1)
+    workers: int = non_key(2)
 
 
 def _check(config: FilterOptimizeConfig, model: PointCloud, scene: PointCloud, model_fine: PointCloud,
@@ -177,12 +158,6 @@ def _check(config: FilterOptimizeConfig, model: PointCloud, scene: PointCloud, m
     if not 0 <= config.refine_max_shared <= 1:
         raise ValueError(f"filter_optimize.refine_max_shared must be in [0, 1] (1 refines every survivor), "
                          f"got {config.refine_max_shared}")
-    if config.icp_wide_iterations < 1 or config.icp_wide_points < 1:
-        raise ValueError(f"filter_optimize: need icp_wide_iterations >= 1 and icp_wide_points >= 1, got "
-                         f"{config.icp_wide_iterations} and {config.icp_wide_points}")
-    if config.icp_max_slide_factor < 0 or not 0 <= config.icp_abort_overlap <= 1:
-        raise ValueError(f"filter_optimize: need icp_max_slide_factor >= 0 (0: off) and icp_abort_overlap in [0, 1] "
-                         f"(0: off), got {config.icp_max_slide_factor} and {config.icp_abort_overlap}")
     if not 0 < config.theta <= 1:
         raise ValueError(f"filter_optimize.theta must be in (0, 1], got {config.theta}")
     for name, cloud in (("model", model), ("scene", scene), ("model_fine", model_fine), ("scene_fine", scene_fine)):
@@ -316,11 +291,9 @@ def _distinct_fits(scene_rows: list[np.ndarray], ratios: np.ndarray, n_scene: in
 
 
 def _icp(transform_fine: np.ndarray, model_fine: np.ndarray, slab: BoxCrop, tree: cKDTree, scene_normals: np.ndarray | None,
-         distances: list[float], config: FilterOptimizeConfig, tolerance: float = 1e-6, max_iterations: int | None = None,
-         max_shift: float = np.inf, watch_distance: float = 0.0, min_watched: float = 0.0) -> tuple[np.ndarray, str | None]:
-    """ICP of the fine model (N, 3) onto the fine scene around the placed model (local frames), pairs
-    from the model (:func:`plugins.lib.icp.icp_model_to_scene_bounded`: (pose, None), or the pose
-    where a fit going nowhere was given up and why).
+         distances: list[float], config: FilterOptimizeConfig, tolerance: float = 1e-6) -> np.ndarray:
+    """ICP of the fine model onto the fine scene around the placed model (local frames), pairs
+    from the model (:func:`plugins.lib.icp.icp_model_to_scene`).
 
     slab, tree: crops and a KD-tree of the whole fine scene, built once per stage call; a scene
     with fewer than 10 points in the placed model's box grown by crop_margin_factor x the widest
@@ -329,14 +302,10 @@ def _icp(transform_fine: np.ndarray, model_fine: np.ndarray, slab: BoxCrop, tree
     placed = transform_points(transform_fine, model_fine)
     margin = config.crop_margin_factor * distances[0]
     if len(slab.rows(placed.min(axis=0) - margin, placed.max(axis=0) + margin)) < 10:
-        return transform_fine, None
+        return transform_fine
     normals = None if config.icp == "point_to_point" else scene_normals
-    iterations = config.icp_max_iterations if max_iterations is None else max_iterations
-    if not np.isfinite(max_shift) and min_watched <= 0:
-        return icp_model_to_scene(transform_fine, model_fine, slab.points, tree, normals, distances, iterations,
-                                  config.icp, config.workers, tolerance), None
-    return icp_model_to_scene_bounded(transform_fine, model_fine, slab.points, tree, normals, distances, iterations,
-                                      config.icp, config.workers, tolerance, max_shift, watch_distance, min_watched)
+    return icp_model_to_scene(transform_fine, model_fine, slab.points, tree, normals, distances, config.icp_max_iterations,
+                              config.icp, config.workers, tolerance)
 
 
 def _scene_support(transform_fine: np.ndarray, model_tree: cKDTree, slab: BoxCrop, distance: float, workers: int) -> int:
@@ -389,7 +358,7 @@ def _icp_scene_to_model(transform_fine: np.ndarray, model_tree: cKDTree, model_f
 
 @stage(
     "filter_optimize",
-    version="6",
+    version="5",
     inputs={"hypotheses": InstanceHypotheses, "model": PointCloud, "scene": PointCloud,
             "model_fine": PointCloud, "scene_fine": PointCloud},
     outputs={"registrations": Registrations},
@@ -455,8 +424,6 @@ def filter_optimize(config: FilterOptimizeConfig, hypotheses: InstanceHypotheses
                                      len(scene_points), config.refine_max_shared)]
 
     # 3b: ICP of the rest, in the fine clouds' frames.
-    max_slide = config.icp_max_slide_factor * config.icp_coarse_factor * d_th if config.icp_max_slide_factor > 0 \
-        else np.inf
     refined = []
     for i in passing:
         transform = coarse[i]
@@ -467,18 +434,15 @@ def filter_optimize(config: FilterOptimizeConfig, hypotheses: InstanceHypotheses
             final = [max(fine_distance, 1e-6)] + ([config.icp_final_factor * fine_resolution]
                                                   if config.icp_final_factor > 0 else [])
             if config.icp_pairs == "model_to_scene":
-                fine, _ = _icp(fine_before, fine_model, slab, fine_tree, fine_normals, schedule, config)
+                fine = _icp(fine_before, fine_model, slab, fine_tree, fine_normals, schedule, config)
             elif config.icp_pairs == "scene_to_model":
                 fine = _icp_scene_to_model(fine_before, model_tree, fine_model, fine_model_normals, slab,
                                            schedule[:2] + final, config)
             else:
                 # The wide passes only pull the pose in: a fixed subsample of the model does that
                 # as well at a fraction of the queries; the final passes use every point.
-                fine, stopped = _icp(fine_before, fine_model[::wide_stride], slab, fine_tree, fine_normals, schedule[:2],
-                                     config, config.icp_wide_tolerance, config.icp_wide_iterations, max_slide,
-                                     fine_overlap.distance, config.icp_abort_overlap * config.min_overlap_explained)
-                if stopped is not None:  # given up: step 4 would reject it (see icp_max_slide_factor)
-                    continue
+                fine = _icp(fine_before, fine_model[::wide_stride], slab, fine_tree, fine_normals, schedule[:2], config,
+                            tolerance=config.icp_wide_tolerance)
                 fine = _icp_scene_to_model(fine, model_tree, fine_model, fine_model_normals, slab, final, config)
             # ICP can slide onto a neighbouring object; keep it only if the support does not drop.
             # Pairs from the scene are judged by the scene points they explain: the model-side

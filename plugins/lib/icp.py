@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
 
 from mrg_pipeline.geometry import invert_transform, kabsch, make_transform, transform_points
 
@@ -47,30 +48,14 @@ def icp_step(moved: np.ndarray, target: np.ndarray, normals: np.ndarray | None, 
     if method == "point_to_point" or normals is None:
         return kabsch(moved, target)
     # Linearised point-to-plane: (R p + t - q).n with R ~ I + [w]x about the pairs' centroid,
-    # which keeps the 6x6 system well conditioned wherever the frame's origin is. The cross
-    # product, the normal equations and the rotation are written out: this runs once per ICP
-    # iteration, and numpy's general versions cost more than the arithmetic.
+    # which keeps the 6x6 system well conditioned wherever the frame's origin is.
     centre = moved.mean(axis=0)
     arm = moved - centre
-    a = np.empty((len(moved), 6))
-    a[:, 0] = arm[:, 1] * normals[:, 2] - arm[:, 2] * normals[:, 1]
-    a[:, 1] = arm[:, 2] * normals[:, 0] - arm[:, 0] * normals[:, 2]
-    a[:, 2] = arm[:, 0] * normals[:, 1] - arm[:, 1] * normals[:, 0]
-    a[:, 3:] = normals
+    a = np.concatenate([np.cross(arm, normals), normals], axis=1)
     b = -np.einsum("ij,ij->i", moved - target, normals)
     solution, *_ = np.linalg.lstsq(a.T @ a, a.T @ b, rcond=None)
-    rotation = _rotvec_matrix(solution[:3])
+    rotation = Rotation.from_rotvec(solution[:3]).as_matrix()
     return make_transform(rotation, centre - rotation @ centre + solution[3:])
-
-
-def _rotvec_matrix(rotvec: np.ndarray) -> np.ndarray:
-    """(3, 3) rotation of a rotation vector (3,) (Rodrigues; the series near 0)."""
-    angle = float(np.sqrt(rotvec @ rotvec))
-    x, y, z = rotvec
-    cross = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
-    if angle < 1e-8:
-        return np.eye(3) + cross + 0.5 * cross @ cross
-    return np.eye(3) + (np.sin(angle) / angle) * cross + ((1.0 - np.cos(angle)) / angle**2) * (cross @ cross)
 
 
 def icp_model_to_scene(transform: np.ndarray, model_points: np.ndarray, scene_points: np.ndarray, scene_tree: cKDTree,
@@ -80,58 +65,19 @@ def icp_model_to_scene(transform: np.ndarray, model_points: np.ndarray, scene_po
     ``scene_points`` (M, 3); normals (M, 3) or None) within each distance of ``distances`` in
     turn, up to ``max_iterations`` updates per distance; an update that moves no matched point by
     more than ``tolerance`` (m) ends that distance. Returns the refined (4, 4)."""
-    return icp_model_to_scene_bounded(transform, model_points, scene_points, scene_tree, scene_normals, distances,
-                                      max_iterations, method, workers, tolerance)[0]
-
-
-def icp_model_to_scene_bounded(transform: np.ndarray, model_points: np.ndarray, scene_points: np.ndarray,
-                               scene_tree: cKDTree, scene_normals: np.ndarray | None, distances: list[float],
-                               max_iterations: int, method: str, workers: int = 1, tolerance: float = 1e-6,
-                               max_shift: float = np.inf, watch_distance: float = 0.0,
-                               min_watched: float = 0.0) -> tuple[np.ndarray, str | None]:
-    """:func:`icp_model_to_scene` that gives up on a fit going nowhere. Returns (the (4, 4) pose,
-    None) or, stopped early, (the pose where it stopped, the reason):
-
-    - ``"slid"``: the model points' RMS displacement from the starting pose exceeds ``max_shift``
-      (m), checked after every update: the fit has left what it was proposed on;
-    - ``"overlap"``: at the end of a distance of ``distances``, less than ``min_watched`` of the
-      model points lie within ``watch_distance`` (m) of the scene.
-
-    The RMS displacement of a rigid motion needs only the points' mean and second moment, so the
-    check costs O(1) per update.
-    """
-    start = transform
-    mean = model_points.mean(axis=0)
-    moment = model_points.T @ model_points / max(len(model_points), 1)  # (3, 3) E[p p^T]
     for distance in distances:
-        watched = 1.0
         for _ in range(max_iterations):
             moved = transform_points(transform, model_points)
             d, nearest = scene_tree.query(moved, k=1, distance_upper_bound=distance, workers=workers)
             hit = np.isfinite(d)
-            watched = float(np.count_nonzero(d <= watch_distance)) / max(len(d), 1)
             if hit.sum() < 6:
                 break
             step = icp_step(moved[hit], scene_points[nearest[hit]],
                             None if scene_normals is None else scene_normals[nearest[hit]], method)
             transform = step @ transform
-            if np.isfinite(max_shift):
-                # x -> A x + t with A = R R0^T - I applied to the start-placed points: E|A y + t|^2.
-                relative = transform @ invert_transform(start)
-                linear = relative[:3, :3] - np.eye(3)
-                rotation0, shift0 = start[:3, :3], start[:3, 3]
-                placed_mean = rotation0 @ mean + shift0
-                placed_moment = rotation0 @ moment @ rotation0.T + np.outer(rotation0 @ mean, shift0) \
-                    + np.outer(shift0, rotation0 @ mean) + np.outer(shift0, shift0)
-                t = relative[:3, 3]
-                squared = np.trace(linear @ placed_moment @ linear.T) + 2.0 * t @ (linear @ placed_mean) + t @ t
-                if squared > max_shift**2:
-                    return transform, "slid"
             if np.linalg.norm(transform_points(step, moved[hit]) - moved[hit], axis=1).max() < tolerance:
                 break
-        if watched < min_watched:
-            return transform, "overlap"
-    return transform, None
+    return transform
 
 
 def icp_scene_to_model(transform: np.ndarray, scene_points: np.ndarray, model_tree: cKDTree, model_points: np.ndarray,

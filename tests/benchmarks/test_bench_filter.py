@@ -6,10 +6,8 @@ own and, beyond them, second fits of those robots and floor placements. Each cou
 process (pytest-benchmark), and, with ``MRG_BENCH_BASELINE=<an older checkout>``, old against
 new: each round a fresh process per checkout, the two alternating (which goes first alternates
 too), timing one call per count after a warm-up; the medians and their ratio go to extra_info
-and stdout. Run: ``pytest tests/benchmarks/test_bench_filter.py --benchmarks -s``; against the
-previous version, e.g. ``git archive <its commit> | tar -x -C /tmp/filter-v5`` and
-``MRG_BENCH_BASELINE=/tmp/filter-v5 pytest tests/benchmarks/test_bench_filter.py --benchmarks -s -k old``.
-Figures go to docs/BENCHMARKS.md.
+and stdout. Run: ``pytest tests/benchmarks/test_bench_filter.py --benchmarks -s``. Figures go to
+docs/BENCHMARKS.md.
 """
 
 from __future__ import annotations

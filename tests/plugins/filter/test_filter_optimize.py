@@ -180,8 +180,7 @@ def _count_icp(monkeypatch):
     import plugins.filter.filter_optimize as module
 
     calls = {"wide": 0, "final": 0}
-    for name, key in (("icp_model_to_scene", "wide"), ("icp_model_to_scene_bounded", "wide"),
-                      ("icp_scene_to_model", "final")):
+    for name, key in (("icp_model_to_scene", "wide"), ("icp_scene_to_model", "final")):
         original = getattr(module, name)
 
         def counted(*args, _original=original, _key=key, **kwargs):
@@ -218,58 +217,3 @@ def test_dropping_second_fits_gives_the_registrations_of_refining_every_survivor
 def test_bad_refine_max_shared_names_the_field(toy_preprocessed, toy_poses):
     with pytest.raises(ValueError, match="refine_max_shared"):
         _run(toy_preprocessed, toy_poses[0], refine_max_shared=1.5)
-
-
-def _count_updates(monkeypatch):
-    import plugins.lib.icp as icp
-
-    counted = {"updates": 0}
-    original = icp.icp_step
-
-    def step(*args, **kwargs):
-        counted["updates"] += 1
-        return original(*args, **kwargs)
-
-    monkeypatch.setattr(icp, "icp_step", step)
-    return counted
-
-
-def test_a_fit_sliding_in_icp_is_given_up_early_and_rejected(toy_preprocessed, toy_poses, pose_errors, monkeypatch):
-    # Robot 0 proposed turned 90 degrees about its base: the wide passes slide it round towards the
-    # half-turn fit (178 degrees off, which the final checks keep: overlap 0.28 on this symmetric
-    # toy). The slide bound stops it within a few updates and the fit is not returned; robot 1,
-    # 5 cm off, still converges.
-    rng = np.random.default_rng(10)
-    turned = toy_poses[0] @ make_transform(Rotation.from_euler("z", 90, degrees=True).as_matrix(), np.zeros(3))
-    starts = np.stack([turned, _perturb(toy_poses[1], 0.05, 3.0, rng)])
-    counted = _count_updates(monkeypatch)
-    out = _run(toy_preprocessed, starts)
-    bounded = counted["updates"]
-    assert len(out) == 1
-    te, re = pose_errors(out.transforms, toy_poses[[1]])
-    assert te[0, 0] < 0.01 and re[0, 0] < 0.5
-    counted["updates"] = 0
-    unbounded = _run(toy_preprocessed, starts, icp_max_slide_factor=0.0)
-    # Without the bound the turned fit runs every wide iteration and comes out turned round: the
-    # test above is not vacuous.
-    assert len(unbounded) == 2 and counted["updates"] >= bounded + 2 * FilterOptimizeConfig().icp_wide_iterations
-    te, re = pose_errors(unbounded.transforms, toy_poses[[0]])
-    assert re[te[:, 0].argmin(), 0] > 90
-
-
-def test_a_fit_that_cannot_reach_the_overlap_is_given_up_after_the_wide_passes(toy_preprocessed, toy_poses, monkeypatch):
-    # With min_overlap_explained above anything the toy reaches the real robots are given up too,
-    # after the wide passes and without the final ones: the abort is a rejection, and it is the
-    # overlap the final checks would demand that decides it.
-    calls = _count_icp(monkeypatch)
-    assert len(_run(toy_preprocessed, toy_poses, min_overlap_explained=0.95, icp_abort_overlap=1.0)) == 0
-    assert calls["wide"] == len(toy_poses) and calls["final"] == 0, calls
-    calls["wide"] = calls["final"] = 0
-    assert len(_run(toy_preprocessed, toy_poses)) == len(toy_poses)
-    assert calls["final"] == len(toy_poses), calls
-
-
-def test_bad_icp_bounds_name_the_field(toy_preprocessed, toy_poses):
-    for field, value in (("icp_max_slide_factor", -1.0), ("icp_abort_overlap", 1.5), ("icp_wide_iterations", 0)):
-        with pytest.raises(ValueError, match=field):
-            _run(toy_preprocessed, toy_poses[0], **{field: value})

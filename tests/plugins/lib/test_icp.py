@@ -7,7 +7,7 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from mrg_pipeline.geometry import make_transform, transform_points
-from plugins.lib.icp import BoxCrop, _rotvec_matrix, icp_model_to_scene, icp_model_to_scene_bounded, icp_scene_to_model, icp_step
+from plugins.lib.icp import BoxCrop, icp_model_to_scene, icp_scene_to_model, icp_step
 
 
 def _box_surface(rng: np.random.Generator, count: int = 6000):
@@ -67,37 +67,3 @@ def test_box_crop_rows_match_a_full_mask():
         high = low + rng.random(3)
         mask = np.flatnonzero(((points >= low) & (points <= high)).all(axis=1))
         np.testing.assert_array_equal(crop.rows(low, high), mask)
-
-
-def test_rotation_vectors_give_scipys_matrices():
-    rng = np.random.default_rng(4)
-    for rotvec in [np.zeros(3), np.array([1e-10, 0.0, -2e-10]), *rng.normal(size=(20, 3))]:
-        np.testing.assert_allclose(_rotvec_matrix(rotvec), Rotation.from_rotvec(rotvec).as_matrix(), atol=1e-12)
-
-
-def test_bounded_loop_converges_like_the_plain_one_and_gives_up_on_fits_going_nowhere():
-    rng = np.random.default_rng(5)
-    model, normals = _box_surface(rng)
-    pose = make_transform(Rotation.from_euler("z", 0.3).as_matrix(), (1.0, 2.0, 0.2))
-    scene = transform_points(pose, model)
-    tree, start = cKDTree(scene), _offset(2.0, 0.02, rng) @ pose
-    plain = icp_model_to_scene(start, model, scene, tree, None, [0.1, 0.03], 30, "point_to_point")
-    bounded, stopped = icp_model_to_scene_bounded(start, model, scene, tree, None, [0.1, 0.03], 30, "point_to_point",
-                                                  max_shift=0.5, watch_distance=0.01, min_watched=0.5)
-    assert stopped is None
-    np.testing.assert_array_equal(bounded, plain)
-    # The same start with a shift bound below the ~2 cm it must move: stopped after the first update,
-    # and the RMS displacement the loop measured in O(1) is the points' own.
-    moved, stopped = icp_model_to_scene_bounded(start, model, scene, tree, None, [0.1, 0.03], 30, "point_to_point",
-                                                max_shift=0.005)
-    assert stopped == "slid"
-    shift = np.sqrt(np.mean(np.sum((transform_points(moved, model) - transform_points(start, model)) ** 2, axis=1)))
-    assert shift > 0.005
-    one_step = icp_model_to_scene_bounded(start, model, scene, tree, None, [0.1], 1, "point_to_point")[0]
-    np.testing.assert_array_equal(moved, one_step)
-    # A model placed 0.5 m beside the box, within reach of nothing: no overlap, given up at the end
-    # of the first distance instead of running every distance.
-    away = make_transform(np.eye(3), (0.0, 0.0, 0.5)) @ pose
-    moved, stopped = icp_model_to_scene_bounded(away, model, scene, tree, None, [0.1, 0.03], 30, "point_to_point",
-                                                watch_distance=0.01, min_watched=0.1)
-    assert stopped == "overlap"
