@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import json
 import os
-import statistics
 import subprocess
 import sys
 import time
@@ -23,6 +22,7 @@ import pytest
 from mrg_pipeline.cache import Cache, active_cache
 
 from .export_workload import build_workload, stage_inputs
+from .old_new import old_new_summary
 
 ROOT = Path(__file__).resolve().parents[2]
 ROUNDS = 5
@@ -82,9 +82,6 @@ def test_old_against_new(benchmark, workload, tmp_path):
             runs[name].append(_worker(tree, workload, tmp_path / name))
 
     benchmark.pedantic(alternate, rounds=ROUNDS, iterations=1)
-    summary = {}
-    for key in runs["new"][0]:
-        old, new = (statistics.median(r[key] for r in runs[name]) for name in ("old", "new"))
-        summary[key] = {"old": old, "new": new, "ratio": round(new / old, 3) if old else None}
+    summary = old_new_summary(runs)
     benchmark.extra_info.update(summary)
     print("EXPORT", json.dumps(summary))

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import json
 import os
-import statistics
 import subprocess
 import sys
 from pathlib import Path
@@ -23,6 +22,7 @@ import pytest
 
 from ..plugins.filter.test_pose_bias import tls_cell  # noqa: F401  (the fixture)
 from .filter_workload import COUNTS, load_workload, run_filter, save_workload
+from .old_new import old_new_summary
 
 ROOT = Path(__file__).resolve().parents[2]
 ROUNDS = 5
@@ -64,10 +64,7 @@ def test_old_against_new(benchmark, workload):
             runs[name].append(_worker(trees[name], workload))
 
     benchmark.pedantic(alternate, rounds=ROUNDS, iterations=1)
-    summary = {}
-    for key in runs["new"][0]:
-        old, new = (statistics.median(r[key] for r in runs[name]) for name in ("old", "new"))
-        summary[key] = {"old": old, "new": new, "ratio": round(new / old, 3) if old else None}
+    summary = old_new_summary(runs)
     benchmark.extra_info.update(summary)
     print("FILTER", json.dumps(summary))
     for count in COUNTS:
