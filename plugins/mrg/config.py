@@ -237,6 +237,9 @@ class TrainConfig:
     # small ops spin against the other processes.
     threads: int = non_key(1)
     workers: int = non_key(2)                      # KD-tree threads while building samples
+    # Processes that build the samples, a scene each at a time (scenes are independent, and a
+    # sample is a function of its scene and index, so the files are the same for any count).
+    sample_processes: int = non_key(1)
     # norm_statistics "fixed": the norms' statistics are measured over this many training samples
     # (the first of the sample list) before the first step and again at the start of every epoch.
     calibration_samples: int = 32

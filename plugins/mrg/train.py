@@ -91,47 +91,82 @@ def target_robots(cfg: TrainConfig) -> list[str]:
     return list(cfg.robots) or [cfg.robot]
 
 
-def _raw_scenes(cfg: TrainConfig, split: str = "train"):
-    """Yield (scene_points (N, 3), labels (N,), model vertices (V, 3), faces (F, 3), gt_poses (J, 4, 4))."""
+def _raw_scene(cfg: TrainConfig, split: str, index: int, dataset=None):
+    """Scene ``index`` of ``split``: (scene_points (N, 3), labels (N,), model vertices (V, 3),
+    faces (F, 3), gt_poses (J, 4, 4)). dataset: an open SceneDataset of ``cfg.dataset_root``
+    (source dataset; opened here when None)."""
     if cfg.source == "demo":
         from plugins.synth.demo import DemoConfig, make_demo_scene
         from plugins.synth.scanner import ScannerConfig
 
         first = cfg.scene_seed if split == "train" else cfg.val_seed
         robots = target_robots(cfg)
-        for index in range(_scene_count(cfg, split)):
-            seed = first + index
-            count = int(np.random.default_rng([cfg.seed, seed]).integers(cfg.min_instances, cfg.max_instances + 1))
-            draw = np.random.default_rng([cfg.seed, seed, 11])
-            surface = bool(draw.random() < cfg.surface_fraction)
-            low, high = cfg.surface_density_per_m2
-            scene = make_demo_scene(DemoConfig(
-                robot=robots[index % len(robots)], n_instances=count, seed=seed,
-                scanner=ScannerConfig(n_stations=cfg.demo_stations, angular_step_deg=cfg.demo_angular_step_deg,
-                                      visibility_samples=2000, mode="surface" if surface else "tls",
-                                      surface_density_per_m2=float(draw.uniform(low, high)))))
-            yield scene.scene_points, scene.scene_labels, scene.model_vertices, scene.model_faces, scene.gt_poses
-    elif cfg.source == "dataset":
-        from plugins.dataset.loader import SceneDataset
-
-        if not cfg.dataset_root:
-            raise ValueError("train.dataset_root must name a dataset root for source=dataset")
-        dataset = SceneDataset(cfg.dataset_root, split, voxel_size=cfg.dataset_voxel)
-        for index in range(min(_scene_count(cfg, split), len(dataset))):
-            sample = dataset[index]
-            yield (sample.scene_points, sample.labels, sample.model_points, np.zeros((0, 3), np.int64),
-                   sample.gt_poses)
-    else:
-        raise ValueError(f"train.source must be 'demo' or 'dataset', got {cfg.source!r}")
+        seed = first + index
+        count = int(np.random.default_rng([cfg.seed, seed]).integers(cfg.min_instances, cfg.max_instances + 1))
+        draw = np.random.default_rng([cfg.seed, seed, 11])
+        surface = bool(draw.random() < cfg.surface_fraction)
+        low, high = cfg.surface_density_per_m2
+        scene = make_demo_scene(DemoConfig(
+            robot=robots[index % len(robots)], n_instances=count, seed=seed,
+            scanner=ScannerConfig(n_stations=cfg.demo_stations, angular_step_deg=cfg.demo_angular_step_deg,
+                                  visibility_samples=2000, mode="surface" if surface else "tls",
+                                  surface_density_per_m2=float(draw.uniform(low, high)))))
+        return scene.scene_points, scene.scene_labels, scene.model_vertices, scene.model_faces, scene.gt_poses
+    dataset = dataset if dataset is not None else _open_dataset(cfg, split)
+    sample = dataset[index]
+    return sample.scene_points, sample.labels, sample.model_points, np.zeros((0, 3), np.int64), sample.gt_poses
 
 
-def prepare_samples(cfg: TrainConfig, split: str = "train") -> list[Path]:
-    """Build (or reuse) the samples of ``split`` (train: ``augmentations`` per scene; val: one);
-    returns their files in order."""
+def _open_dataset(cfg: TrainConfig, split: str):
+    from plugins.dataset.loader import SceneDataset
+
+    if not cfg.dataset_root:
+        raise ValueError("train.dataset_root must name a dataset root for source=dataset")
+    return SceneDataset(cfg.dataset_root, split, voxel_size=cfg.dataset_voxel)
+
+
+def _available_scenes(cfg: TrainConfig, split: str) -> int:
+    """How many scenes of ``split`` the source gives (demo: as many as asked)."""
+    if cfg.source == "demo":
+        return _scene_count(cfg, split)
+    if cfg.source == "dataset":
+        return min(_scene_count(cfg, split), len(_open_dataset(cfg, split)))
+    raise ValueError(f"train.source must be 'demo' or 'dataset', got {cfg.source!r}")
+
+
+def _build_scene_samples(cfg: TrainConfig, split: str, index: int, paths: list[Path], dataset=None) -> None:
+    """Build the missing samples ``paths`` (augmentation a = position in the list) of scene ``index``."""
     from mrg_pipeline.artefacts import PointCloud, TriangleMesh
     from mrg_pipeline.geometry import world_to_local
     from plugins.preprocess.preprocess import PreprocessConfig, preprocess
 
+    points, labels, vertices, faces, poses = _raw_scene(cfg, split, index, dataset)
+    pre = PreprocessConfig(voxel_size=cfg.preprocess_voxel, fine_voxel_size=cfg.preprocess_voxel, workers=cfg.workers)
+    out = preprocess(pre, PointCloud(points, labels=labels),
+                     TriangleMesh(vertices, np.asarray(faces, np.int32).reshape(-1, 3)))
+    scene, model = out["scene_coarse"], out["model_coarse"]
+    local = world_to_local(poses, model.origin, scene.origin)
+    crop_radius = sample_crop_radius(cfg, model.world_points())
+    for a, path in enumerate(paths):
+        if path.is_file():
+            continue
+        rng = np.random.default_rng([cfg.seed, index, a, 0 if split == "train" else 1])
+        model_points, scene_points, scene_labels, transforms = augment(
+            model.points, scene.points, scene.labels, local, rng, crop_radius, cfg.noise_sigma)
+        batch = build_inputs(model_points, scene_points, cfg.model, scene_labels, transforms, cfg.workers,
+                             every_input=True)
+        _save_atomic(batch, path)
+
+
+def _build_scene_samples_worker(args: tuple) -> None:
+    cfg, split, index, paths = args
+    torch.set_num_threads(1)
+    _build_scene_samples(cfg, split, index, paths)
+
+
+def prepare_samples(cfg: TrainConfig, split: str = "train") -> list[Path]:
+    """Build (or reuse) the samples of ``split`` (train: ``augmentations`` per scene; val: one);
+    returns their files in order. ``sample_processes`` > 1 builds scenes in that many processes."""
     folder = Path(cfg.data_dir) / _data_key(cfg, split)
     per_scene = cfg.augmentations if split == "train" else 1
     expected = [folder / f"sample_{i:04d}.pt" for i in range(_scene_count(cfg, split) * per_scene)]
@@ -139,25 +174,21 @@ def prepare_samples(cfg: TrainConfig, split: str = "train") -> list[Path]:
         return expected
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=2, default=str))
-    pre = PreprocessConfig(voxel_size=cfg.preprocess_voxel, fine_voxel_size=cfg.preprocess_voxel, workers=cfg.workers)
-    for index, (points, labels, vertices, faces, poses) in enumerate(_raw_scenes(cfg, split)):
-        if all(expected[index * per_scene + a].is_file() for a in range(per_scene)):
-            continue
-        out = preprocess(pre, PointCloud(points, labels=labels),
-                         TriangleMesh(vertices, np.asarray(faces, np.int32).reshape(-1, 3)))
-        scene, model = out["scene_coarse"], out["model_coarse"]
-        local = world_to_local(poses, model.origin, scene.origin)
-        crop_radius = sample_crop_radius(cfg, model.world_points())
-        for a in range(per_scene):
-            path = expected[index * per_scene + a]
-            if path.is_file():
-                continue
-            rng = np.random.default_rng([cfg.seed, index, a, 0 if split == "train" else 1])
-            model_points, scene_points, scene_labels, transforms = augment(
-                model.points, scene.points, scene.labels, local, rng, crop_radius, cfg.noise_sigma)
-            batch = build_inputs(model_points, scene_points, cfg.model, scene_labels, transforms, cfg.workers,
-                                 every_input=True)
-            _save_atomic(batch, path)
+    todo = [(index, expected[index * per_scene:(index + 1) * per_scene])
+            for index in range(_available_scenes(cfg, split))]
+    todo = [(index, paths) for index, paths in todo if not all(path.is_file() for path in paths)]
+    if cfg.sample_processes > 1 and len(todo) > 1:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        # spawn: a forked child would inherit torch's OpenMP state (and could deadlock in it).
+        with ProcessPoolExecutor(cfg.sample_processes, mp_context=multiprocessing.get_context("spawn")) as pool:
+            for _ in pool.map(_build_scene_samples_worker, [(cfg, split, index, paths) for index, paths in todo]):
+                pass
+    else:
+        dataset = _open_dataset(cfg, split) if cfg.source == "dataset" and todo else None
+        for index, paths in todo:
+            _build_scene_samples(cfg, split, index, paths, dataset)
     missing = [p for p in expected if not p.is_file()]
     if missing:
         raise ValueError(f"train: {len(missing)} {split} samples were not built (source {cfg.source} gave fewer "
@@ -259,7 +290,8 @@ def _check(cfg: TrainConfig) -> None:
     check_config(cfg.model, "train.model")
     if cfg.val_scenes < 0:
         raise ValueError(f"train.val_scenes must be >= 0, got {cfg.val_scenes}")
-    for name in ("epochs", "scenes", "augmentations", "checkpoint_every", "threads", "calibration_samples"):
+    for name in ("epochs", "scenes", "augmentations", "checkpoint_every", "threads", "calibration_samples",
+                 "sample_processes"):
         if getattr(cfg, name) < 1:
             raise ValueError(f"train.{name} must be >= 1, got {getattr(cfg, name)}")
     if cfg.init_weights and not Path(cfg.init_weights).is_file():

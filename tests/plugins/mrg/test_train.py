@@ -117,8 +117,10 @@ def test_several_robots_take_turns_over_the_scenes_and_name_their_own_samples(tm
 
     monkeypatch.setattr(demo, "make_demo_scene", fake_demo)
     cfg = _config(tmp_path, source="demo", scenes=3, val_scenes=2, robots=["ur10", "panda"])
-    assert len(list(train_module._raw_scenes(cfg, "train"))) == 3
-    assert len(list(train_module._raw_scenes(cfg, "val"))) == 2
+    for split, count in (("train", 3), ("val", 2)):
+        assert train_module._available_scenes(cfg, split) == count
+        for index in range(count):
+            train_module._raw_scene(cfg, split, index)
     assert made == ["ur10", "panda", "ur10", "ur10", "panda"]
     assert train_module._data_key(cfg, "train") != train_module._data_key(dataclasses.replace(cfg, robots=[]), "train")
 
@@ -142,12 +144,14 @@ def test_surface_fraction_samples_that_share_of_scenes_from_the_meshes(tmp_path,
 
     monkeypatch.setattr(demo, "make_demo_scene", fake_demo)
     cfg = _config(tmp_path, source="demo", scenes=40, surface_fraction=0.3, surface_density_per_m2=[4000.0, 5000.0])
-    list(train_module._raw_scenes(cfg, "train"))
+    for index in range(cfg.scenes):
+        train_module._raw_scene(cfg, "train", index)
     surface = [density for mode, density in made if mode == "surface"]
     assert 4 <= len(surface) <= 20 and all(4000.0 <= density <= 5000.0 for density in surface)
     assert {mode for mode, _ in made} == {"surface", "tls"}
     made.clear()
-    list(train_module._raw_scenes(dataclasses.replace(cfg, surface_fraction=0.0), "train"))
+    for index in range(cfg.scenes):
+        train_module._raw_scene(dataclasses.replace(cfg, surface_fraction=0.0), "train", index)
     assert {mode for mode, _ in made} == {"tls"}
     plain = dataclasses.replace(cfg, surface_fraction=0.0)
     assert train_module._data_key(cfg, "train") != train_module._data_key(plain, "train")
@@ -315,3 +319,50 @@ def test_crop_grows_with_a_large_model_and_names_its_own_samples(tmp_path):
     assert train_module._data_key(cfg, "train") != train_module._data_key(off, "train")
     with pytest.raises(ValueError, match="train.crop_model_factor"):
         train(dataclasses.replace(cfg, crop_model_factor=-1.0), [])
+
+
+def test_samples_built_in_several_processes_equal_those_built_in_one(tmp_path):
+    """sample_processes=2 builds the scenes of a dataset in two processes; every sample file holds
+    the same tensors as the one-process build, and a rerun reuses them."""
+    from plugins.dataset.synthetic.generate import generate_dataset, tiny_dataset_config
+    from plugins.mrg import train as train_module
+    from plugins.mrg.data import load_sample
+
+    root = generate_dataset(tiny_dataset_config(n_scenes=3, train_fraction=1.0, test_fraction=0.0, splits=["train"]),
+                            cache_dir=tmp_path / "cache")
+    common = dict(source="dataset", dataset_root=str(root), scenes=3, augmentations=2, val_scenes=0,
+                  crop_radius=2.0, workers=1)
+    one = train_module.prepare_samples(_config(tmp_path / "a", data_dir=str(tmp_path / "one"), **common))
+    two = train_module.prepare_samples(_config(tmp_path / "b", data_dir=str(tmp_path / "two"), sample_processes=2,
+                                               **common))
+    assert len(one) == len(two) == 6
+    for a, b in zip(one, two):
+        left, right = load_sample(a), load_sample(b)
+        flat_left, flat_right = _flatten(left), _flatten(right)
+        assert flat_left.keys() == flat_right.keys()
+        for name, value in flat_left.items():
+            other = flat_right[name]
+            if isinstance(value, torch.Tensor):
+                assert torch.equal(value, other), name
+            else:
+                assert value == other, name
+    stamps = [path.stat().st_mtime_ns for path in two]
+    assert train_module.prepare_samples(_config(tmp_path / "b", data_dir=str(tmp_path / "two"), sample_processes=2,
+                                                **common)) == two
+    assert [path.stat().st_mtime_ns for path in two] == stamps
+    with pytest.raises(ValueError, match="train.sample_processes"):
+        train(_config(tmp_path / "c", sample_processes=0), [])
+
+
+def _flatten(value, prefix=""):
+    if isinstance(value, dict):
+        out = {}
+        for key, item in value.items():
+            out.update(_flatten(item, f"{prefix}{key}."))
+        return out
+    if isinstance(value, (list, tuple)):
+        out = {}
+        for index, item in enumerate(value):
+            out.update(_flatten(item, f"{prefix}{index}."))
+        return out
+    return {prefix: value}
