@@ -26,7 +26,7 @@ from omegaconf import DictConfig, OmegaConf
 from .artefacts import FileBundle, Metrics, Registrations
 from .cache import Cache, write_bytes_atomic
 from .config import conf_dir, register_schemas
-from .dag import Pipeline, PipelineError, build_pipeline
+from .dag import Pipeline, PipelineError, build_pipeline, moved_field_message
 from .models import expand_models
 from .registry import RUN_FILE_FINALISERS, RegistryError, application_for, load_plugins
 from .runner import Interrupted, RunResult, StageError, run_pipeline
@@ -215,6 +215,11 @@ def hydra_app(run, what: str):
         try:
             share_config_store()
             register_schemas()
+            try:
+                check_moved_settings(sys.argv[1:])
+            except UserError as error:
+                print(f"error: {error}", file=sys.stderr)
+                sys.exit(2)
             _app()
         except KeyboardInterrupt as error:  # while Hydra composes the config or sets up the job
             print(interrupted_message(error, True), file=sys.stderr)
@@ -411,6 +416,40 @@ def check_output_dir(argv: list[str]) -> None:
     problem = _why_not_writable(Path(static))
     if problem:
         raise UserError(f"cannot write the output dir {value} ({key}): {problem}; choose another with {key}=...")
+
+
+def check_moved_settings(argv: list[str]) -> None:
+    """Raise UserError (one line naming the new place) for an override ``<node>.<field>=...`` of
+    a field the node's stage moved elsewhere (``@stage(moved_fields=...)``), where Hydra would
+    print a multi-line "Could not override". Only a command line setting such a field name pays
+    for finding the node's stage: one composition of the config without those overrides."""
+    from .registry import REGISTRY
+
+    moved_names = {field for spec in REGISTRY.all() for field in spec.moved_fields}
+    candidates, others = [], []
+    for arg in argv:
+        name, equals, value = arg.partition("=")
+        node, dot, field = name.lstrip("+~").partition(".")
+        if equals and dot and field in moved_names and not arg.startswith("-"):
+            candidates.append((node, field, value))
+        elif equals and not arg.startswith(("-", "hydra.", "hydra/", "+hydra", "~hydra")):
+            others.append(arg)
+    if not candidates:
+        return
+    from hydra import compose, initialize_config_dir
+
+    try:
+        with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+            cfg = compose("config", overrides=others)
+    except Exception:  # noqa: BLE001 - sweeps or a bad override: Hydra reports those itself
+        return
+    for node, field, value in candidates:
+        stage_name = OmegaConf.select(cfg, f"{node}.stage", default=None)
+        if stage_name is None or str(stage_name) not in REGISTRY:
+            continue
+        spec = REGISTRY.get(str(stage_name))
+        if field in spec.moved_fields:
+            raise UserError(moved_field_message(node, spec, field, value))
 
 
 def command_line_overrides() -> list[str]:

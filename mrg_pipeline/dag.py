@@ -60,6 +60,12 @@ class Node:
         return key_values(self.config, self.config_dict())
 
 
+def moved_field_message(node: str, spec: StageSpec, field: str, value: Any = "...") -> str:
+    """One line for a setting of ``node`` that its stage moved elsewhere (``@stage(moved_fields=...)``)."""
+    return (f"{node}.{field} is no setting of stage {spec.name} any more; "
+            f"set {spec.moved_fields[field]}={value} instead")
+
+
 def _to_plain(value: Any) -> Any:
     if isinstance(value, dict):
         return {str(k): _to_plain(v) for k, v in value.items()}
@@ -109,6 +115,10 @@ def build_pipeline(cfg: Mapping | DictConfig, registry: Registry = REGISTRY) -> 
             continue
         spec = specs[name]
         fields = {k: v for k, v in entry.items() if k not in ENGINE_KEYS}
+        moved = [key for key in fields if key in spec.moved_fields]
+        if moved:
+            problems.extend(moved_field_message(name, spec, key, fields[key]) for key in moved)
+            continue
         try:
             merged = OmegaConf.merge(OmegaConf.structured(spec.config), fields)
             configs[name] = OmegaConf.to_object(merged)

@@ -91,6 +91,7 @@ class StageSpec:
     optional_inputs: tuple[str, ...] = ()
     code_dependencies: tuple[str, ...] = ()
     fan_in: tuple[str, ...] = ()
+    moved_fields: dict[str, str] = dataclasses.field(default_factory=dict)
     description: str = ""
 
     @property
@@ -343,6 +344,7 @@ def stage(
     optional_inputs: tuple[str, ...] = (),
     code_dependencies: tuple[str, ...] = (),
     fan_in: tuple[str, ...] = (),
+    moved_fields: dict[str, str] | None = None,
     registry: Registry | None = None,
 ) -> Callable:
     """Register ``func(config, **inputs) -> {output port: artefact}`` as a pipeline stage.
@@ -356,6 +358,9 @@ def stage(
     fan_in: input ports wired to a list of sources (``[a.port, b.port]``; a single source is a list
         of one); the stage gets a list of artefacts in wiring order. How a run with several models
         gathers every model's result into one export (see mrg_pipeline/models.py).
+    moved_fields: former config fields -> where the setting went (``{"checkpoint":
+        "mrg_weights.checkpoint"}``): setting one fails in one line naming the new place, on the
+        command line (cli.py) and in a config (dag.py), instead of an unknown-key error.
     """
     if "@" in name or not name.isidentifier():
         raise RegistryError(f"stage name {name!r} must be an identifier (the version goes in version=)")
@@ -378,6 +383,9 @@ def stage(
     for port in fan_in:
         if port not in inputs:
             raise RegistryError(f"stage '{name}': fan-in input '{port}' is not an input port")
+    for old in moved_fields or {}:
+        if old in config_names:
+            raise RegistryError(f"stage '{name}': moved field '{old}' is still a config field")
 
     def decorate(func: Callable) -> Callable:
         parameters = inspect.signature(func).parameters
@@ -388,7 +396,7 @@ def stage(
             name=name, version=str(version), func=func, inputs=dict(inputs), outputs=dict(outputs),
             config=config, source_files=tuple(source_files), optional_inputs=tuple(optional_inputs),
             code_dependencies=tuple(code_dependencies), fan_in=tuple(fan_in),
-            description=(inspect.getdoc(func) or "").split("\n\n")[0],
+            moved_fields=dict(moved_fields or {}), description=(inspect.getdoc(func) or "").split("\n\n")[0],
         )
         (registry or REGISTRY).add(spec)
         func.stage_spec = spec  # type: ignore[attr-defined]

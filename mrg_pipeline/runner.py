@@ -50,7 +50,7 @@ class StageRecord:
     seconds: float = 0.0     # wall time in this run (computing, or loading from the cache)
     compute_seconds: float | None = None  # time the stage took when it ran (from the entry if cached)
     # The files its source_files fields name (field -> path): a manifest says which checkpoint,
-    # scan or model a run read, also when a config resolved the path (estimator.checkpoint).
+    # scan or model a run read, also when a config resolved the path (mrg_weights.checkpoint).
     files: dict = field(default_factory=dict)
 
 
@@ -87,8 +87,8 @@ def compute_keys(pipeline: Pipeline) -> dict[str, str]:
             try:
                 file_hashes[field_name] = file_content_hash(path)
             except OSError as error:
-                raise InputFileError(f"cannot read {field_name} file '{path}' (node '{name}'): "
-                                     f"{error.strerror or error}") from error
+                raise InputFileError(f"{name}.{field_name}: cannot read the file '{path}': "
+                                     f"{error.strerror or error}; point {name}.{field_name} at an existing file") from error
         input_keys = {port: ([f"{keys[s]}:{p}" for s, p in source] if isinstance(source, list)
                              else f"{keys[source[0]]}:{source[1]}")
                       for port, source in sorted(node.wiring.items())}

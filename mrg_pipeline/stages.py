@@ -21,6 +21,8 @@ def describe() -> list[dict]:
             "optional_inputs": list(spec.optional_inputs),
             "fan_in": list(spec.fan_in),
             "outputs": {port: kind.__name__ for port, kind in spec.outputs.items()},
+            "source_files": list(spec.source_files),
+            "moved_fields": dict(spec.moved_fields),
             "config": [
                 {
                     "name": f.name,
@@ -55,8 +57,13 @@ def render(stages: list[dict]) -> str:
         lines.append(f"    outputs: {', '.join(f'{p}: {t}' for p, t in s['outputs'].items())}")
         for field in s["config"]:
             flag = "" if field["in_cache_key"] else "  [not in cache key]"
+            if field["name"] in s["source_files"]:  # a file the stage reads: its content is keyed
+                flag = ("  [the path and the file's content in cache key]" if field["in_cache_key"]
+                        else "  [the file's content in cache key, not the path]")
             default = json.dumps(field["default"]) if not isinstance(field["default"], dict) else "{...}"
             lines.append(f"    - {field['name']}: {field['type']} = {default}{flag}")
+        for old, new in s["moved_fields"].items():
+            lines.append(f"    - {old}: moved to {new}")
     return "\n".join(lines)
 
 

@@ -158,7 +158,7 @@ def differences(checkpoint: str) -> str:
 
 
 def main(argv: list[str]) -> int:
-    from plugins.mrg.weights import DEFAULT_CHECKPOINT
+    from plugins.mrg.checkpoint_io import DEFAULT_CHECKPOINT
 
     print(differences(argv[0] if argv else DEFAULT_CHECKPOINT), end="")
     return 0

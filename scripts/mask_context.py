@@ -31,7 +31,7 @@ def mask_figures(checkpoint: str, points: np.ndarray, labels: np.ndarray, vertic
     from mrg_pipeline.geometry import world_to_local
     from plugins.mrg.data import cloud_inputs, pair_batch
     from plugins.mrg.matching import MRGMatchingConfig
-    from plugins.mrg.weights import load_model
+    from plugins.mrg.checkpoint_io import load_model
     from plugins.preprocess.preprocess import PreprocessConfig, preprocess
 
     clouds = preprocess(PreprocessConfig(), PointCloud(points.astype(np.float32), labels=labels.astype(np.int32)),

@@ -1,5 +1,5 @@
 # Stores the adapted network as <store_dir>/<sha256 of the model file>/model.pt, where
-# conf/estimator/mrg.yaml's checkpoint resolver finds it for a later run of the same model content.
+# conf/mrg_weights/default.yaml's checkpoint resolver finds it for a later run of the same model content.
 defaults:
   - /schema/store_adapted@_here_
   - _self_

@@ -9,35 +9,26 @@
 #   python -m mrg_pipeline +experiment=ablation_embedding
 defaults:
   - _mrg_ablation
-  - /mrg_weights: train
   - _self_
+  - override /mrg_weights: train
 
 compare:
   rows:
-    "None & None": {method: mrg, estimator: {embedding_ram: none, embedding_nmm: none, checkpoint: "",
-                                             inputs: {weights: mrg_weights.weights}},
+    "None & None": {method: mrg, estimator: {embedding_ram: none, embedding_nmm: none},
                     nodes: {mrg_weights: {model: {embedding_ram: none, embedding_nmm: none}}}}
-    "GEO & None": {method: mrg, estimator: {embedding_ram: geo, embedding_nmm: none, checkpoint: "",
-                                            inputs: {weights: mrg_weights.weights}},
+    "GEO & None": {method: mrg, estimator: {embedding_ram: geo, embedding_nmm: none},
                    nodes: {mrg_weights: {model: {embedding_ram: geo, embedding_nmm: none}}}}
-    "GEO & GEO": {method: mrg, estimator: {embedding_ram: geo, embedding_nmm: geo, checkpoint: "",
-                                           inputs: {weights: mrg_weights.weights}},
+    "GEO & GEO": {method: mrg, estimator: {embedding_ram: geo, embedding_nmm: geo},
                   nodes: {mrg_weights: {model: {embedding_ram: geo, embedding_nmm: geo}}}}
-    "GEO & GDE": {method: mrg, estimator: {embedding_ram: geo, embedding_nmm: gde, checkpoint: "",
-                                           inputs: {weights: mrg_weights.weights}},
+    "GEO & GDE": {method: mrg, estimator: {embedding_ram: geo, embedding_nmm: gde},
                   nodes: {mrg_weights: {model: {embedding_ram: geo, embedding_nmm: gde}}}}
-    "GDE & GDE": {method: mrg, estimator: {embedding_ram: gde, embedding_nmm: gde, checkpoint: "",
-                                           inputs: {weights: mrg_weights.weights}},
+    "GDE & GDE": {method: mrg, estimator: {embedding_ram: gde, embedding_nmm: gde},
                   nodes: {mrg_weights: {model: {embedding_ram: gde, embedding_nmm: gde}}}}
-    "GDE & AGE": {method: mrg, estimator: {embedding_ram: gde, embedding_nmm: age, checkpoint: "",
-                                           inputs: {weights: mrg_weights.weights}},
+    "GDE & AGE": {method: mrg, estimator: {embedding_ram: gde, embedding_nmm: age},
                   nodes: {mrg_weights: {model: {embedding_ram: gde, embedding_nmm: age}}}}
-    "AGE & AGE": {method: mrg, estimator: {embedding_ram: age, embedding_nmm: age, checkpoint: "",
-                                           inputs: {weights: mrg_weights.weights}},
+    "AGE & AGE": {method: mrg, estimator: {embedding_ram: age, embedding_nmm: age},
                   nodes: {mrg_weights: {model: {embedding_ram: age, embedding_nmm: age}}}}
-    "GEO & AGE (MRG)": {method: mrg, estimator: {embedding_ram: geo, embedding_nmm: age, checkpoint: "",
-                                                 inputs: {weights: mrg_weights.weights}},
+    "GEO & AGE (MRG)": {method: mrg, estimator: {embedding_ram: geo, embedding_nmm: age},
                         nodes: {mrg_weights: {model: {embedding_ram: geo, embedding_nmm: age}}}}
-    "None & AGE (extra)": {method: mrg, estimator: {embedding_ram: none, embedding_nmm: age, checkpoint: "",
-                                                    inputs: {weights: mrg_weights.weights}},
+    "None & AGE (extra)": {method: mrg, estimator: {embedding_ram: none, embedding_nmm: age},
                            nodes: {mrg_weights: {model: {embedding_ram: none, embedding_nmm: age}}}}

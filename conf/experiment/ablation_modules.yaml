@@ -16,24 +16,18 @@
 #   python -m mrg_pipeline +experiment=ablation_modules mrg_weights.epochs=5 benchmark.max_scenes=6   # a quick look
 defaults:
   - _mrg_ablation
-  - /mrg_weights: train
   - _self_
+  - override /mrg_weights: train
 
 compare:
   rows:
-    "ID1 backbone": {method: mrg, estimator: {use_ram: false, use_nmm: false, use_ihg: false, checkpoint: "",
-                                              inputs: {weights: mrg_weights.weights}},
+    "ID1 backbone": {method: mrg, estimator: {use_ram: false, use_nmm: false, use_ihg: false},
                      nodes: {mrg_weights: {model: {use_ram: false, use_nmm: false}}}}
-    "ID2 backbone + RAM": {method: mrg, estimator: {use_nmm: false, use_ihg: false, checkpoint: "",
-                                                    inputs: {weights: mrg_weights.weights}},
+    "ID2 backbone + RAM": {method: mrg, estimator: {use_nmm: false, use_ihg: false},
                            nodes: {mrg_weights: {model: {use_nmm: false}}}}
-    "ID3 backbone + NMM": {method: mrg, estimator: {use_ram: false, use_ihg: false, checkpoint: "",
-                                                    inputs: {weights: mrg_weights.weights}},
+    "ID3 backbone + NMM": {method: mrg, estimator: {use_ram: false, use_ihg: false},
                            nodes: {mrg_weights: {model: {use_ram: false}}}}
-    "ID4 backbone + RAM + NMM": {method: mrg, estimator: {use_ihg: false, checkpoint: "",
-                                                          inputs: {weights: mrg_weights.weights}}}
-    "ID5 backbone + RAM + NMM + IHG (MRG)": {method: mrg, estimator: {use_ihg: true, checkpoint: "",
-                                                                      inputs: {weights: mrg_weights.weights}}}
-    "Table 4: MRG without IFT": {method: mrg, estimator: {use_ift: false, checkpoint: "",
-                                                          inputs: {weights: mrg_weights.weights}},
+    "ID4 backbone + RAM + NMM": {method: mrg, estimator: {use_ihg: false}}
+    "ID5 backbone + RAM + NMM + IHG (MRG)": {method: mrg, estimator: {use_ihg: true}}
+    "Table 4: MRG without IFT": {method: mrg, estimator: {use_ift: false},
                                  nodes: {mrg_weights: {model: {use_ift: false}}}}

@@ -4,9 +4,10 @@
 # The rest is the comparison of compare_methods.yaml on the same test split.
 #
 #   python -m mrg_pipeline +experiment=compare_mrg_matching
-#   python -m mrg_pipeline +experiment=compare_mrg_matching estimator.checkpoint=runs/mrg/train/model.pt
+#   python -m mrg_pipeline +experiment=compare_mrg_matching mrg_weights.checkpoint=runs/mrg/train/model.pt
 defaults:
   - compare_methods
+  - /mrg_weights: default   # the network of the correspondences node and of the mrg row
   - _self_
 
 compare:
@@ -17,6 +18,7 @@ compare:
       inputs:
         model: preprocess.model_coarse
         scene: preprocess.scene_coarse
+        weights: mrg_weights.weights
   notes:
     mrg: "MRG's own hypotheses (no correspondences)"
     sequential_ransac: "on MRG's dense correspondences"

@@ -5,7 +5,7 @@
 # stays so that `+experiment=mrg` keeps working and undoes an estimator/correspondences override
 # made before it.
 #
-#   python -m mrg_pipeline +experiment=mrg estimator.checkpoint=runs/mrg/train/model.pt
+#   python -m mrg_pipeline +experiment=mrg mrg_weights.checkpoint=runs/mrg/train/model.pt
 defaults:
   - override /estimator: mrg
   - override /correspondences: null

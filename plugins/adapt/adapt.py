@@ -13,8 +13,8 @@ Two stages (conf/experiment/adapt.yaml wires them):
   whole run; a killed run started again resumes (cells, samples, the training checkpoint and the
   time already spent are kept under ``work_dir``).
 * ``store_adapted``: writes the weights to ``<store_dir>/<sha256 of the model file>/model.pt``,
-  where ``mrg_matching`` finds them for a later run of the same model content
-  (``adapted_checkpoint`` in stage.py; ``estimator.checkpoint=`` still overrides).
+  where the ``mrg_weights`` node finds them for a later run of the same model content
+  (``adapted_checkpoint`` in plugins/mrg/weights.py; ``mrg_weights.checkpoint=`` still overrides).
 """
 
 from __future__ import annotations
@@ -40,7 +40,8 @@ from plugins.io.urdf import UrdfConfig
 from plugins.synth.cell import CellConfig
 from plugins.synth.scanner import ScannerConfig
 
-from plugins.mrg.weights import adapted_path, ADAPTED_STORE, DEFAULT_CHECKPOINT, weights_from_checkpoint
+from plugins.mrg.checkpoint_io import DEFAULT_CHECKPOINT, weights_from_checkpoint
+from plugins.mrg.weights import adapted_path, ADAPTED_STORE
 
 log = logging.getLogger(__name__)
 

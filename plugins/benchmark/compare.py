@@ -79,7 +79,8 @@ class CompareConfig:
     # Ablation rows instead of methods: label -> {method: <estimator config>, estimator: {field: value},
     # filter: {field: value}, nodes: {node: {field: value}}} (the paper's Tables 3-7, 9: one
     # estimator, settings varied per row; `nodes` merges into other nodes of the row's pipeline,
-    # e.g. the train_mrg node that trains the row's network).
+    # e.g. the train_mrg node that trains the row's network, or replaces one when it names
+    # another stage: {mrg_weights: {stage: mrg_weights}} runs a row on the shipped checkpoint).
     # Non-empty: one row per label, `methods` ignored.
     rows: Dict[str, Any] = field(default_factory=dict)
     # Rows listed as not implemented (method -> reason); never scored.
@@ -165,7 +166,10 @@ def method_config(cfg: DictConfig, compare: CompareConfig, method: str, variant:
         plain["estimator"] = estimator_node(row["method"], overrides)
         plain["filter"] = {**plain.get("filter", {}), **dict(row.get("filter") or {})}
         for name, node in dict(row.get("nodes") or {}).items():
-            merged = OmegaConf.merge(OmegaConf.create(plain.get(name) or {}), OmegaConf.create(node))
+            base = plain.get(name) or {}
+            if "stage" in node and node["stage"] != base.get("stage"):
+                base = {}  # another stage's node: the row's replaces it (the base's fields are not its)
+            merged = OmegaConf.merge(OmegaConf.create(base), OmegaConf.create(node))
             plain[name] = OmegaConf.to_container(merged, resolve=False)
     else:
         plain["estimator"] = estimator_node(method, overrides)

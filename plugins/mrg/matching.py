@@ -1,10 +1,10 @@
 """``mrg_matching``: the MRG network as a pipeline stage.
 
 model (the CAD model's coarse cloud, ``preprocess.model_coarse``), scene (the scan's coarse
-cloud, ``preprocess.scene_coarse``) and optionally weights -> hypotheses (one pose per candidate
-instance, for ``filter_optimize``) and correspondences (the dense matches they came from). Without
-a wired ``weights`` port it reads ``checkpoint`` itself (weights.py); runtime.py picks its threads
-and precision, orientations.py the model's mountings it tries.
+cloud, ``preprocess.scene_coarse``) and weights (the network: an ``mrg_weights`` node, weights.py,
+reads a checkpoint file; a ``train_mrg`` node trains it) -> hypotheses (one pose per candidate
+instance, for ``filter_optimize``) and correspondences (the dense matches they came from).
+runtime.py picks its threads and precision, orientations.py the model's mountings it tries.
 
 torch is imported when the stage runs, not when the plugins are loaded, so listing stages or
 running learning-free pipelines does not pay for it.
@@ -23,9 +23,9 @@ from mrg_pipeline.geometry import local_to_world
 from mrg_pipeline.registry import non_key, resolved_key, stage
 
 from . import runtime
+from .checkpoint_io import model_from_weights
 from .config import ARCHITECTURE_FIELDS, MRGConfig, check_config
 from .orientations import model_orientations
-from .weights import DEFAULT_CHECKPOINT, load_model, model_from_weights
 
 
 def _inference(default=None):
@@ -46,12 +46,6 @@ def _precision_in_key(config: "MRGMatchingConfig") -> str:
 
 @dataclass
 class MRGMatchingConfig:
-    # Trained weights (train.py writes them; its config is stored inside), used when the weights
-    # port is not wired. The key holds the file's content hash, not its path (the default path is
-    # absolute: two clones, or a copied checkpoint, share cache entries), so retraining
-    # invalidates cached results and moving the file does not. With weights wired (an
-    # ``mrg_weights`` or ``train_mrg`` node) leave it "".
-    checkpoint: str = non_key(DEFAULT_CHECKPOINT)
     # Inference-time settings: null takes the network's own (the value its checkpoint was trained
     # and stored with, MRGConfig); a value replaces it at inference only, an ablation of the
     # trained network (the network is not retrained: to train at another k, set it in the
@@ -127,11 +121,10 @@ def _check(config: MRGMatchingConfig) -> None:
     inputs={"model": PointCloud, "scene": PointCloud, "weights": NetworkWeights},
     outputs={"hypotheses": InstanceHypotheses, "correspondences": Correspondences},
     config=MRGMatchingConfig,
-    source_files=("checkpoint",),
-    optional_inputs=("weights",),
+    # the network's file is the weights node's setting (conf/mrg_weights/default.yaml)
+    moved_fields={"checkpoint": "mrg_weights.checkpoint"},
 )
-def mrg_matching(config: MRGMatchingConfig, model: PointCloud, scene: PointCloud,
-                 weights: NetworkWeights | None = None) -> dict:
+def mrg_matching(config: MRGMatchingConfig, model: PointCloud, scene: PointCloud, weights: NetworkWeights) -> dict:
     """The MRG network (backbone, instance-focused transformer, IHG, fine matching, weighted SVD).
 
     hypotheses: (H, 4, 4) world-frame model -> scene poses (x_scene = R x_model + t, origins
@@ -147,15 +140,8 @@ def mrg_matching(config: MRGMatchingConfig, model: PointCloud, scene: PointCloud
 
     _check(config)
     precision = runtime.resolve_precision(config.precision, config.device)
-    if weights is not None:
-        network, trained = model_from_weights(weights, "mrg_matching.weights", config.device, precision)
-        origin = f"weights '{weights.metadata.get('source', 'input')}'"
-    elif config.checkpoint:
-        network, trained = load_model(config.checkpoint, config.device, precision)
-        origin = f"checkpoint '{config.checkpoint}'"
-    else:
-        raise ValueError("mrg_matching: no network: wire its weights input (an mrg_weights or train_mrg node) "
-                         "or set mrg_matching.checkpoint to a model.pt")
+    network, trained = model_from_weights(weights, "mrg_matching.weights", config.device, precision)
+    origin = f"network '{weights.metadata.get('source', 'input')}'"
     for name in SWITCH_FIELDS:
         if getattr(config, name) is not None and getattr(config, name) != getattr(trained, name):
             raise ValueError(

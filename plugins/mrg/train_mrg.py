@@ -50,7 +50,7 @@ def train_mrg(config: TrainConfig) -> dict:
     the configured data; metadata names the run folder and the number of steps."""
     import torch
 
-    from .weights import weights_from_state
+    from .checkpoint_io import weights_from_state
     from .train import train
 
     code_hash = train_mrg.stage_spec.code_hash

@@ -37,11 +37,11 @@ def _parts(config, model, scene) -> dict:
     from plugins.mrg.data import build_inputs
     from plugins.mrg.ihg import generate_hypotheses
     from plugins.mrg.matching import inference_config
-    from plugins.mrg.weights import load_model
+    from plugins.mrg.checkpoint_io import DEFAULT_CHECKPOINT, load_model
 
     from plugins.mrg.runtime import resolve_precision, resolve_threads
 
-    network, trained = load_model(config.checkpoint, precision=resolve_precision(config.precision))
+    network, trained = load_model(DEFAULT_CHECKPOINT, precision=resolve_precision(config.precision))
     cfg = inference_config(trained, config)
     seconds = {}
     threads = torch.get_num_threads()
@@ -79,13 +79,16 @@ def _parts(config, model, scene) -> dict:
 @pytest.mark.parametrize("threads", [0, 1, 2])
 def test_mrg_matching_demo_cell(benchmark, demo_clouds, threads, precision):
     """threads 0 (auto) is the default; a fixed 2 is faster only on an otherwise idle machine."""
+    from plugins.mrg.checkpoint_io import DEFAULT_CHECKPOINT, weights_from_checkpoint
     from plugins.mrg.matching import mrg_matching, MRGMatchingConfig
     from plugins.mrg.runtime import resolve_threads
 
     model, scene = demo_clouds
     config = MRGMatchingConfig(threads=threads, precision=precision)
-    mrg_matching(config, model=model, scene=scene)  # loads the network once (cached per process)
-    result = benchmark.pedantic(lambda: mrg_matching(config, model=model, scene=scene), rounds=3, iterations=1)
+    weights = weights_from_checkpoint(DEFAULT_CHECKPOINT)
+    mrg_matching(config, model=model, scene=scene, weights=weights)  # builds the network once (cached per process)
+    result = benchmark.pedantic(lambda: mrg_matching(config, model=model, scene=scene, weights=weights),
+                                rounds=3, iterations=1)
     assert len(result["hypotheses"]) > 0
     benchmark.extra_info["threads_used"] = resolve_threads(threads)
     benchmark.extra_info["parts"] = _parts(config, model, scene)

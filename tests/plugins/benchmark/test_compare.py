@@ -138,7 +138,7 @@ def test_the_main_command_dispatches_compare_configs(tmp_path, monkeypatch):
                       "MRG, IHG, N_l=16": {"use_ihg": True, "num_correspondences": 16},
                       "MRG, top-N_l, N_l=16": {"use_ihg": False, "num_correspondences": 16}}),
     # trained at k: the matcher leaves k null, the trained network's own
-    ("ablation_k", {**{f"k={k} trained at k": {"k": None, "checkpoint": ""} for k in (4, 8, 16, 32, 48, 64)},
+    ("ablation_k", {**{f"k={k} trained at k": {"k": None} for k in (4, 8, 16, 32, 48, 64)},
                     **{f"k={k} shipped network": {"k": k} for k in (4, 8, 16, 32, 48, 64)}}),
     ("ablation_modules", {"ID3 backbone + NMM": {"use_ram": False, "use_ihg": False},
                           "ID4 backbone + RAM + NMM": {"use_ihg": False},
@@ -201,7 +201,8 @@ def test_table6_rows_train_one_network_per_k_and_the_extras_use_the_shipped_one(
         assert pipeline.nodes["mrg_weights"].config.model.k == k and pipeline.nodes["estimator"].config.k is None
         trained[k] = json.dumps(pipeline.nodes["mrg_weights"].key_config(), sort_keys=True)
         shipped = build_pipeline(method_config(cfg, compare, f"k={k} shipped network", "filtered"))
-        assert "weights" not in shipped.nodes["estimator"].wiring and shipped.nodes["estimator"].config.checkpoint
+        assert shipped.nodes["estimator"].wiring["weights"] == ("mrg_weights", "weights")
+        assert shipped.nodes["mrg_weights"].spec.name == "mrg_weights" and shipped.nodes["estimator"].config.k == k
     assert len(set(trained.values())) == 6
 
 
@@ -220,9 +221,8 @@ def test_architecture_rows_train_their_own_network_with_the_rows_switches(tmp_pa
         estimator, trainer = pipeline.nodes["estimator"], pipeline.nodes["mrg_weights"]
         assert trainer.spec.name == "train_mrg"
         assert estimator.wiring["weights"] == ("mrg_weights", "weights")
-        # the file inputs stay as the estimator config wrote them (inputs merged, not replaced)
+        # the inputs stay as conf/estimator/mrg.yaml wires them, the weights port included
         assert estimator.wiring["model"] == ("preprocess", "model_coarse")
-        assert estimator.config.checkpoint == ""
         for name in ("use_ift", "use_ram", "use_nmm", "embedding_ram", "embedding_nmm"):
             # null: the matcher takes the trained network's own switch
             assert getattr(estimator.config, name) in (None, getattr(trainer.config.model, name)), (label, name)

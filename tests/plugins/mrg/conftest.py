@@ -51,6 +51,14 @@ def toy_sample_files(toy_local, tmp_path_factory):
     return paths
 
 
+@pytest.fixture(scope="session")
+def shipped_weights():
+    """The shipped network as the ``weights`` input of mrg_matching (what conf/mrg_weights/default.yaml gives)."""
+    from plugins.mrg.checkpoint_io import DEFAULT_CHECKPOINT, weights_from_checkpoint
+
+    return weights_from_checkpoint(DEFAULT_CHECKPOINT)
+
+
 @pytest.fixture(autouse=True)
 def _one_torch_thread():
     # Tiny tensors: a second OpenMP thread only adds synchronisation (and spins against other jobs).

@@ -21,7 +21,8 @@ from plugins.adapt.adapt import AdaptConfig, StoreAdaptedConfig, _better, _mix, 
 from plugins.dataset.synthetic.generate import tiny_dataset_config
 from plugins.mrg.config import config_to_dict
 from plugins.mrg.model import MRGNet
-from plugins.mrg.weights import adapted_checkpoint, adapted_path, DEFAULT_CHECKPOINT, weights_from_checkpoint
+from plugins.mrg.checkpoint_io import DEFAULT_CHECKPOINT, weights_from_checkpoint
+from plugins.mrg.weights import adapted_checkpoint, adapted_path
 
 from .conftest import tiny_config
 
@@ -79,20 +80,21 @@ def test_a_contract_run_of_the_model_uses_it_and_its_manifest_names_it(compose_c
     scene = tmp_path / "scan.xyz"
     scene.write_text("0 0 0\n1 0 0\n0 1 0\n")
     cfg = compose_config([f"input.scene={scene}", f"input.model={robot_stl}"])
-    assert Path(OmegaConf.to_container(cfg, resolve=True)["estimator"]["checkpoint"]).resolve() == stored
+    assert Path(OmegaConf.to_container(cfg, resolve=True)["mrg_weights"]["checkpoint"]).resolve() == stored
     pipeline = build_pipeline(cfg)
+    assert pipeline.nodes["estimator"].wiring["weights"] == ("mrg_weights", "weights")
     result = run_pipeline(pipeline, Cache(tmp_path / "cache"), requested=[], progress=False)
     stages = {row["name"]: row for row in result.manifest()["stages"]}
-    assert Path(stages["estimator"]["files"]["checkpoint"]).resolve() == stored
+    assert Path(stages["mrg_weights"]["files"]["checkpoint"]).resolve() == stored
     assert Path(stages["input"]["files"]["model"]) == Path(robot_stl)
     key = compute_keys(pipeline)["estimator"]
-    # estimator.checkpoint= still overrides; the demo (no model file) gets the shipped network
+    # mrg_weights.checkpoint= still overrides; the demo (no model file) gets the shipped network
     given = compose_config([f"input.scene={scene}", f"input.model={robot_stl}",
-                            f"estimator.checkpoint={DEFAULT_CHECKPOINT}"])
-    assert OmegaConf.to_container(given, resolve=True)["estimator"]["checkpoint"] == DEFAULT_CHECKPOINT
+                            f"mrg_weights.checkpoint={DEFAULT_CHECKPOINT}"])
+    assert OmegaConf.to_container(given, resolve=True)["mrg_weights"]["checkpoint"] == DEFAULT_CHECKPOINT
     assert compute_keys(build_pipeline(given))["estimator"] != key
     demo = compose_config([])
-    assert OmegaConf.to_container(demo, resolve=True)["estimator"]["checkpoint"] == DEFAULT_CHECKPOINT
+    assert OmegaConf.to_container(demo, resolve=True)["mrg_weights"]["checkpoint"] == DEFAULT_CHECKPOINT
     demo_stages = {row["name"]: row for row in
                    run_pipeline(build_pipeline(demo), Cache(tmp_path / "cache"), requested=[],
                                 progress=False).manifest()["stages"]}

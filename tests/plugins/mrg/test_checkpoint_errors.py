@@ -10,11 +10,9 @@ import numpy as np
 import pytest
 import torch
 
-from mrg_pipeline.artefacts import PointCloud
-from plugins.mrg import weights as mrg_weights_module
+from plugins.mrg import checkpoint_io
 from plugins.mrg.config import config_to_dict
 from plugins.mrg.model import CheckpointError, MRGNet
-from plugins.mrg.matching import mrg_matching, MRGMatchingConfig
 from plugins.mrg import train as train_module
 from plugins.mrg.train import TrainConfig, train
 
@@ -32,10 +30,10 @@ def _save(path, weights_cfg, config: dict | None = None, **extra):
 def _load_error(path) -> str:
     before = hashlib.sha256(path.read_bytes()).hexdigest()
     with pytest.raises(CheckpointError) as error:
-        mrg_weights_module.load_model(str(path))
+        checkpoint_io.load_model(str(path))
     assert hashlib.sha256(path.read_bytes()).hexdigest() == before  # a checkpoint is never rewritten
     message = str(error.value)
-    assert str(path) in message and "mrg_matching.checkpoint" in message
+    assert str(path) in message and "mrg_weights.checkpoint" in message
     assert "Error(s) in loading state_dict" not in message
     return message
 
@@ -123,12 +121,12 @@ def test_unusable_stored_config(tmp_path, change, found):
     assert found in _load_error(_save(tmp_path / "model.pt", tiny_config(), stored))
 
 
-def test_the_stage_raises_it_before_any_work(tmp_path):
+def test_the_weights_stage_raises_it_before_any_matching(tmp_path):
+    from plugins.mrg.weights import mrg_weights, MRGWeightsConfig
+
     path = _save(tmp_path / "model.pt", tiny_config(init_dim=16), config_to_dict(tiny_config()))
-    cloud = PointCloud(np.random.default_rng(0).random((50, 3)))
-    config = MRGMatchingConfig(checkpoint=str(path), k=8, num_correspondences=16, threads=1)
-    with pytest.raises(CheckpointError, match="trained with init_dim=16"):
-        mrg_matching(config, model=cloud, scene=cloud)
+    with pytest.raises(CheckpointError, match="mrg_weights.checkpoint.*trained with init_dim=16"):
+        mrg_weights(MRGWeightsConfig(checkpoint=str(path)))
 
 
 # ---- resuming a training run ------------------------------------------------------------------

@@ -7,7 +7,7 @@ import importlib.util
 from pathlib import Path
 
 from plugins.mrg.config import MRGConfig
-from plugins.mrg.weights import DEFAULT_CHECKPOINT
+from plugins.mrg.checkpoint_io import DEFAULT_CHECKPOINT
 
 ROOT = Path(__file__).resolve().parents[3]
 README = ROOT / "docs" / "training" / "mrg_default" / "README.md"

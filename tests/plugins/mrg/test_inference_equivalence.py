@@ -23,7 +23,7 @@ from plugins.mrg.fine_matching import log_optimal_transport
 from plugins.mrg.ift import InstanceFocusedTransformer, PairEmbedding
 from plugins.mrg.model import MRGNet
 from plugins.mrg.matching import MRGMatchingConfig, inference_config
-from plugins.mrg.weights import DEFAULT_CHECKPOINT, load_model
+from plugins.mrg.checkpoint_io import DEFAULT_CHECKPOINT, load_model
 
 from .conftest import tiny_config
 
@@ -189,15 +189,14 @@ def test_sinkhorn_scaling_matches_the_log_domain(spread):
     _close(reference.exp(), fast.exp(), atol=1e-5)
 
 
-def test_stage_results_are_those_of_the_reference_paths(toy_preprocessed, monkeypatch, small_chunks):
+def test_stage_results_are_those_of_the_reference_paths(toy_preprocessed, monkeypatch, small_chunks, shipped_weights):
     """End to end through mrg_matching: the stage (inference mode) against the same stage with the
     network's forward run in the reference paths."""
     from plugins.mrg.matching import mrg_matching
 
     config = MRGMatchingConfig(k=8, num_correspondences=16, threads=1, precision="float32")
     model, scene = toy_preprocessed["model_coarse"], toy_preprocessed["scene_coarse"]
-    fast = mrg_matching(config, model=model, scene=scene)
-    network, _ = load_model(config.checkpoint)
+    fast = mrg_matching(config, model=model, scene=scene, weights=shipped_weights)
     forward = MRGNet.forward
 
     def reference_forward(self, batch, cfg=None):
@@ -214,7 +213,7 @@ def test_stage_results_are_those_of_the_reference_paths(toy_preprocessed, monkey
         return value
 
     monkeypatch.setattr(MRGNet, "forward", reference_forward)
-    reference = mrg_matching(config, model=model, scene=scene)
+    reference = mrg_matching(config, model=model, scene=scene, weights=shipped_weights)
     assert len(fast["hypotheses"]) == len(reference["hypotheses"]) > 0
     assert np.allclose(fast["hypotheses"].transforms, reference["hypotheses"].transforms, atol=1e-4)
     assert np.allclose(fast["hypotheses"].scores, reference["hypotheses"].scores, atol=1e-3)
@@ -224,7 +223,7 @@ def test_stage_results_are_those_of_the_reference_paths(toy_preprocessed, monkey
     assert np.allclose(fast["correspondences"].score, reference["correspondences"].score, atol=1e-4)
 
 
-def test_bfloat16_blocks_find_the_instances_float32_finds(toy_preprocessed, toy_poses, pose_errors):
+def test_bfloat16_blocks_find_the_instances_float32_finds(toy_preprocessed, toy_poses, pose_errors, shipped_weights):
     """precision=bfloat16 (the default on CPUs with native bfloat16) runs the transformer blocks in
     bfloat16. Single hypotheses may move by a centimetre or so (they are fits to a handful of dense
     matches, and filter_optimize refines them), so the check is what the pipeline uses them for: on
@@ -237,7 +236,7 @@ def test_bfloat16_blocks_find_the_instances_float32_finds(toy_preprocessed, toy_
     best = {}
     for precision in ("float32", "bfloat16"):
         config = MRGMatchingConfig(k=8, num_correspondences=16, threads=1, precision=precision)
-        hypotheses = mrg_matching(config, model=model, scene=scene)["hypotheses"]
+        hypotheses = mrg_matching(config, model=model, scene=scene, weights=shipped_weights)["hypotheses"]
         te, re = pose_errors(hypotheses.transforms, toy_poses)
         best[precision] = (te.min(axis=0), re.min(axis=0))
         print(precision, np.round(te.min(axis=0), 4), np.round(re.min(axis=0), 2))

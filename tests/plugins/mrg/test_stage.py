@@ -8,12 +8,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from omegaconf import OmegaConf
 
 from mrg_pipeline.artefacts import Correspondences, InstanceHypotheses, NetworkWeights, PointCloud
 from mrg_pipeline.geometry import world_to_local
 from mrg_pipeline.registry import REGISTRY, key_fields, load_plugins
 from plugins.mrg import matching, orientations, runtime
-from plugins.mrg import weights as mrg_weights_module
+from plugins.mrg import checkpoint_io
+from plugins.mrg.checkpoint_io import weights_from_checkpoint
 from plugins.mrg.config import config_to_dict
 from plugins.mrg.model import MRGNet
 from plugins.mrg.matching import mrg_matching, MRGMatchingConfig
@@ -30,25 +32,32 @@ def checkpoint(tmp_path_factory):
     return str(path)
 
 
-def _config(checkpoint, **overrides) -> MRGMatchingConfig:
-    return MRGMatchingConfig(checkpoint=checkpoint, k=8, num_correspondences=16, max_candidate_points=32,
-                             sinkhorn_iterations=20, threads=1, **overrides)
+def _config(**overrides) -> MRGMatchingConfig:
+    return MRGMatchingConfig(k=8, num_correspondences=16, max_candidate_points=32, sinkhorn_iterations=20,
+                             threads=1, **overrides)
+
+
+def _match(checkpoint: str, config: MRGMatchingConfig, model, scene) -> dict:
+    """mrg_matching on the network of ``checkpoint``, given as the pipeline gives it (mrg_weights)."""
+    return mrg_matching(config, model=model, scene=scene, weights=weights_from_checkpoint(checkpoint))
 
 
 def test_stage_is_registered_with_its_ports():
     load_plugins()
     spec = REGISTRY.get("mrg_matching")
     assert spec.inputs == {"model": PointCloud, "scene": PointCloud, "weights": NetworkWeights}
-    assert spec.optional_inputs == ("weights",)
+    assert spec.optional_inputs == ()  # the network comes from the weights port only
     assert spec.outputs == {"hypotheses": InstanceHypotheses, "correspondences": Correspondences}
-    assert spec.source_files == ("checkpoint",)
+    assert spec.source_files == () and "checkpoint" in spec.moved_fields
+    assert REGISTRY.get("mrg_weights").source_files == ("checkpoint",)
+    assert "checkpoint" not in key_fields(REGISTRY.get("mrg_weights").config)  # its content is keyed, not its path
     keys = key_fields(MRGMatchingConfig)
     assert "device" not in keys and "threads" not in keys and {"k", "tau", "num_hypotheses"} <= set(keys)
 
 
 def test_outputs_index_the_input_clouds(checkpoint, toy_preprocessed):
     model, scene = toy_preprocessed["model_coarse"], toy_preprocessed["scene_coarse"]
-    out = mrg_matching(_config(checkpoint, num_hypotheses=5), model=model, scene=scene)
+    out = _match(checkpoint, _config(num_hypotheses=5), model, scene)
     hypotheses, corr = out["hypotheses"], out["correspondences"]
     assert isinstance(hypotheses, InstanceHypotheses) and isinstance(corr, Correspondences)
     assert len(hypotheses) <= 5
@@ -75,19 +84,19 @@ def test_hypotheses_are_world_frame(checkpoint, toy_preprocessed, toy_poses, mon
                     "score": torch.zeros(0)}}
 
     monkeypatch.setattr(MRGNet, "forward", fake_forward)
-    out = mrg_matching(_config(checkpoint), model=shifted_model, scene=scene)["hypotheses"]
+    out = _match(checkpoint, _config(), shifted_model, scene)["hypotheses"]
     assert np.allclose(out.transforms, toy_poses, atol=1e-3)
     assert out.inlier_counts.tolist() == [7, 7, 7]
 
 
 def test_checkpoint_errors_name_the_field(checkpoint, toy_preprocessed, tmp_path):
     model, scene = toy_preprocessed["model_coarse"], toy_preprocessed["scene_coarse"]
-    with pytest.raises(FileNotFoundError, match="mrg_matching.checkpoint"):
-        mrg_matching(_config(str(tmp_path / "missing.pt")), model=model, scene=scene)
+    with pytest.raises(FileNotFoundError, match="mrg_weights.checkpoint"):
+        weights_from_checkpoint(str(tmp_path / "missing.pt"))
     with pytest.raises(ValueError, match="mrg_matching.use_ram"):
-        mrg_matching(_config(checkpoint, use_ram=False), model=model, scene=scene)
+        _match(checkpoint, _config(use_ram=False), model, scene)
     with pytest.raises(ValueError, match="mrg_matching.tau"):
-        mrg_matching(_config(checkpoint, tau=2.0), model=model, scene=scene)
+        _match(checkpoint, _config(tau=2.0), model, scene)
 
 
 def test_unset_architecture_switches_take_the_networks_own(checkpoint, toy_preprocessed, tmp_path):
@@ -99,15 +108,15 @@ def test_unset_architecture_switches_take_the_networks_own(checkpoint, toy_prepr
     torch.save({"model": MRGNet(cfg).state_dict(), "config": config_to_dict(cfg)}, other)
     assert MRGMatchingConfig().embedding_nmm is None
     for path in (checkpoint, str(other)):
-        assert len(mrg_matching(_config(path), model=model, scene=scene)["hypotheses"].scores) > 0
-    assert len(mrg_matching(_config(str(other), embedding_nmm="geo"), model=model, scene=scene)["hypotheses"].scores)
-    with pytest.raises(ValueError, match="mrg_matching.embedding_nmm='age' but the checkpoint .* embedding_nmm='geo'"):
-        mrg_matching(_config(str(other), embedding_nmm="age"), model=model, scene=scene)
+        assert len(_match(path, _config(), model, scene)["hypotheses"].scores) > 0
+    assert len(_match(str(other), _config(embedding_nmm="geo"), model, scene)["hypotheses"].scores)
+    with pytest.raises(ValueError, match="mrg_matching.embedding_nmm='age' but the network 'geo.pt' .* embedding_nmm='geo'"):
+        _match(str(other), _config(embedding_nmm="age"), model, scene)
 
 
 def test_model_is_loaded_once(checkpoint):
-    first, _ = mrg_weights_module.load_model(checkpoint)
-    second, _ = mrg_weights_module.load_model(checkpoint)
+    first, _ = checkpoint_io.load_model(checkpoint)
+    second, _ = checkpoint_io.load_model(checkpoint)
     assert first is second
 
 
@@ -132,7 +141,7 @@ def test_shipped_checkpoints_store_the_inference_settings_the_stage_used_to_defa
     from plugins.mrg.config import MRGConfig
     from plugins.mrg.model import checkpoint_config, read_checkpoint
 
-    path = str(Path(mrg_weights_module.DEFAULT_CHECKPOINT).with_name(name))
+    path = str(Path(checkpoint_io.DEFAULT_CHECKPOINT).with_name(name))
     state = read_checkpoint(path, "checkpoint")
     stored = checkpoint_config(state, path, "checkpoint")
     unset = [f for f in matching.INFERENCE_FIELDS if getattr(MRGMatchingConfig(), f) is None]
@@ -211,12 +220,13 @@ def test_the_key_holds_the_checkpoint_content_not_its_path(compose_config, check
 
     copy = tmp_path / "elsewhere" / "copy.pt"
     copy.parent.mkdir()
-    shutil.copyfile(mrg_weights_module.DEFAULT_CHECKPOINT, copy)
-    keys = {name: compute_keys(build_pipeline(compose_config(overrides)))["estimator"]
-            for name, overrides in {"default": [], "copy": [f"estimator.checkpoint={copy}"],
-                                    "other": [f"estimator.checkpoint={checkpoint}"]}.items()}
-    assert keys["copy"] == keys["default"]
-    assert keys["other"] != keys["default"]
+    shutil.copyfile(checkpoint_io.DEFAULT_CHECKPOINT, copy)
+    keys = {name: compute_keys(build_pipeline(compose_config(overrides)))
+            for name, overrides in {"default": [], "copy": [f"mrg_weights.checkpoint={copy}"],
+                                    "other": [f"mrg_weights.checkpoint={checkpoint}"]}.items()}
+    for node in ("mrg_weights", "estimator"):  # the weights' entry is shared, and so is everything after it
+        assert keys["copy"][node] == keys["default"][node]
+        assert keys["other"][node] != keys["default"][node]
 
 
 def test_the_key_holds_the_precision_auto_resolves_to(compose_config, monkeypatch):
@@ -254,7 +264,7 @@ def test_model_orientations_turn_each_model_axis_up():
 
 
 def test_axes_orientations_find_robots_whose_model_file_has_another_up_axis(toy_mesh, toy_scene, toy_poses,
-                                                                           pose_errors):
+                                                                           pose_errors, shipped_weights):
     """The shipped network on the toy scene, with the model file turned so that its up axis is -y
     (as some CAD exports are): upright matching poses no instance within 5 cm / 5 degrees; with
     orientations=axes an instance is found, and its pose maps the turned model file onto the scan."""
@@ -269,7 +279,8 @@ def test_axes_orientations_find_robots_whose_model_file_has_another_up_axis(toy_
     found = {}
     for orientations in ("upright", "axes"):
         config = MRGMatchingConfig(k=8, num_correspondences=16, threads=1, orientations=orientations)
-        hypotheses = mrg_matching(config, model=clouds["model_coarse"], scene=clouds["scene_coarse"])["hypotheses"]
+        hypotheses = mrg_matching(config, model=clouds["model_coarse"], scene=clouds["scene_coarse"],
+                                  weights=shipped_weights)["hypotheses"]
         te, re = pose_errors(hypotheses.transforms, truth)
         found[orientations] = ((te < 0.05) & (re < 5.0)).any(axis=0)
     assert not found["upright"].any()
@@ -291,3 +302,23 @@ def test_native_bfloat16_agrees_with_torch_on_this_machine():
 
     expected = torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported()
     assert runtime.native_bfloat16() == bool(expected)
+
+
+def test_the_network_file_is_set_on_the_weights_node_and_the_old_spelling_names_it(compose_config):
+    """One way to give the network: mrg_weights.checkpoint. estimator.checkpoint fails in one line
+    naming it, on the command line (before Hydra's multi-line message) and in a config; a
+    checkpoint field of another estimator (PointCLM's) is not touched."""
+    from mrg_pipeline.cli import UserError, check_moved_settings
+    from mrg_pipeline.dag import PipelineError, build_pipeline
+
+    cfg = compose_config([])
+    assert "checkpoint" not in cfg.estimator and cfg.estimator.inputs.weights == "mrg_weights.weights"
+    with pytest.raises(UserError, match=r"^estimator.checkpoint is no setting of stage mrg_matching any more; "
+                                        r"set mrg_weights.checkpoint=my.pt instead$"):
+        check_moved_settings(["estimator.checkpoint=my.pt", "filter.theta=0.7"])
+    check_moved_settings(["+experiment=learning_free", "estimator=pointclm", "estimator.checkpoint=my.pt"])
+    check_moved_settings(["filter.theta=0.7"])
+    plain = OmegaConf.to_container(cfg, resolve=True)
+    plain["estimator"]["checkpoint"] = "my.pt"
+    with pytest.raises(PipelineError, match=r"estimator.checkpoint is no setting .* set mrg_weights.checkpoint=my.pt"):
+        build_pipeline(plain)

@@ -76,18 +76,22 @@ def _matching(**overrides) -> MRGMatchingConfig:
     return MRGMatchingConfig(**values)
 
 
-def test_matching_from_the_weights_port_equals_matching_from_the_file(checkpoint, toy_preprocessed):
+def test_matching_on_cached_weights_equals_matching_on_the_files_weights(checkpoint, toy_preprocessed, tmp_path):
+    """The weights as they come back from the cache (through MCAP) give the same matches."""
     model, scene = toy_preprocessed["model_coarse"], toy_preprocessed["scene_coarse"]
-    from_file = mrg_matching(_matching(checkpoint=checkpoint), model=model, scene=scene)
     weights = mrg_weights(MRGWeightsConfig(checkpoint=checkpoint))["weights"]
-    from_port = mrg_matching(_matching(checkpoint=""), model=model, scene=scene, weights=weights)
-    np.testing.assert_array_equal(from_file["hypotheses"].transforms, from_port["hypotheses"].transforms)
+    stream = io.BytesIO()
+    write_artefacts(stream, {"weights": weights}, {"stage": "mrg_weights"})
+    file = tmp_path / "entry.mcap"
+    file.write_bytes(stream.getvalue())
+    cached = read_artefacts(file, {"weights": NetworkWeights})["weights"]
+    from_file = mrg_matching(_matching(), model=model, scene=scene, weights=weights)
+    from_cache = mrg_matching(_matching(), model=model, scene=scene, weights=cached)
+    np.testing.assert_array_equal(from_file["hypotheses"].transforms, from_cache["hypotheses"].transforms)
     np.testing.assert_array_equal(from_file["correspondences"].scene_rows,
-                                  from_port["correspondences"].scene_rows)
-    with pytest.raises(ValueError, match="wire its weights input"):
-        mrg_matching(_matching(checkpoint=""), model=model, scene=scene)
+                                  from_cache["correspondences"].scene_rows)
     with pytest.raises(ValueError, match="use_ram"):
-        mrg_matching(_matching(checkpoint="", use_ram=False), model=model, scene=scene, weights=weights)
+        mrg_matching(_matching(use_ram=False), model=model, scene=scene, weights=weights)
 
 
 def test_train_mrg_is_keyed_by_what_shapes_the_weights():
@@ -102,7 +106,7 @@ def test_train_mrg_is_keyed_by_what_shapes_the_weights():
     # (tests/plugins/mrg/test_code_hash.py), with no list by hand
     assert spec.code_dependencies == ()
     matching = REGISTRY.get("mrg_matching")
-    assert matching.inputs["weights"] is NetworkWeights and "weights" in matching.optional_inputs
+    assert matching.inputs["weights"] is NetworkWeights and "weights" not in matching.optional_inputs
 
 
 def _tiny_training(tmp_path, **overrides) -> dict:
