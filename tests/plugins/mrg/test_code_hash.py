@@ -13,9 +13,12 @@ PLUGINS = Path(__file__).resolve().parents[3] / "plugins"
 MRG = PLUGINS / "mrg"
 
 
+# weights.py (the mrg_weights stage) reads the checkpoint file: the matcher gets its network on its
+# weights port, so its key follows the weights node's key, not that module's code.
 @pytest.mark.parametrize("module, changes", [("train.py", False), ("loss.py", False),
-                                            ("train_mrg.py", False), ("model.py", True),
-                                            ("matching.py", True), ("weights.py", True)])
+                                            ("train_mrg.py", False), ("weights.py", False),
+                                            ("model.py", True), ("matching.py", True),
+                                            ("checkpoint_io.py", True)])
 def test_mrg_matching_is_keyed_by_the_modules_it_imports(monkeypatch, module, changes):
     load_plugins()
     base = code_hash_with_edited(monkeypatch, "mrg_matching", None)
