@@ -7,8 +7,9 @@ filter returns, its final overlap, its unexplained_ratio, the bound at that over
 ground-truth robot (evaluate's paper thresholds, 15 deg / 0.2 m).
 
     .venv/bin/python scripts/filter_fit_stats.py benchmark.split=val benchmark.dataset.robot=xarm7
+    .venv/bin/python scripts/filter_fit_stats.py --low=0.02 filter.refine_min_overlap=0.02 ...   # small robots too
 
-Extra arguments are Hydra overrides of ``+experiment=benchmark`` (as for the benchmark itself).
+``--low=X`` sets the overlap gate the fits pass (default 0.1). Extra arguments are Hydra overrides of ``+experiment=benchmark`` (as for the benchmark itself).
 Upstream stages come from the cache like any benchmark run.
 """
 
@@ -34,12 +35,19 @@ from plugins.lib import clouds as ops
 LOW_OVERLAP = 0.1
 
 
-def main(overrides: list[str]) -> None:
+def main(arguments: list[str]) -> None:
+    low = LOW_OVERLAP
+    overrides = []
+    for argument in arguments:
+        if argument.startswith("--low="):
+            low = float(argument.split("=", 1)[1])
+        else:
+            overrides.append(argument)
     register_schemas()
     with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
         cfg = compose("config", overrides=["+experiment=benchmark", "progress=false",
-                                           f"filter.min_overlap={LOW_OVERLAP}",
-                                           f"filter.min_overlap_explained={LOW_OVERLAP}", *overrides])
+                                           f"filter.min_overlap={low}",
+                                           f"filter.min_overlap_explained={low}", *overrides])
     defaults = FilterOptimizeConfig()
     thresholds = EvaluateConfig()  # the paper's success thresholds, as the benchmark counts them
     bench = benchmark_config(cfg.benchmark)
@@ -47,7 +55,7 @@ def main(overrides: list[str]) -> None:
     scenes, _ = synthetic_scenes(bench, cache.directory, progress=False)
     if bench.max_scenes > 0:
         scenes = scenes[: bench.max_scenes]
-    print("scene tier overlap unexplained_ratio true_fit bound kept")
+    print("scene tier overlap unexplained_ratio true_fit bound kept inliers rmse_mm score visible_fraction")
     for scene in scenes:
         entries, _ = metrics_subgraph(scene_config(cfg, bench.input_node, scene))
         outputs = run_pipeline(build_pipeline(entries), cache, requested=["filter", "preprocess", bench.input_node],
@@ -58,15 +66,21 @@ def main(overrides: list[str]) -> None:
         model_points, scene_points = model_fine.points.astype(np.float64), scene_fine.points.astype(np.float64)
         distance = defaults.overlap_factor * ops.point_resolution(scene_points)
         local = world_to_local(registrations.transforms, model_fine.origin, scene_fine.origin)
-        for transform, world, overlap in zip(local, registrations.transforms, registrations.overlap):
+        fits = zip(local, registrations.transforms, registrations.overlap, registrations.inlier_counts,
+                   registrations.rmse, registrations.scores)
+        for transform, world, overlap, inliers, rmse, score in fits:
             ratio = unexplained_ratio(transform_points(transform, model_points), scene_points, distance,
                                       defaults.explain_band_factor * distance)
             re = rotation_error_deg(world[None, :3, :3], truth.transforms[:, :3, :3])
             te = np.linalg.norm(truth.transforms[:, :3, 3] - world[:3, 3], axis=1)
-            true_fit = bool(((re <= thresholds.rotation_threshold_deg) & (te <= thresholds.translation_threshold_m)).any())
+            hits = (re <= thresholds.rotation_threshold_deg) & (te <= thresholds.translation_threshold_m)
+            true_fit = bool(hits.any())
+            visible = float(truth.visible_fraction[np.flatnonzero(hits)[0]]) if true_fit and truth.visible_fraction is not None \
+                else float("nan")
             bound = max_unexplained_at(overlap, defaults)
             kept = overlap >= defaults.min_overlap or (overlap >= defaults.min_overlap_explained and ratio <= bound)
-            print(f"{scene.scene_id} {scene.tier} {overlap:.3f} {ratio:.3f} {int(true_fit)} {bound:.3f} {int(kept)}")
+            print(f"{scene.scene_id} {scene.tier} {overlap:.3f} {ratio:.3f} {int(true_fit)} {bound:.3f} {int(kept)} "
+                  f"{int(inliers)} {1000 * rmse:.2f} {score:.3f} {visible:.3f}")
 
 
 if __name__ == "__main__":

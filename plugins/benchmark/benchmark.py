@@ -103,16 +103,20 @@ def benchmark_config(value: Any) -> BenchmarkConfig:
 def synthetic_scenes(bench: BenchmarkConfig, cache_dir: Path, progress: bool) -> tuple[list[BenchmarkScene], dict]:
     """Generate (or reuse) the split and list its scenes."""
     from plugins.dataset.synthetic.format import read_index, scene_path
-    from plugins.dataset.synthetic.generate import as_dataset_config, generate_dataset
+    from plugins.dataset.synthetic.generate import as_dataset_config, generate_dataset, scene_plan
 
     dataset = as_dataset_config(bench.dataset)
     # Only the evaluated split is materialised: a benchmark has no use for the training scenes.
     dataset = dataclasses.replace(dataset, splits=[bench.split], progress=progress and dataset.progress)
     root = generate_dataset(dataset, cache_dir=cache_dir)
     index = read_index(root)
+    # The root may hold more scenes than this n_scenes plans (a larger run generated them into
+    # the same keyed root): the split is the planned scenes only.
+    planned = {plan.scene_id for plan in scene_plan(dataset)}
     scenes = []
     for record in index["scenes"]:
-        if record["split"] != bench.split or (bench.tiers and record["tier"] not in bench.tiers):
+        if record["split"] != bench.split or record["scene_id"] not in planned or \
+                (bench.tiers and record["tier"] not in bench.tiers):
             continue
         fields = {"root": str(root), "split": bench.split, "scene_id": record["scene_id"],
                   "scene_file": str(scene_path(root, bench.split, record["scene_id"]))}

@@ -167,3 +167,17 @@ def test_visibility_table_rows_and_empty_buckets():
     assert table.splitlines()[0].startswith("| tier | <5 % visible | 5-15 % visible | 15-30 % visible")
     assert table.splitlines()[-1] == "| all | - | - | 75.0 (4) | - | - |"
     assert visibility_table({"all": {"MF_o2o": 1.0}}) == ""
+
+
+def test_split_is_the_planned_scenes_when_the_root_holds_more(tmp_path):
+    """A root filled by a larger n_scenes (scenes are functions of their index) serves a smaller
+    n_scenes: the benchmark lists the scenes that n_scenes plans, not every scene in the root."""
+    from plugins.benchmark.benchmark import synthetic_scenes
+
+    larger = benchmark_config({"split": "test", "dataset": dataclasses.asdict(tiny_dataset_config(n_scenes=3))})
+    smaller = benchmark_config({"split": "test", "dataset": dataclasses.asdict(tiny_dataset_config(n_scenes=2))})
+    scenes, info = synthetic_scenes(larger, tmp_path, progress=False)
+    assert [s.scene_id for s in scenes] == ["test_00000", "test_00001", "test_00002"]
+    fewer, other = synthetic_scenes(smaller, tmp_path, progress=False)
+    assert other["root"] == info["root"]
+    assert [s.scene_id for s in fewer] == ["test_00000", "test_00001"]
