@@ -9,7 +9,8 @@ ground-truth robot (evaluate's paper thresholds, 15 deg / 0.2 m).
     .venv/bin/python scripts/filter_fit_stats.py benchmark.split=val benchmark.dataset.robot=xarm7
     .venv/bin/python scripts/filter_fit_stats.py --low=0.02 filter.refine_min_overlap=0.02 ...   # small robots too
 
-``--low=X`` sets the overlap gate the fits pass (default 0.1). Extra arguments are Hydra overrides of ``+experiment=benchmark`` (as for the benchmark itself).
+``--low=X`` sets the overlap gate the fits pass (default 0.1); ``--mount=F1,F2`` adds a column of
+the unexplained ratio at each mount_clearance_factor (one filter run judged several ways). Extra arguments are Hydra overrides of ``+experiment=benchmark`` (as for the benchmark itself).
 Upstream stages come from the cache like any benchmark run.
 """
 
@@ -36,11 +37,13 @@ LOW_OVERLAP = 0.1
 
 
 def main(arguments: list[str]) -> None:
-    low = LOW_OVERLAP
+    low, mounts = LOW_OVERLAP, []
     overrides = []
     for argument in arguments:
         if argument.startswith("--low="):
             low = float(argument.split("=", 1)[1])
+        elif argument.startswith("--mount="):
+            mounts = [float(value) for value in argument.split("=", 1)[1].split(",")]
         else:
             overrides.append(argument)
     register_schemas()
@@ -48,14 +51,18 @@ def main(arguments: list[str]) -> None:
         cfg = compose("config", overrides=["+experiment=benchmark", "progress=false",
                                            f"filter.min_overlap={low}",
                                            f"filter.min_overlap_explained={low}", *overrides])
-    defaults = FilterOptimizeConfig()
+    defaults = FilterOptimizeConfig(**{name: value for name, value in cfg.filter.items()
+                                        if name in FilterOptimizeConfig.__dataclass_fields__ and name not in
+                                        ("min_overlap", "min_overlap_explained")})
+
     thresholds = EvaluateConfig()  # the paper's success thresholds, as the benchmark counts them
     bench = benchmark_config(cfg.benchmark)
     cache = Cache(resolve_cache_dir(cfg.cache.dir))
     scenes, _ = synthetic_scenes(bench, cache.directory, progress=False)
     if bench.max_scenes > 0:
         scenes = scenes[: bench.max_scenes]
-    print("scene tier overlap unexplained_ratio true_fit bound kept inliers rmse_mm score visible_fraction")
+    print("scene tier overlap unexplained_ratio true_fit bound kept inliers rmse_mm score visible_fraction",
+          *[f"unexplained_mount{value:g}" for value in mounts])
     for scene in scenes:
         entries, _ = metrics_subgraph(scene_config(cfg, bench.input_node, scene))
         outputs = run_pipeline(build_pipeline(entries), cache, requested=["filter", "preprocess", bench.input_node],
@@ -70,7 +77,8 @@ def main(arguments: list[str]) -> None:
                    registrations.rmse, registrations.scores)
         for transform, world, overlap, inliers, rmse, score in fits:
             ratio = unexplained_ratio(transform_points(transform, model_points), scene_points, distance,
-                                      defaults.explain_band_factor * distance)
+                                      defaults.explain_band_factor * distance, transform[:3, 2],
+                                      defaults.mount_clearance_factor * distance)
             re = rotation_error_deg(world[None, :3, :3], truth.transforms[:, :3, :3])
             te = np.linalg.norm(truth.transforms[:, :3, 3] - world[:3, 3], axis=1)
             hits = (re <= thresholds.rotation_threshold_deg) & (te <= thresholds.translation_threshold_m)
@@ -79,8 +87,11 @@ def main(arguments: list[str]) -> None:
                 else float("nan")
             bound = max_unexplained_at(overlap, defaults)
             kept = overlap >= defaults.min_overlap or (overlap >= defaults.min_overlap_explained and ratio <= bound)
+            placed = transform_points(transform, model_points)
+            others = [unexplained_ratio(placed, scene_points, distance, defaults.explain_band_factor * distance,
+                                        transform[:3, 2], value * distance) for value in mounts]
             print(f"{scene.scene_id} {scene.tier} {overlap:.3f} {ratio:.3f} {int(true_fit)} {bound:.3f} {int(kept)} "
-                  f"{int(inliers)} {1000 * rmse:.2f} {score:.3f} {visible:.3f}")
+                  f"{int(inliers)} {1000 * rmse:.2f} {score:.3f} {visible:.3f}", *[f"{value:.3f}" for value in others])
 
 
 if __name__ == "__main__":

@@ -22,7 +22,9 @@ From any estimator's hypotheses to final registrations:
    with the overlap, :func:`max_unexplained_at`) and fits whose scene inliers are mostly claimed by
    a better instance; sort by score (the final overlap times the fit quality). A heavily occluded
    robot has little overlap and little beside its surface; a model laid on part of a larger
-   object has the rest of that object around it, whatever its overlap.
+   object has the rest of that object around it, whatever its overlap. What lies just below the
+   model's base along its axis is the robot's mount (a pedestal top, a plate, a wall) and is not
+   counted against it (``mount_clearance_factor``).
 """
 
 from __future__ import annotations
@@ -128,6 +130,10 @@ class FilterOptimizeConfig:
     # fit (docs/BENCHMARKS.md has the margins).
     min_overlap_explained: float = 0.15
     explain_band_factor: float = 6.0
+    # Scene points less than this many d_th above the placed model's lowest point (along its base
+    # axis) are its mount, not unexplained: a pedestal's top, a wall plate, run right along a base
+    # that stands on them, and a small arm's whole band is mostly its pedestal. 0 counts them.
+    mount_clearance_factor: float = 1.0
     max_unexplained: float = 0.3
     unexplained_slope: float = 0.75
     # Fits with at least this overlap are kept on overlap alone (no explained-scene check); the
@@ -213,11 +219,15 @@ class _Overlap:
         return np.concatenate(out) if out else np.zeros(0)
 
 
-def unexplained_ratio(placed: np.ndarray, scene: np.ndarray, distance: float, band: float) -> float:
+def unexplained_ratio(placed: np.ndarray, scene: np.ndarray, distance: float, band: float,
+                      up: np.ndarray | None = None, mount_clearance: float = 0.0) -> float:
     """How much of the scene right around a placed model its surface does not explain.
 
     placed: (N, 3) model points at the pose; scene: (M, 3) scene points, same frame; distance: the
     overlap distance d_th; band: the outer radius (> distance), metres.
+    up: (3,) unit vector, the placed model's base axis (its z); with mount_clearance > 0 (metres),
+    scene points less than that above the model's lowest point along it are what the robot stands
+    or hangs on (a pedestal top, a plate, a wall) and are not counted as unexplained.
     Returns (scene points with d_th < distance to the model <= band) / max(1, scene points within
     d_th): 0 for a model alone in free space, about 1 or more when another surface runs alongside.
     """
@@ -227,7 +237,10 @@ def unexplained_ratio(placed: np.ndarray, scene: np.ndarray, distance: float, ba
         return 0.0
     gap, _ = cKDTree(placed).query(near, k=1, distance_upper_bound=band)
     explained = int((gap <= distance).sum())
-    return float(((gap > distance) & np.isfinite(gap)).sum()) / max(explained, 1)
+    unexplained = (gap > distance) & np.isfinite(gap)
+    if up is not None and mount_clearance > 0:
+        unexplained &= near @ up >= (placed @ up).min() + mount_clearance
+    return float(unexplained.sum()) / max(explained, 1)
 
 
 def max_unexplained_at(overlap: float, config: FilterOptimizeConfig) -> float:
@@ -472,7 +485,9 @@ def filter_optimize(config: FilterOptimizeConfig, hypotheses: InstanceHypotheses
         if final_ratios[i] < config.min_overlap:
             placed, band = transform_points(fine_local[i], fine_model), config.explain_band_factor * fine_overlap.distance
             around = slab.points[slab.rows(placed.min(axis=0) - band, placed.max(axis=0) + band)]
-            if unexplained_ratio(placed, around, fine_overlap.distance, band) > max_unexplained_at(final_ratios[i], config):
+            ratio = unexplained_ratio(placed, around, fine_overlap.distance, band, fine_local[i][:3, 2],
+                                      config.mount_clearance_factor * fine_overlap.distance)
+            if ratio > max_unexplained_at(final_ratios[i], config):
                 continue
         rows, scene_rows, d = fine_overlap.pairs(fine_local[i])
         scene_rows = np.unique(scene_rows)

@@ -117,6 +117,29 @@ def test_unexplained_ratio_counts_surfaces_running_alongside_the_model():
     assert unexplained_ratio(plane, plane + [5.0, 0, 0], distance, band) == 0.0
 
 
+def test_unexplained_ratio_leaves_out_the_mount_below_the_model_base():
+    """With mount_clearance, scene points below the placed model's lowest point along its base
+    axis + the clearance (the pedestal top it stands on, a wall plate) are not unexplained;
+    a surface alongside the model above its base still is, and a turned model turns its axis."""
+    from plugins.filter.filter_optimize import unexplained_ratio
+
+    axis = np.arange(0, 0.3, 0.01)
+    column = np.stack(np.meshgrid(axis, axis, indexing="ij"), -1).reshape(-1, 2)
+    wall = np.column_stack([column[:, 0], np.zeros(len(column)), column[:, 1] + 0.02])   # the arm: a 30 cm sheet
+    grid = np.stack(np.meshgrid(np.arange(-0.1, 0.4, 0.01), np.arange(-0.1, 0.1, 0.01)), -1).reshape(-1, 2)
+    pedestal = np.column_stack([grid, np.full(len(grid), 0.015)])                        # its plate, just below
+    distance, band, up = 0.015, 0.09, np.array([0.0, 0.0, 1.0])
+    scene = np.concatenate([wall, pedestal])
+    counted = unexplained_ratio(wall, scene, distance, band)
+    assert counted > 0.5
+    assert unexplained_ratio(wall, scene, distance, band, up, 0.0) == counted
+    assert unexplained_ratio(wall, scene, distance, band, up, distance) == 0.0
+    beside = np.concatenate([scene, wall + [0, 0.05, 0.0]])                                # a sheet 5 cm off
+    assert unexplained_ratio(wall, beside, distance, band, up, distance) > 0.75
+    turn = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])                  # hung on a wall
+    assert unexplained_ratio(wall @ turn.T, scene @ turn.T, distance, band, turn @ up, distance) == 0.0
+
+
 def _enveloped_scene(mesh, pose, offset):
     """The toy scene of one instance, plus (offset > 0) a copy of its surface pushed out along the
     normals by ``offset`` metres: a larger object around the model, as when a small arm is fitted
