@@ -172,7 +172,7 @@ def mrg_matching(config: MRGMatchingConfig, model: PointCloud, scene: PointCloud
     best = max(run["scores"].max(initial=0.0) for run in runs)
     kept = [run for run in runs if run["scores"].max(initial=0.0) >= 0.5 * best]
     scores = np.concatenate([run["scores"] for run in kept])
-    order = np.argsort(-scores, kind="stable")[: config.num_hypotheses]
+    order = best_of_each_run([run["scores"] for run in kept], config.num_hypotheses)
     local = np.concatenate([run["transforms"] for run in kept])[order]
     transforms = local_to_world(local, model.origin, scene.origin)
     inlier_counts = np.concatenate([run["inlier_counts"] for run in kept])[order]
@@ -189,6 +189,21 @@ def mrg_matching(config: MRGMatchingConfig, model: PointCloud, scene: PointCloud
     pick = order[first]
     correspondences = Correspondences(model_rows[pick], scene_rows[pick], np.clip(score[pick], 0.0, 1.0))
     return {"hypotheses": hypotheses, "correspondences": correspondences}
+
+
+def best_of_each_run(run_scores: list[np.ndarray], count: int) -> np.ndarray:
+    """Rows into the concatenated scores of the runs (one (H_r,) array per orientation) of each
+    run's best ``count``, all of them by descending score (stable). Each orientation keeps its own
+    best: ranked together, the other orientations' runs (whose fits on clutter score like real
+    ones) would push the upright robots' hypotheses out."""
+    scores = np.concatenate(run_scores) if run_scores else np.zeros(0)
+    run_of = np.repeat(np.arange(len(run_scores)), [len(r) for r in run_scores])
+    order = np.argsort(-scores, kind="stable")
+    rank = np.empty(len(order), np.int64)
+    for run in range(len(run_scores)):  # at most six orientations
+        rows = order[run_of[order] == run]
+        rank[rows] = np.arange(len(rows))
+    return order[rank[order] < count]
 
 
 def _run_outputs(out: dict, batch: dict, rotation: np.ndarray) -> dict:

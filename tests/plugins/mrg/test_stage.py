@@ -250,6 +250,20 @@ def test_the_key_holds_the_precision_auto_resolves_to(compose_config, monkeypatc
         key("fp16")
 
 
+def test_each_orientation_keeps_its_own_best_hypotheses():
+    """With several orientations every run keeps its best ``count`` (by score, in one descending
+    order), so a run scoring high on clutter cannot push another run's hypotheses out; one run is
+    its plain top ``count``."""
+    upright = np.array([0.9, 0.5, 0.4, 0.1])
+    turned = np.array([0.95, 0.8, 0.7])
+    rows = matching.best_of_each_run([upright, turned], 2)
+    scores = np.concatenate([upright, turned])
+    assert rows.tolist() == [4, 0, 5, 1]
+    assert np.all(np.diff(scores[rows]) <= 0)
+    assert matching.best_of_each_run([upright], 3).tolist() == [0, 1, 2]
+    assert matching.best_of_each_run([upright, np.zeros(0)], 9).tolist() == [0, 1, 2, 3]
+
+
 def test_model_orientations_turn_each_model_axis_up():
     rotations = orientations.model_orientations("axes")
     assert rotations.shape == (6, 3, 3)
