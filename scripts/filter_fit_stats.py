@@ -76,18 +76,16 @@ def main(arguments: list[str]) -> None:
         fits = zip(local, registrations.transforms, registrations.overlap, registrations.inlier_counts,
                    registrations.rmse, registrations.scores)
         for transform, world, overlap, inliers, rmse, score in fits:
-            ratio = unexplained_ratio(transform_points(transform, model_points), scene_points, distance,
-                                      defaults.explain_band_factor * distance, transform[:3, 2],
-                                      defaults.mount_clearance_factor * distance)
+            placed = transform_points(transform, model_points)
+            ratio = unexplained_ratio(placed, scene_points, distance, defaults.explain_band_factor * distance,
+                                      transform[:3, 2], defaults.mount_clearance_factor * distance)
             re = rotation_error_deg(world[None, :3, :3], truth.transforms[:, :3, :3])
             te = np.linalg.norm(truth.transforms[:, :3, 3] - world[:3, 3], axis=1)
             hits = (re <= thresholds.rotation_threshold_deg) & (te <= thresholds.translation_threshold_m)
             true_fit = bool(hits.any())
-            visible = float(truth.visible_fraction[np.flatnonzero(hits)[0]]) if true_fit and truth.visible_fraction is not None \
-                else float("nan")
+            visible = float(truth.visible_fraction[np.flatnonzero(hits)[0]]) if true_fit else float("nan")
             bound = max_unexplained_at(overlap, defaults)
             kept = overlap >= defaults.min_overlap or (overlap >= defaults.min_overlap_explained and ratio <= bound)
-            placed = transform_points(transform, model_points)
             others = [unexplained_ratio(placed, scene_points, distance, defaults.explain_band_factor * distance,
                                         transform[:3, 2], value * distance) for value in mounts]
             print(f"{scene.scene_id} {scene.tier} {overlap:.3f} {ratio:.3f} {int(true_fit)} {bound:.3f} {int(kept)} "
