@@ -23,6 +23,7 @@ from hydra import compose, initialize_config_dir
 
 from mrg_pipeline.artefacts import GroundTruth
 from plugins.benchmark.benchmark import benchmark_config, metrics_subgraph, scene_config, synthetic_scenes
+from plugins.dataset.synthetic.format import read_index
 from mrg_pipeline.cache import Cache
 from mrg_pipeline.cli import resolve_cache_dir
 from mrg_pipeline.config import conf_dir, register_schemas
@@ -30,7 +31,8 @@ from mrg_pipeline.dag import build_pipeline
 from mrg_pipeline.geometry import rotation_error_deg, transform_points, world_to_local
 from mrg_pipeline.runner import run_pipeline
 from plugins.evaluate.metrics import EvaluateConfig
-from plugins.filter.filter_optimize import FilterOptimizeConfig, max_unexplained_at, unexplained_ratio
+from plugins.filter.filter_optimize import FilterOptimizeConfig
+from plugins.lib.explained import max_unexplained_at, unexplained_ratio
 from plugins.lib import clouds as ops
 
 LOW_OVERLAP = 0.1
@@ -58,10 +60,12 @@ def main(arguments: list[str]) -> None:
     thresholds = EvaluateConfig()  # the paper's success thresholds, as the benchmark counts them
     bench = benchmark_config(cfg.benchmark)
     cache = Cache(resolve_cache_dir(cfg.cache.dir))
-    scenes, _ = synthetic_scenes(bench, cache.directory, progress=False)
+    scenes, info = synthetic_scenes(bench, cache.directory, progress=False)
+    records = {r["scene_id"]: r for r in read_index(info["root"])["scenes"]}
     if bench.max_scenes > 0:
         scenes = scenes[: bench.max_scenes]
-    print("scene tier overlap unexplained_ratio true_fit bound kept inliers rmse_mm score visible_fraction",
+    print("scene tier overlap unexplained_ratio true_fit bound kept inliers rmse_mm score visible_fraction "
+          "near_robot near_te_m near_re_deg joint_spread",
           *[f"unexplained_mount{value:g}" for value in mounts])
     for scene in scenes:
         entries, _ = metrics_subgraph(scene_config(cfg, bench.input_node, scene))
@@ -83,13 +87,16 @@ def main(arguments: list[str]) -> None:
             te = np.linalg.norm(truth.transforms[:, :3, 3] - world[:3, 3], axis=1)
             hits = (re <= thresholds.rotation_threshold_deg) & (te <= thresholds.translation_threshold_m)
             true_fit = bool(hits.any())
+            near = int(np.argmin(te)) if len(te) else -1
             visible = float(truth.visible_fraction[np.flatnonzero(hits)[0]]) if true_fit else float("nan")
             bound = max_unexplained_at(overlap, defaults)
             kept = overlap >= defaults.min_overlap or (overlap >= defaults.min_overlap_explained and ratio <= bound)
             others = [unexplained_ratio(placed, scene_points, distance, defaults.explain_band_factor * distance,
                                         transform[:3, 2], value * distance) for value in mounts]
             print(f"{scene.scene_id} {scene.tier} {overlap:.3f} {ratio:.3f} {int(true_fit)} {bound:.3f} {int(kept)} "
-                  f"{int(inliers)} {1000 * rmse:.2f} {score:.3f} {visible:.3f}", *[f"{value:.3f}" for value in others])
+                  f"{int(inliers)} {1000 * rmse:.2f} {score:.3f} {visible:.3f} {near} "
+                  f"{te[near] if near >= 0 else np.nan:.3f} {float(re[near]) if near >= 0 else np.nan:.1f} "
+                  f"{records[scene.scene_id].get('joint_spread_rad', 0.0):g}", *[f"{value:.3f}" for value in others])
 
 
 if __name__ == "__main__":

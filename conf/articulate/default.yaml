@@ -22,7 +22,18 @@ articulate:
     registrations: filter.registrations
     kinematics: kinematics.kinematics
     scene: preprocess.scene_fine
+    # the fits the filter's explained-scene bound rejected, judged again with the joints fitted,
+    # on the fine model cloud the filter judged them on, by the filter's own bound
+    candidates: filter.candidates
+    model: preprocess.model_fine
   model: ${kinematics.model}
+  overlap_factor: ${oc.select:filter.overlap_factor,1.5}
+  min_overlap_explained: ${oc.select:filter.min_overlap_explained,0.15}
+  explain_band_factor: ${oc.select:filter.explain_band_factor,6.0}
+  mount_clearance_factor: ${oc.select:filter.mount_clearance_factor,1.0}
+  max_unexplained: ${oc.select:filter.max_unexplained,0.3}
+  unexplained_slope: ${oc.select:filter.unexplained_slope,0.75}
+  max_shared: ${oc.select:filter.max_shared,0.5}
 
 # What reads the instances reads the articulated ones (the same poses for a mesh model); instances.json
 # gains each instance's joints and per-link residuals, scene.glb, scene.xml and scene.mcap place a

@@ -175,36 +175,62 @@ class ArticulateConfig:
     prior_translation_m: float = 0.05
     min_points: int = 200           # scan points on the rigid model needed to try a fit
     crop_margin_m: float = 0.1      # scan points within the robot's reach plus this are looked at
+    # The filter's candidates (fits its explained-scene bound rejected: an arm posed otherwise than
+    # the model file leaves the rest of itself beside the rigid fit) are fitted too, and become
+    # instances when the fitted arm passes the same bound: its overlap at least
+    # min_overlap_explained, its unexplained_ratio at most max_unexplained + unexplained_slope x
+    # (overlap - min_overlap_explained), with d_th = overlap_factor x the scene's resolution, the
+    # band explain_band_factor x d_th, the mount below mount_clearance_factor x d_th, and at most
+    # max_shared of its scene inliers claimed by another instance (conf/articulate/default.yaml
+    # reads them from the filter's config).
+    rescue_candidates: bool = True
+    overlap_factor: float = 1.5
+    min_overlap_explained: float = 0.15
+    explain_band_factor: float = 6.0
+    mount_clearance_factor: float = 1.0
+    max_unexplained: float = 0.3
+    unexplained_slope: float = 0.75
+    max_shared: float = 0.5
     workers: int = non_key(1)       # threads of the nearest-neighbour queries
 
 
 @stage(
-    "articulate", version="1",
-    inputs={"registrations": Registrations, "kinematics": KinematicModel, "scene": PointCloud},
+    "articulate", version="2",
+    inputs={"registrations": Registrations, "kinematics": KinematicModel, "scene": PointCloud,
+            "candidates": Registrations, "model": PointCloud},
     outputs={"registrations": Registrations, "articulations": Articulations},
     config=ArticulateConfig,
-    fan_in=("scene",),
+    optional_inputs=("candidates", "model"),
+    fan_in=("scene", "candidates", "model"),
 )
 def articulate(config: ArticulateConfig, registrations: Registrations, kinematics: KinematicModel,
-               scene: list[PointCloud]) -> dict:
-    """Fit each instance's base pose and joint angles to the scan (a URDF model); others pass through."""
+               scene: list[PointCloud], candidates: Optional[list[Registrations]] = None,
+               model: Optional[list[PointCloud]] = None) -> dict:
+    """Fit each instance's base pose and joint angles to the scan (a URDF model); others pass through.
+
+    scene: the fine scene (the first of the fan-in list; every model's is the same scan).
+    candidates, model: per model (fan-in, model after model), the filter's rejected fits and the
+    fine model cloud; the articulated model's candidates that pass the explained-scene bound once
+    fitted are added as instances (ArticulateConfig.rescue_candidates).
+    """
     _check(config)
     cloud = scene[0]
-    count = len(registrations)
-    ours = np.ones(count, bool) if registrations.model_index is None else registrations.model_index == config.model
+    ours = np.ones(len(registrations), bool) if registrations.model_index is None \
+        else registrations.model_index == config.model
     actuated = kinematics.actuated
     joint_names = [kinematics.joint_names[j] for j in actuated]
     links = len(kinematics.link_names)
-    joints = np.tile(kinematics.nominal[actuated], (count, 1))
-    frames = np.zeros((count, links, 4, 4))
-    rms = np.full((count, links), np.nan)
-    points_per_link = np.zeros((count, links), np.int64)
-    confidence = np.zeros(count)
-    fitted = np.zeros(count, bool)
-    status = ["rigid: the model has no joints (a mesh file)" if not kinematics.articulated
-              else "rigid: another model's instance"] * count
-    transforms = registrations.transforms.copy()
-    if kinematics.articulated and ours.any():
+    from plugins.io.urdf import link_transforms
+
+    nominal_frames = link_transforms(kinematics, kinematics.nominal) if links else np.zeros((0, 4, 4))
+    rows = [_rigid_row(registrations, i, kinematics, nominal_frames,
+                       "rigid: the model has no joints (a mesh file)" if not kinematics.articulated
+                       else "rigid: another model's instance") for i in range(len(registrations))]
+    ours_candidates = _ours(candidates, config.model)
+    ours_model = _ours(model, config.model)
+    rescue = (config.rescue_candidates and ours_candidates is not None and len(ours_candidates)
+              and ours_model is not None)
+    if kinematics.articulated and (ours.any() or rescue):
         # torch (through .fit) only when there is something to fit: listing stages, --help and
         # mesh-model runs do not load it.
         import torch
@@ -217,28 +243,117 @@ def articulate(config: ArticulateConfig, registrations: Registrations, kinematic
         local = cloud.points.astype(np.float64)
         normals = None if cloud.normals is None else cloud.normals.astype(np.float64)
         tree = cKDTree(local)
-        for i in np.flatnonzero(ours):  # a loop over instances; each fit is vectorised over points
-            base = registrations.transforms[i].copy()
-            base[:3, 3] -= cloud.origin
-            fit = fit_instance(prepared, local, normals, tree, base, settings)
-            fit.transform[:3, 3] += cloud.origin
-            fit.link_frames[:, :3, 3] += cloud.origin
-            transforms[i] = fit.transform
-            joints[i], frames[i], rms[i], points_per_link[i] = fit.q, fit.link_frames, fit.link_rms, fit.link_points
-            confidence[i], fitted[i], status[i] = fit.confidence, fit.fitted, fit.status
-            log.info("articulate: instance %d %s (confidence %.2f)", i + 1, fit.status, fit.confidence)
-    if links:
-        # instances not fitted: their links at the nominal configuration on the rigid pose
-        from plugins.io.urdf import link_transforms
 
-        nominal = link_transforms(kinematics, kinematics.nominal)
-        for i in np.flatnonzero(~fitted):
-            frames[i] = transforms[i] @ nominal
-    out = Registrations(transforms, registrations.scores, registrations.overlap, registrations.rmse,
-                        registrations.inlier_counts, model_index=registrations.model_index)
-    articulations = Articulations(joint_names, list(kinematics.link_names), joints, frames, rms, points_per_link,
-                                  confidence, fitted, status, model_index=registrations.model_index)
+        def fit(transform: np.ndarray):
+            base = transform.copy()
+            base[:3, 3] -= cloud.origin
+            result = fit_instance(prepared, local, normals, tree, base, settings)
+            result.transform[:3, 3] += cloud.origin
+            result.link_frames[:, :3, 3] += cloud.origin
+            return result
+
+        for i in np.flatnonzero(ours):  # a loop over instances; each fit is vectorised over points
+            result = fit(registrations.transforms[i])
+            rows[i].update(transform=result.transform, q=result.q, frames=result.link_frames, rms=result.link_rms,
+                           points=result.link_points, confidence=result.confidence, fitted=result.fitted,
+                           status=result.status)
+            if not result.fitted:
+                rows[i]["frames"] = result.transform @ nominal_frames
+            log.info("articulate: instance %d %s (confidence %.2f)", i + 1, result.status, result.confidence)
+        if rescue:
+            rows += _rescued(config, rows, registrations, ours_candidates, ours_model, model, kinematics,
+                             nominal_frames, cloud, local, tree, fit)
+    out, articulations = _assemble(rows, registrations.model_index is not None, joint_names, kinematics)
     return {"registrations": out, "articulations": articulations}
+
+
+def _ours(per_model: Optional[list], index: int):
+    """The articulated model's entry of a fan-in input (None when unwired or absent)."""
+    if not per_model or index >= len(per_model):
+        return None
+    return per_model[index]
+
+
+def _rigid_row(registrations: Registrations, i: int, kinematics: KinematicModel, nominal_frames: np.ndarray,
+               status: str) -> dict:
+    """Instance ``i`` as it came: its rigid pose, the links at the nominal configuration."""
+    transform = registrations.transforms[i].copy()
+    links = len(kinematics.link_names)
+    return dict(transform=transform, score=float(registrations.scores[i]), overlap=float(registrations.overlap[i]),
+                rmse=float(registrations.rmse[i]), inliers=int(registrations.inlier_counts[i]),
+                model_index=None if registrations.model_index is None else int(registrations.model_index[i]),
+                q=kinematics.nominal[kinematics.actuated].copy(), frames=transform @ nominal_frames,
+                rms=np.full(links, np.nan), points=np.zeros(links, np.int64), confidence=0.0, fitted=False,
+                status=status)
+
+
+def _rescued(config: ArticulateConfig, rows: list[dict], registrations: Registrations, candidates: Registrations,
+             model_cloud: PointCloud, models: Optional[list[PointCloud]], kinematics: KinematicModel,
+             nominal_frames: np.ndarray, cloud: PointCloud, local: np.ndarray, tree: cKDTree, fit) -> list[dict]:
+    """The candidates whose fitted arm passes the filter's explained-scene test, as new rows.
+
+    A loop over the candidates (at most the filter's max_candidates); each test is vectorised.
+    """
+    from .rescue import PosedSurface
+
+    surface = PosedSurface(kinematics, model_cloud, local, tree, config, config.workers)
+    origin = np.eye(4)
+    origin[:3, 3] = -cloud.origin
+    claimed = np.zeros(len(local), bool)
+    for row in rows:  # what the instances already found explain
+        index = 0 if row["model_index"] is None else row["model_index"]
+        if index == config.model:
+            placed, _ = surface.place(origin[None] @ row["frames"])
+        elif models is not None and index < len(models):
+            other = models[index]
+            placed = (other.points.astype(np.float64) + other.origin) @ row["transform"][:3, :3].T \
+                + row["transform"][:3, 3] - cloud.origin
+        else:
+            continue
+        claimed[surface.scene_rows(placed)] = True
+    model_index = None if registrations.model_index is None else config.model
+    added = []
+    for c in range(len(candidates)):
+        rigid = origin @ candidates.transforms[c]
+        start = surface.scene_rows(surface.place(rigid @ nominal_frames)[0])
+        if len(start) == 0 or claimed[start].mean() > config.max_shared:
+            continue  # the rigid fit lies on an instance already found
+        result = fit(candidates.transforms[c])
+        if not result.fitted:
+            continue
+        verdict = surface.judge(origin[None] @ result.link_frames, result.transform[:3, 2])
+        if not verdict.passed or claimed[verdict.scene_rows].mean() > config.max_shared:
+            log.info("articulate: candidate %d rejected (overlap %.2f, unexplained %.2f)", c + 1, verdict.overlap,
+                     verdict.unexplained)
+            continue
+        claimed[verdict.scene_rows] = True
+        log.info("articulate: candidate %d is an instance (overlap %.2f, unexplained %.2f)", c + 1, verdict.overlap,
+                 verdict.unexplained)
+        added.append(dict(transform=result.transform, score=float(np.clip(verdict.overlap * verdict.quality, 0, 1)),
+                          overlap=verdict.overlap, rmse=verdict.rmse, inliers=verdict.inliers, model_index=model_index,
+                          q=result.q, frames=result.link_frames, rms=result.link_rms, points=result.link_points,
+                          confidence=result.confidence, fitted=True,
+                          status="fitted: a candidate the rigid model did not explain"))
+    return added
+
+
+def _assemble(rows: list[dict], with_model_index: bool, joint_names: list[str], kinematics: KinematicModel):
+    """Registrations and Articulations of the rows, in their order (the instances that came in, then
+    the candidates added)."""
+    links = len(kinematics.link_names)
+
+    def stack(name: str, shape: tuple, dtype=np.float64) -> np.ndarray:
+        return np.array([row[name] for row in rows], dtype).reshape((len(rows),) + shape)
+
+    model_index = np.array([row["model_index"] for row in rows], np.int64) if with_model_index else None
+    out = Registrations(stack("transform", (4, 4)), stack("score", ()), stack("overlap", ()), stack("rmse", ()),
+                        stack("inliers", (), np.int64), model_index=model_index)
+    articulations = Articulations(joint_names, list(kinematics.link_names), stack("q", (len(joint_names),)),
+                                  stack("frames", (links, 4, 4)), stack("rms", (links,)),
+                                  stack("points", (links,), np.int64), stack("confidence", ()),
+                                  stack("fitted", (), bool), [row["status"] for row in rows],
+                                  model_index=model_index)
+    return out, articulations
 
 
 def _check(config: ArticulateConfig) -> None:

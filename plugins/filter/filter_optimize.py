@@ -24,7 +24,9 @@ From any estimator's hypotheses to final registrations:
    robot has little overlap and little beside its surface; a model laid on part of a larger
    object has the rest of that object around it, whatever its overlap. What lies just below the
    model's base along its axis is the robot's mount (a pedestal top, a plate, a wall) and is not
-   counted against it (``mount_clearance_factor``).
+   counted against it (``mount_clearance_factor``). The fits rejected only by the explained-scene
+   bound go out as ``candidates`` (an arm posed otherwise than the model file leaves the rest of
+   itself beside the rigid fit), for a stage that can fit the joints to judge again.
 """
 
 from __future__ import annotations
@@ -40,6 +42,7 @@ from mrg_pipeline.geometry import (
 )
 from mrg_pipeline.registry import non_key, stage
 from plugins.lib import clouds as ops
+from plugins.lib.explained import fit_quality, max_unexplained_at, unexplained_ratio
 from plugins.lib.icp import BoxCrop, icp_model_to_scene, icp_scene_to_model
 
 ICP_METHODS = ("point_to_plane", "point_to_point", "none")
@@ -142,6 +145,11 @@ class FilterOptimizeConfig:
     # Reject an instance when more than this fraction of its scene inliers already belong to a
     # better instance (a second fit of the same robot, flipped or shifted along a link).
     max_shared: float = 0.5
+    # Up to this many fits (by overlap) rejected only by the explained-scene bound go out as
+    # ``candidates``: an arm whose joints stand otherwise than in the model file is such a fit (the
+    # rigid model covers part of it, the rest of the arm lies beside it), and the articulate stage
+    # judges it again by the same bound with its joints fitted. 0: none.
+    max_candidates: int = 8
     workers: int = non_key(2)
 
 
@@ -217,36 +225,6 @@ class _Overlap:
             d, _ = self._query(placed.reshape(-1, 3), self.distance)
             out.append(np.isfinite(d).reshape(len(chunk), -1).sum(axis=1) / len(self.model))
         return np.concatenate(out) if out else np.zeros(0)
-
-
-def unexplained_ratio(placed: np.ndarray, scene: np.ndarray, distance: float, band: float,
-                      up: np.ndarray | None = None, mount_clearance: float = 0.0) -> float:
-    """How much of the scene right around a placed model its surface does not explain.
-
-    placed: (N, 3) model points at the pose; scene: (M, 3) scene points, same frame; distance: the
-    overlap distance d_th; band: the outer radius (> distance), metres.
-    up: (3,) unit vector, the placed model's base axis (its z); with mount_clearance > 0 (metres),
-    scene points less than that above the model's lowest point along it are what the robot stands
-    or hangs on (a pedestal top, a plate, a wall) and are not counted as unexplained.
-    Returns (scene points with d_th < distance to the model <= band) / max(1, scene points within
-    d_th): 0 for a model alone in free space, about 1 or more when another surface runs alongside.
-    """
-    low, high = placed.min(axis=0) - band, placed.max(axis=0) + band
-    near = scene[((scene >= low) & (scene <= high)).all(axis=1)]
-    if len(near) == 0:
-        return 0.0
-    gap, _ = cKDTree(placed).query(near, k=1, distance_upper_bound=band)
-    explained = int((gap <= distance).sum())
-    unexplained = (gap > distance) & np.isfinite(gap)
-    if up is not None and mount_clearance > 0:
-        unexplained &= near @ up >= (placed @ up).min() + mount_clearance
-    return float(unexplained.sum()) / max(explained, 1)
-
-
-def max_unexplained_at(overlap: float, config: FilterOptimizeConfig) -> float:
-    """The largest unexplained_ratio a fit of this overlap may have (see FilterOptimizeConfig):
-    linear in the overlap, so no overlap value is a threshold by itself."""
-    return config.max_unexplained + config.unexplained_slope * max(overlap - config.min_overlap_explained, 0.0)
 
 
 def _suppress(transforms: np.ndarray, order: np.ndarray, add_points: np.ndarray, radius: float, theta: float) -> list[int]:
@@ -347,15 +325,6 @@ def _plane_rms(transform_fine: np.ndarray, model_tree: cKDTree, model_fine: np.n
     return float(np.sqrt(np.mean(along**2)))
 
 
-def fit_quality(plane_rms: float, noise: float) -> float:
-    """1 for a fit whose residual is at the scan's noise, falling as exp(-x^2 / 2) with x the
-    residual's excess in noise units (rms / noise - 1): 0.61 at twice the noise, 0.01 at four times."""
-    if not np.isfinite(plane_rms) or noise <= 0:
-        return 0.0 if not np.isfinite(plane_rms) else 1.0
-    excess = max(plane_rms / noise - 1.0, 0.0)
-    return float(np.exp(-0.5 * excess**2))
-
-
 def _icp_scene_to_model(transform_fine: np.ndarray, model_tree: cKDTree, model_fine: np.ndarray,
                         model_normals: np.ndarray | None, slab: BoxCrop, distances: list[float],
                         config: FilterOptimizeConfig) -> np.ndarray:
@@ -374,7 +343,7 @@ def _icp_scene_to_model(transform_fine: np.ndarray, model_tree: cKDTree, model_f
     version="5",
     inputs={"hypotheses": InstanceHypotheses, "model": PointCloud, "scene": PointCloud,
             "model_fine": PointCloud, "scene_fine": PointCloud},
-    outputs={"registrations": Registrations},
+    outputs={"registrations": Registrations, "candidates": Registrations},
     config=FilterOptimizeConfig,
 )
 def filter_optimize(config: FilterOptimizeConfig, hypotheses: InstanceHypotheses, model: PointCloud, scene: PointCloud,
@@ -387,11 +356,12 @@ def filter_optimize(config: FilterOptimizeConfig, hypotheses: InstanceHypotheses
     times fit_quality (the scene points' RMS distance to the model surface against the scan's
     noise, ops.surface_noise); overlap, inlier_counts and rmse (metres) are measured on the fine
     clouds: model_fine points within overlap_factor x fine resolution of scene_fine, and the RMS
-    distance of those pairs.
+    distance of those pairs. candidates: the fits rejected only because the scene around them is
+    not explained (at most max_candidates, by overlap, their score the overlap), same fields.
     """
     _check(config, model, scene, model_fine, scene_fine)
     if len(hypotheses) == 0:
-        return {"registrations": Registrations.empty()}
+        return {"registrations": Registrations.empty(), "candidates": Registrations.empty()}
     model_points = model.points.astype(np.float64)
     scene_points = scene.points.astype(np.float64)
     scene_tree = cKDTree(scene_points)
@@ -478,6 +448,7 @@ def filter_optimize(config: FilterOptimizeConfig, hypotheses: InstanceHypotheses
     survivors = _suppress(refined_array, order, add_points, radius, config.theta)
     claimed = np.zeros(len(fine_scene), bool)
     out_t, out_overlap, out_rmse, out_counts, out_quality = [], [], [], [], []
+    candidates = []
     noise = ops.surface_noise(fine_scene, fine_overlap.tree, workers=config.workers)
     for i in survivors:
         if final_ratios[i] < min(config.min_overlap, config.min_overlap_explained):
@@ -488,6 +459,8 @@ def filter_optimize(config: FilterOptimizeConfig, hypotheses: InstanceHypotheses
             ratio = unexplained_ratio(placed, around, fine_overlap.distance, band, fine_local[i][:3, 2],
                                       config.mount_clearance_factor * fine_overlap.distance)
             if ratio > max_unexplained_at(final_ratios[i], config):
+                if len(candidates) < config.max_candidates and final_ratios[i] >= config.min_overlap_explained:
+                    candidates.append(i)
                 continue
         rows, scene_rows, d = fine_overlap.pairs(fine_local[i])
         scene_rows = np.unique(scene_rows)
@@ -500,11 +473,25 @@ def filter_optimize(config: FilterOptimizeConfig, hypotheses: InstanceHypotheses
         out_counts.append(len(rows))
         out_quality.append(fit_quality(_plane_rms(fine_local[i], model_tree, fine_model, fine_model_normals, slab,
                                                   fine_overlap.distance, config.workers), noise))
+    candidate_out = _candidates(candidates, refined_array, fine_local, final_ratios, fine_overlap, model, scene)
     if not out_t:
-        return {"registrations": Registrations.empty()}
+        return {"registrations": Registrations.empty(), "candidates": candidate_out}
     # A fit's confidence: how much of the model the scan shows, discounted by how far its
     # residual lies above the scan's noise (on a coarse scan any placement "overlaps").
     scores = np.clip(np.array(out_overlap) * np.array(out_quality), 0.0, 1.0)
     order = np.argsort(-scores, kind="stable")
     return {"registrations": Registrations(np.array(out_t)[order], scores[order], np.array(out_overlap)[order],
-                                           np.array(out_rmse)[order], np.array(out_counts, np.int64)[order])}
+                                           np.array(out_rmse)[order], np.array(out_counts, np.int64)[order]),
+            "candidates": candidate_out}
+
+
+def _candidates(rows: list[int], refined: np.ndarray, fine_local: np.ndarray, ratios: np.ndarray,
+                fine_overlap: _Overlap, model: PointCloud, scene: PointCloud) -> Registrations:
+    """The fits ``rows`` of ``refined`` (coarse-local (R, 4, 4)) as world-frame Registrations, scored
+    by their fine overlap."""
+    if not rows:
+        return Registrations.empty()
+    pairs = [fine_overlap.pairs(fine_local[i]) for i in rows]
+    return Registrations(local_to_world(refined[rows], model.origin, scene.origin), ratios[rows], ratios[rows],
+                         np.array([float(np.sqrt(np.mean(d**2))) if len(d) else 0.0 for _, _, d in pairs]),
+                         np.array([len(r) for r, _, _ in pairs], np.int64))

@@ -17,7 +17,8 @@ import trimesh
 
 from mrg_pipeline.artefacts import InstanceHypotheses, PointCloud
 from mrg_pipeline.geometry import make_transform, yaw_rotation
-from plugins.filter.filter_optimize import FilterOptimizeConfig, filter_optimize, max_unexplained_at
+from plugins.filter.filter_optimize import FilterOptimizeConfig, filter_optimize
+from plugins.lib.explained import max_unexplained_at
 from plugins.io.inputs import InputConfig, load_inputs
 from plugins.preprocess.preprocess import PreprocessConfig, preprocess
 

@@ -104,7 +104,7 @@ def test_model_origin_is_respected(toy_preprocessed, toy_poses, pose_errors):
 
 
 def test_unexplained_ratio_counts_surfaces_running_alongside_the_model():
-    from plugins.filter.filter_optimize import unexplained_ratio
+    from plugins.lib.explained import unexplained_ratio
 
     grid = np.stack(np.meshgrid(np.arange(0, 1, 0.01), np.arange(0, 1, 0.01)), -1).reshape(-1, 2)
     plane = np.column_stack([grid, np.zeros(len(grid))])
@@ -121,7 +121,7 @@ def test_unexplained_ratio_leaves_out_the_mount_below_the_model_base():
     """With mount_clearance, scene points below the placed model's lowest point along its base
     axis + the clearance (the pedestal top it stands on, a wall plate) are not unexplained;
     a surface alongside the model above its base still is, and a turned model turns its axis."""
-    from plugins.filter.filter_optimize import unexplained_ratio
+    from plugins.lib.explained import unexplained_ratio
 
     axis = np.arange(0, 0.3, 0.01)
     column = np.stack(np.meshgrid(axis, axis, indexing="ij"), -1).reshape(-1, 2)
@@ -176,6 +176,31 @@ def test_a_low_overlap_fit_is_kept_only_where_the_scene_around_it_is_explained(t
     assert len(_run(enveloped, pose)) == 0
     assert len(_run(clean, pose)) == 1
     assert len(_run(enveloped, pose, min_overlap=0.35)) == 1
+
+
+def test_fits_rejected_only_by_the_explained_scene_bound_go_out_as_candidates(toy_mesh, toy_poses):
+    pose = toy_poses[0]
+    enveloped = _enveloped_scene(toy_mesh, pose, 0.04)
+    hypotheses = InstanceHypotheses(pose[None], np.ones(1), np.full(1, 50))
+
+    def run(**config):
+        return filter_optimize(FilterOptimizeConfig(**config), hypotheses=hypotheses, model=enveloped["model_coarse"],
+                               scene=enveloped["scene_coarse"], model_fine=enveloped["model_fine"],
+                               scene_fine=enveloped["scene_fine"])
+
+    out = run()
+    assert len(out["registrations"]) == 0 and len(out["candidates"]) == 1
+    candidate = out["candidates"]
+    assert np.linalg.norm(candidate.transforms[0][:3, 3] - pose[:3, 3]) < 0.01
+    assert candidate.overlap[0] >= FilterOptimizeConfig().min_overlap_explained
+    assert candidate.scores[0] == candidate.overlap[0] and candidate.inlier_counts[0] > 0
+    assert len(run(max_candidates=0)["candidates"]) == 0
+    # a kept fit is no candidate, and neither is one below the overlap gate
+    clean = _enveloped_scene(toy_mesh, pose, 0.0)
+    kept = filter_optimize(FilterOptimizeConfig(), hypotheses=hypotheses, model=clean["model_coarse"],
+                           scene=clean["scene_coarse"], model_fine=clean["model_fine"], scene_fine=clean["scene_fine"])
+    assert len(kept["registrations"]) == 1 and len(kept["candidates"]) == 0
+    assert len(run(min_overlap_explained=0.99)["candidates"]) == 0
 
 
 def test_bad_explanation_config_names_the_field(toy_preprocessed, toy_poses):

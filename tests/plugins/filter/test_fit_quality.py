@@ -6,7 +6,8 @@ import numpy as np
 
 from mrg_pipeline.artefacts import InstanceHypotheses, PointCloud
 from mrg_pipeline.geometry import make_transform
-from plugins.filter.filter_optimize import FilterOptimizeConfig, filter_optimize, fit_quality
+from plugins.filter.filter_optimize import FilterOptimizeConfig, filter_optimize
+from plugins.lib.explained import fit_quality
 from plugins.preprocess.preprocess import PreprocessConfig, preprocess
 
 

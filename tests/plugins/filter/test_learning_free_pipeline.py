@@ -52,7 +52,7 @@ EXPECTED_PORTS = {
     "sequential_ransac": ({"correspondences": Correspondences, "model": PointCloud, "scene": PointCloud},
                           {"hypotheses": InstanceHypotheses}),
     "filter_optimize": ({"hypotheses": InstanceHypotheses, "model": PointCloud, "scene": PointCloud,
-                         "model_fine": PointCloud, "scene_fine": PointCloud}, {"registrations": Registrations}),
+                         "model_fine": PointCloud, "scene_fine": PointCloud}, {"registrations": Registrations, "candidates": Registrations}),
 }
 
 
