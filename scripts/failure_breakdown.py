@@ -78,9 +78,9 @@ def main(prefix: str, overrides: list[str]) -> None:
         labels = np.asarray(cloud.labels)
         visible = visible_points(points, labels, len(truth))
         hypotheses = outputs["estimator"]["hypotheses"].transforms
-        registrations = outputs["filter"]["registrations"]
         metrics = outputs[targets[-1]]["metrics"]
-        metrics_transforms = outputs[scored_node][scored_port].transforms  # what evaluate scored
+        registrations = outputs[scored_node][scored_port]  # what evaluate scored (articulate adds instances)
+        metrics_transforms = registrations.transforms
         found = np.zeros(len(truth), bool)
         matched = metrics.matched_ground_truth
         found[matched[matched >= 0]] = True

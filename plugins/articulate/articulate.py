@@ -145,7 +145,8 @@ def _catalogue_kinematics(robot: str, name: str, samples: int) -> KinematicModel
                 low = -np.inf if joint.limit.lower is None else joint.limit.lower
                 high = np.inf if joint.limit.upper is None else joint.limit.upper
             home[joint.name] = float(np.clip(given.get(joint.name, 0.0), low, high))
-    model = _kinematic_model(urdf, str(path), home, int(samples))
+    # the meshes the generator drew the robot with (a catalogue spec may name the collision ones)
+    model = _kinematic_model(urdf, str(path), home, int(samples), spec.geometry)
     import dataclasses
 
     return dataclasses.replace(model, name=name)

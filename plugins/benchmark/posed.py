@@ -110,11 +110,13 @@ def scene_figures(kinematics, articulations, fitted_registrations, rigid_registr
         found = np.isfinite(distance)
         robot_points, owner = points[mine][found], link[nearest[found]]
         link_points = np.bincount(owner, minlength=len(kinematics.link_names))
-        nominal_frames = rigid_registrations.transforms[i] @ link_transforms(kinematics, kinematics.nominal)
+        # an instance articulate added (a filter candidate it refitted) has no filter pose
+        rigid_pose = rigid_registrations.transforms[i] if i < len(rigid_registrations) else None
+        posed_frames = [("fitted", articulations.link_transforms[i]), ("truth", true_frames)]
+        if rigid_pose is not None:
+            posed_frames.append(("rigid", rigid_pose @ link_transforms(kinematics, kinematics.nominal)))
         surface = {name: _link_distance(kinematics, frames, robot_points, owner, min_surface_points,
-                                        surface_percentile)
-                   for name, frames in (("fitted", articulations.link_transforms[i]), ("truth", true_frames),
-                                        ("rigid", nominal_frames))}
+                                        surface_percentile) for name, frames in posed_frames}
         error = _wrapped(articulations.joints[i] - q_true, revolute)
         # the base's yaw about the first joint's axis and that joint are one degree of freedom on a
         # round base: the child link's turn about the axis is their sum, what the scan fixes
@@ -135,8 +137,9 @@ def scene_figures(kinematics, articulations, fitted_registrations, rigid_registr
                             for k, values in surface.items()},
             "base_re_deg": _rotation_deg(truth.transforms[g], fitted_registrations.transforms[i]),
             "base_te_m": float(np.linalg.norm(truth.transforms[g][:3, 3] - fitted_registrations.transforms[i][:3, 3])),
-            "rigid_re_deg": _rotation_deg(truth.transforms[g], rigid_registrations.transforms[i]),
-            "rigid_te_m": float(np.linalg.norm(truth.transforms[g][:3, 3] - rigid_registrations.transforms[i][:3, 3])),
+            "rigid_re_deg": None if rigid_pose is None else _rotation_deg(truth.transforms[g], rigid_pose),
+            "rigid_te_m": None if rigid_pose is None else float(np.linalg.norm(truth.transforms[g][:3, 3]
+                                                                               - rigid_pose[:3, 3])),
         })
     return out
 
@@ -173,7 +176,7 @@ def summary(instances: list[dict], min_link_points: int) -> dict:
                 combined.append(abs(math.degrees(first)) if (k == 0 and first is not None) else abs(math.degrees(e)))
 
     def within(entry, key):
-        values = [v for v in entry["surface_distance"][key] if v is not None]
+        values = [v for v in entry["surface_distance"].get(key, []) if v is not None]
         return bool(values) and max(values) <= SURFACE_M
 
     def stats(values):
@@ -194,8 +197,9 @@ def summary(instances: list[dict], min_link_points: int) -> dict:
         "surface_within_1cm": share,
         "base_re_deg": stats([e["base_re_deg"] for e in instances]),
         "base_te_mm": stats([1000 * e["base_te_m"] for e in instances]),
-        "rigid_re_deg": stats([e["rigid_re_deg"] for e in instances]),
-        "rigid_te_mm": stats([1000 * e["rigid_te_m"] for e in instances]),
+        # the instances the filter returned (articulate's added candidates have no rigid pose)
+        "rigid_re_deg": stats([e["rigid_re_deg"] for e in instances if e["rigid_re_deg"] is not None]),
+        "rigid_te_mm": stats([1000 * e["rigid_te_m"] for e in instances if e["rigid_te_m"] is not None]),
     }
 
 
@@ -230,7 +234,10 @@ def run(overrides: list[str], max_scenes: int, min_link_points: int, min_surface
         record = records[benchmark_scene.scene_id]
         entries, _ = metrics_subgraph(scene_config(cfg, bench.input_node, benchmark_scene))
         pipeline = build_pipeline(entries)
-        result = run_pipeline(pipeline, cache, requested=["evaluate", "articulate"], progress=False)
+        source, source_port = pipeline.nodes["articulate"].wiring["registrations"]
+        # every node read below, so a run whose nodes are all cache hits still loads them
+        result = run_pipeline(pipeline, cache, requested=["evaluate", "articulate", "kinematics", "input", source],
+                              progress=False)
 
         def port(node, kind):
             return next(v for v in result.outputs[node].values() if isinstance(v, kind))
@@ -238,7 +245,6 @@ def run(overrides: list[str], max_scenes: int, min_link_points: int, min_surface
         kinematics = port("kinematics", KinematicModel)
         articulations = port("articulate", Articulations)
         fitted = result.outputs["articulate"]["registrations"]
-        source, source_port = pipeline.nodes["articulate"].wiring["registrations"]
         rigid = result.outputs[source][source_port]
         record_seconds = result.records["articulate"].compute_seconds
         if record_seconds is not None:

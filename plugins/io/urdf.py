@@ -183,7 +183,7 @@ def _build(path: str, mtime_ns: int, size: int, package_paths: tuple[str, ...], 
     return _kinematic_model(urdf, path, dict(joints), samples)
 
 
-def _kinematic_model(urdf, path: str, nominal: dict, samples: int) -> KinematicModel:
+def _kinematic_model(urdf, path: str, nominal: dict, samples: int, geometry: str = "visual") -> KinematicModel:
     robot = urdf.robot
     root = urdf.base_link
     by_parent: dict[str, list] = {}
@@ -227,7 +227,7 @@ def _kinematic_model(urdf, path: str, nominal: dict, samples: int) -> KinematicM
         offset.append(float(joint.mimic.offset or 0.0) if followed else 0.0)
     q = np.array([nominal.get(joint.name, 0.0) for joint in joints], np.float64)
 
-    vertices, faces, vertex_link = _link_meshes(urdf, link_index, path)
+    vertices, faces, vertex_link = _link_meshes(urdf, link_index, path, geometry)
     points, normals, point_link = _surface_samples(vertices, faces, vertex_link, len(links), samples)
     model = KinematicModel(
         name=Path(path).stem, link_names=links, joint_names=[j.name for j in joints], joint_types=types,
@@ -245,10 +245,13 @@ def _kinematic_model(urdf, path: str, nominal: dict, samples: int) -> KinematicM
     return model
 
 
-def _link_meshes(urdf, link_index: dict[str, int], path: str):
+def _link_meshes(urdf, link_index: dict[str, int], path: str, geometry: str = "visual"):
     """Every link's visual (else, in the whole URDF, collision) meshes in the link's own frame,
-    decimated link by link past MAX_FACES faces in all (scan points cannot resolve finer detail)."""
-    for scene in (urdf.scene, urdf.collision_scene):
+    decimated link by link past MAX_FACES faces in all (scan points cannot resolve finer detail).
+    geometry "collision": the collision meshes first (a catalogue robot whose visual meshes are in
+    another unit than its kinematics, as the scene generator reads it: plugins/synth/robots.py)."""
+    scenes = (urdf.scene, urdf.collision_scene)
+    for scene in (scenes[::-1] if geometry == "collision" else scenes):
         if scene is None:
             continue
         parents = scene.graph.transforms.parents

@@ -11,7 +11,7 @@ from mrg_pipeline.codecs import write_artefacts
 from plugins.articulate.articulate import KinematicsConfig, load_kinematics
 from plugins.articulate.articulate import _content_key
 from plugins.io.urdf import posed_mesh
-from plugins.synth.robots import BUILTIN_ROBOTS, load_robot, resolve_urdf
+from plugins.synth.robots import BUILTIN_ROBOTS, builtin_spec, load_robot, resolve_urdf
 
 
 def _scene_file(path, robot: str):
@@ -23,15 +23,20 @@ def _scene_file(path, robot: str):
     return vertices
 
 
-@pytest.mark.parametrize("robot", ["ur10"])
+# kuka_kr210: a catalogue arm whose visual meshes are in inches, drawn from its collision meshes
+@pytest.mark.parametrize("robot", ["ur10", "kuka_kr210"])
 def test_a_dataset_scene_gives_its_robots_kinematics_at_home(tmp_path, robot):
-    if not resolve_urdf(BUILTIN_ROBOTS[robot]).is_file():
+    try:
+        installed = resolve_urdf(builtin_spec(robot)).is_file()
+    except ValueError:
+        installed = False
+    if not installed:
         pytest.skip(f"{robot} URDF not installed")
     path = tmp_path / "test_00000.mcap"
     model_vertices = _scene_file(path, robot)
     kinematics = load_kinematics(KinematicsConfig(path=str(path), samples=1000))["kinematics"]
     assert kinematics.articulated and kinematics.name == robot
-    home = dict(BUILTIN_ROBOTS[robot].joints)
+    home = dict(builtin_spec(robot).joints)
     for j in kinematics.actuated:
         assert kinematics.nominal[j] == pytest.approx(home.get(kinematics.joint_names[j], 0.0))
     # the kinematic tree at its nominal configuration is the scene's model mesh
