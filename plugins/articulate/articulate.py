@@ -174,6 +174,9 @@ class ArticulateConfig:
     # The base pose prior: the rigid registration, with these standard deviations.
     prior_rotation_rad: float = 0.1
     prior_translation_m: float = 0.05
+    # ... but about the first joint's axis (the base's turn that joint undoes) this one: the base's
+    # own surface decides how the arm's direction splits between the base and the joint.
+    prior_yaw_rad: float = 0.3
     min_points: int = 200           # scan points on the rigid model needed to try a fit
     crop_margin_m: float = 0.1      # scan points within the robot's reach plus this are looked at
     # The filter's candidates (fits its explained-scene bound rejected: an arm posed otherwise than
@@ -359,7 +362,7 @@ def _assemble(rows: list[dict], with_model_index: bool, joint_names: list[str], 
 
 def _check(config: ArticulateConfig) -> None:
     positive = ("search_range", "search_range_m", "coarse_distance", "start_distance", "inlier_distance",
-                "prior_rotation_rad", "prior_translation_m")
+                "prior_rotation_rad", "prior_translation_m", "prior_yaw_rad")
     for name in positive:
         if not getattr(config, name) > 0:
             raise ValueError(f"articulate.{name} must be > 0, got {getattr(config, name)}")

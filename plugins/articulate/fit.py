@@ -19,7 +19,9 @@ near it are moved into that frame once, and the unknowns are a correction C of t
    chosen base then centres the prior.
 2. Fine: Gauss-Newton on both trimmed point-to-plane terms, scan-to-model (every scan point's
    nearest posed sample) and model-to-scan (every sample's nearest scan point), Cauchy-weighted,
-   each a mean over its pairs, with a Gaussian prior on C; the trimming distance shrinks from
+   each a mean over its pairs, with a Gaussian prior on C (loose on the base's turn about the first
+   joint's axis, ``prior_yaw_rad``: the rigid registration fixed the arm's direction, not how it
+   splits between base and joint); the trimming distance shrinks from
    ``start_distance`` to ``inlier_distance``; q is clipped to the search range (within the URDF's
    limits) after each step.
 
@@ -60,6 +62,7 @@ class FitSettings:
     normal_cos: float
     prior_rotation_rad: float
     prior_translation_m: float
+    prior_yaw_rad: float
     min_points: int
     crop_margin_m: float
     workers: int = 1
@@ -398,9 +401,17 @@ def _refine(model: ArticulatedModel, points, normals, correction, q, settings: F
         world = correction @ frames                                       # (L, 4, 4)
         axes = np.einsum("aij,aj->ai", world[model.children, :3, :3], model.axes)
         origins = world[model.children, :3, 3]
-        hessian = np.diag(prior)
+        prior_matrix = np.diag(prior)
+        if model.base_joint is not None:
+            # the base's turn about the first joint's axis: the rigid registration fixed the arm's
+            # direction, the sum of that turn and the joint, not the split; only the base's own
+            # surface tells it, so the prior holds it loosely (prior_yaw_rad)
+            axis = axes[model.base_joint] / np.linalg.norm(axes[model.base_joint])
+            yaw = PRIOR_SCALE_M ** 2 / settings.prior_yaw_rad ** 2
+            prior_matrix[:3, :3] += (yaw - prior[0]) * np.outer(axis, axis)
+        hessian = prior_matrix.copy()
         total = np.r_[Rotation.from_matrix(correction[:3, :3]).as_rotvec(), correction[:3, 3], np.zeros(joints)]
-        gradient = prior * total
+        gradient = prior_matrix @ total
         for sample_index, target, direction in rows:
             p = posed[sample_index]
             residual = np.einsum("ij,ij->i", direction, p - target)

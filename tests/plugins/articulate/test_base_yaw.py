@@ -41,7 +41,7 @@ def _robot(tmp_path, base: str):
     return read_urdf_kinematics(str(path), joints={"pan": 0.0, "lift": 0.2}, name="arm", samples=6000)
 
 
-def _fit(model, seed=0):
+def _fit(model, seed=0, **config):
     """A scan of the arm with its pan turned by TURN; the rigid registration aligned the arm, so its
     yaw is TURN off (what the rigid pipeline gives). Returns (scan, fitted transform, fitted q)."""
     rng = np.random.default_rng(seed)
@@ -50,7 +50,7 @@ def _fit(model, seed=0):
     prior = scan.pose @ make_transform(yaw_rotation(TURN), np.zeros(3))
     cloud = PointCloud(scan.points, normals=scan.normals)
     registrations = Registrations(prior[None], [1.0], [1.0], [0.005], [1000])
-    out = articulate(ArticulateConfig(), registrations, model, [cloud])
+    out = articulate(ArticulateConfig(**config), registrations, model, [cloud])
     return scan, out["registrations"].transforms[0], out["articulations"].joints[0]
 
 
@@ -66,11 +66,15 @@ def test_a_shaped_base_fixes_its_yaw_and_the_pan_joint(tmp_path):
     assert abs(q[0] - TURN) < np.deg2rad(1.0)
 
 
-def test_without_the_yaw_sweep_the_rigid_split_stays(tmp_path, monkeypatch):
-    """The failure the sweep fixes: the prior holds the base at the rigid registration's yaw."""
+def test_without_the_yaw_sweep_the_loose_yaw_prior_still_fixes_the_split(tmp_path, monkeypatch):
+    """What each part does: without the sweep, the fine fit turns a shaped base by itself where the
+    prior holds the turn about the first joint's axis loosely (here 1 rad, for a split 0.5 rad
+    off); held as tightly as the other rotations it stays at the rigid registration's yaw."""
     model = _robot(tmp_path, SHAPED)
     monkeypatch.setattr(fit_module, "_base_yaw", lambda model, scan, correction, q, settings, bounds: (None, q))
-    scan, transform, q = _fit(model)
+    scan, transform, q = _fit(model, prior_yaw_rad=1.0)
+    assert _yaw_error_deg(scan.pose, transform) < 2.0
+    scan, transform, q = _fit(model, prior_yaw_rad=ArticulateConfig().prior_rotation_rad)
     assert _yaw_error_deg(scan.pose, transform) > 10.0
 
 
