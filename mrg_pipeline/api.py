@@ -2,7 +2,7 @@
 
     from mrg_pipeline.api import Run, Sweep
     run = Run("runs/2026-12-13/15-00-00")
-    registrations = run.load("filter")            # the node's only output, or
+    kinematics = run.load("kinematics")           # the node's only output, or
     scene = run.load("preprocess", "scene_coarse")  # one port of a node
 
     sweep = Sweep("runs/multirun/2026-12-13/15-00-00")

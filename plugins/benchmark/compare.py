@@ -175,6 +175,11 @@ def method_config(cfg: DictConfig, compare: CompareConfig, method: str, variant:
         plain["estimator"] = estimator_node(method, overrides)
     if variant == "alone":
         plain["filter"] = direct_node(plain.get("filter") or {})
+        # the estimator alone: no filter, so no fits it rejected for articulate to refit
+        for node in plain.values():
+            if isinstance(node, dict) and isinstance(node.get("inputs"), dict) \
+                    and str(node["inputs"].get("candidates", "")).startswith("filter."):
+                node["inputs"].pop("candidates")
     elif theta is not None:
         plain["filter"]["theta"] = float(theta)
     if max_scenes is not None:

@@ -165,14 +165,15 @@ def test_bad_override_is_hydras_error(tmp_path):
 
 def test_run_api_loads_cached_artefacts_by_node(warm):
     from mrg_pipeline.api import Run
-    from mrg_pipeline.artefacts import PointCloud, Registrations
+    from mrg_pipeline.artefacts import KinematicModel, PointCloud, Registrations
 
     root, result = warm
     run = Run(root / "run")
-    registrations = run.load("filter")
+    registrations = run.load("filter", "registrations")
     assert isinstance(registrations, Registrations)
     np.testing.assert_array_equal(registrations.transforms, result.outputs["filter"]["registrations"].transforms)
     assert isinstance(run.load("preprocess", "scene_coarse"), PointCloud)
+    assert isinstance(run.load("kinematics"), KinematicModel)  # a node's only output needs no port
     with pytest.raises(KeyError, match="ports"):
         run.load("preprocess")
 
