@@ -31,6 +31,20 @@ class SyntheticScan:
     prior: np.ndarray         # (4, 4) the perturbed base pose given as the rigid registration
 
 
+def ur10_model(samples: int = 8000):
+    """The UR10 (example-robot-data) read at UR10_HOME; the test is skipped without the package."""
+    import pytest
+
+    from plugins.io.urdf import read_urdf_kinematics
+    from plugins.synth.robots import BUILTIN_ROBOTS, resolve_urdf
+
+    try:
+        path = resolve_urdf(BUILTIN_ROBOTS["ur10"])
+    except ValueError as error:
+        pytest.skip(str(error))
+    return read_urdf_kinematics(str(path), joints=UR10_HOME, name="ur10", samples=samples)
+
+
 def random_configuration(model, rng: np.random.Generator, spread: float = 0.35, wrist_spread: float = 0.7):
     """(A,) actuated values: the nominal ones plus uniform offsets (wrists twice as wide)."""
     names = [model.joint_names[j] for j in model.actuated]

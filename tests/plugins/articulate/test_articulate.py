@@ -10,20 +10,16 @@ from mrg_pipeline.artefacts import Articulations, KinematicModel, PointCloud, Re
 from mrg_pipeline.codecs import read_artefacts, write_artefacts
 from plugins.articulate.articulate import ArticulateConfig, KinematicsConfig, articulate, load_kinematics
 from plugins.articulate.fk import KinematicChain
-from plugins.io.urdf import link_transforms, read_urdf_kinematics
+from plugins.io.urdf import link_transforms
 from plugins.synth.robots import BUILTIN_ROBOTS, resolve_urdf
 
-from .scans import UR10_HOME, scan_robot
+from .scans import UR10_HOME, scan_robot, ur10_model
 
 
 
 @pytest.fixture(scope="module")
 def ur10():
-    try:
-        path = resolve_urdf(BUILTIN_ROBOTS["ur10"])
-    except ValueError as error:
-        pytest.skip(str(error))
-    return read_urdf_kinematics(str(path), joints=UR10_HOME, name="ur10")
+    return ur10_model()
 
 
 def _registrations(transforms) -> Registrations:

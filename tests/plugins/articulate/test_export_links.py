@@ -17,10 +17,9 @@ from mrg_pipeline.artefacts import Articulations, PointCloud, Registrations, Tri
 from mrg_pipeline.geometry import make_transform, yaw_rotation
 from plugins.export.scene import ExportConfig, export_scene
 from plugins.export.sim import ExportSimConfig, export_sim
-from plugins.io.urdf import link_transforms, posed_mesh, read_urdf_kinematics
-from plugins.synth.robots import BUILTIN_ROBOTS, resolve_urdf
+from plugins.io.urdf import link_transforms, posed_mesh
 
-from .scans import UR10_HOME
+from .scans import ur10_model
 
 POSES = np.stack([make_transform(yaw_rotation(0.4), [1.0, 1.0, 0.0]),
                   make_transform(yaw_rotation(2.5), [4.0, 2.5, 0.05])])
@@ -28,11 +27,7 @@ POSES = np.stack([make_transform(yaw_rotation(0.4), [1.0, 1.0, 0.0]),
 
 @pytest.fixture(scope="module")
 def ur10():
-    try:
-        path = resolve_urdf(BUILTIN_ROBOTS["ur10"])
-    except ValueError as error:
-        pytest.skip(str(error))
-    return read_urdf_kinematics(str(path), joints=UR10_HOME, name="ur10", samples=2000)
+    return ur10_model(2000)
 
 
 def _fit(kinematics, poses=POSES, seed=0, fitted=(True, False)):

@@ -12,21 +12,16 @@ from scipy.spatial import cKDTree
 from mrg_pipeline.artefacts import PointCloud, Registrations
 from plugins.articulate.articulate import ArticulateConfig, articulate
 from plugins.articulate.rescue import PosedSurface
-from plugins.io.urdf import link_transforms, posed_mesh, read_urdf_kinematics
+from plugins.io.urdf import link_transforms, posed_mesh
 from plugins.lib.clouds import estimate_normals, orient_towards_point, voxel_downsample
 from plugins.lib.meshes import sample_mesh_surface
-from plugins.synth.robots import BUILTIN_ROBOTS, resolve_urdf
 
-from .scans import UR10_HOME, scan_robot
+from .scans import scan_robot, ur10_model
 
 
 @pytest.fixture(scope="module")
 def ur10():
-    try:
-        path = resolve_urdf(BUILTIN_ROBOTS["ur10"])
-    except ValueError as error:
-        pytest.skip(str(error))
-    return read_urdf_kinematics(str(path), joints=UR10_HOME, name="ur10")
+    return ur10_model()
 
 
 @pytest.fixture(scope="module")
