@@ -65,3 +65,31 @@ def test_joint_errors_and_seconds_per_instance(ur10, benchmark):
     cloud = PointCloud(scan.points, normals=scan.normals)
     benchmark.pedantic(articulate, args=(ArticulateConfig(), registrations, ur10, [cloud]), rounds=3, iterations=1)
     assert np.median(errors) <= 2.0 and np.percentile(errors, 90) <= 5.0
+
+
+def test_seconds_of_a_candidate_refit(ur10, benchmark):
+    """The cost a filter candidate adds: one posed UR10 given only as a candidate (no instance), the
+    model cloud at 1 cm, against the stage with the candidate switched off (interleaved rounds)."""
+    pytest.importorskip("torch")
+    from plugins.lib.clouds import estimate_normals, orient_towards_point, voxel_downsample
+    from plugins.lib.meshes import sample_mesh_surface
+    from plugins.io.urdf import posed_mesh
+
+    vertices, faces = posed_mesh(ur10, ur10.nominal)
+    points, _, _ = voxel_downsample(sample_mesh_surface(vertices, faces, 400_000, np.random.default_rng(0)), 0.01)
+    model = PointCloud(points, normals=orient_towards_point(points, estimate_normals(points, 0.03, 30),
+                                                             points.mean(axis=0)))
+    scan = scan_robot(ur10, np.random.default_rng(1))
+    cloud = PointCloud(scan.points, normals=scan.normals)
+    candidates = Registrations(scan.prior[None], [0.3], [0.3], [0.01], [500])
+    on, off = ArticulateConfig(), ArticulateConfig(rescue_candidates=False)
+    timings = {"refit": [], "off": []}
+    for _ in range(3):
+        for name, config in (("refit", on), ("off", off)):
+            started = time.process_time()
+            out = articulate(config, Registrations.empty(), ur10, [cloud], [candidates], [model])
+            timings[name].append(time.process_time() - started)
+    print(f"\ncandidate refit: CPU s {np.median(timings['refit']):.2f} with, {np.median(timings['off']):.2f} "
+          f"without; instances {len(out['registrations'])} (off)")
+    benchmark.pedantic(articulate, args=(on, Registrations.empty(), ur10, [cloud], [candidates], [model]),
+                       rounds=3, iterations=1)
