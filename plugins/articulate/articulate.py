@@ -12,6 +12,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from mrg_pipeline.artefacts import Articulations, KinematicModel, PointCloud, Registrations
+from mrg_pipeline.geometry import transform_points
 from mrg_pipeline.registry import non_key, resolved_key, stage
 
 
@@ -261,8 +262,6 @@ def articulate(config: ArticulateConfig, registrations: Registrations, kinematic
             rows[i].update(transform=result.transform, q=result.q, frames=result.link_frames, rms=result.link_rms,
                            points=result.link_points, confidence=result.confidence, fitted=result.fitted,
                            status=result.status)
-            if not result.fitted:
-                rows[i]["frames"] = result.transform @ nominal_frames
             log.info("articulate: instance %d %s (confidence %.2f)", i + 1, result.status, result.confidence)
         if rescue:
             rows += _rescued(config, rows, registrations, ours_candidates, ours_model, model, kinematics,
@@ -310,8 +309,7 @@ def _rescued(config: ArticulateConfig, rows: list[dict], registrations: Registra
             placed, _ = surface.place(origin[None] @ row["frames"])
         elif models is not None and index < len(models):
             other = models[index]
-            placed = (other.points.astype(np.float64) + other.origin) @ row["transform"][:3, :3].T \
-                + row["transform"][:3, 3] - cloud.origin
+            placed = transform_points(origin @ row["transform"], other.points.astype(np.float64) + other.origin)
         else:
             continue
         claimed[surface.scene_rows(placed)] = True

@@ -81,13 +81,14 @@ class PosedSurface:
         overlap = float(hit.mean())
         rows = np.unique(nearest[hit])
         band = config.explain_band_factor * self.distance
+        placed_tree = cKDTree(placed)
         ratio = unexplained_ratio(placed, self.scene, self.distance, band, up,
-                                  config.mount_clearance_factor * self.distance)
+                                  config.mount_clearance_factor * self.distance, placed_tree)
         passed = overlap >= config.min_overlap_explained and ratio <= max_unexplained_at(overlap, config)
         rmse = float(np.sqrt(np.mean(d[hit] ** 2))) if hit.any() else 0.0
         # the scan points' distance to the surface along its normals: what fit_quality compares
         # with the scan's noise (as the filter scores its fits)
-        gap, index = cKDTree(placed).query(self.scene[rows], k=1, workers=self.workers)
+        gap, index = placed_tree.query(self.scene[rows], k=1, workers=self.workers)
         along = gap if normals is None else np.abs(np.einsum("ij,ij->i", self.scene[rows] - placed[index],
                                                                normals[index]))
         plane_rms = float(np.sqrt(np.mean(along**2))) if len(rows) else float("nan")

@@ -11,7 +11,8 @@ from scipy.spatial import cKDTree
 
 
 def unexplained_ratio(placed: np.ndarray, scene: np.ndarray, distance: float, band: float,
-                      up: np.ndarray | None = None, mount_clearance: float = 0.0) -> float:
+                      up: np.ndarray | None = None, mount_clearance: float = 0.0,
+                      placed_tree: cKDTree | None = None) -> float:
     """How much of the scene right around a placed model its surface does not explain.
 
     placed: (N, 3) model points at the pose; scene: (M, 3) scene points, same frame; distance: the
@@ -19,6 +20,7 @@ def unexplained_ratio(placed: np.ndarray, scene: np.ndarray, distance: float, ba
     up: (3,) unit vector, the placed model's base axis (its z); with mount_clearance > 0 (metres),
     scene points less than that above the model's lowest point along it are what the robot stands
     or hangs on (a pedestal top, a plate, a wall) and are not counted as unexplained.
+    placed_tree: a KD-tree over ``placed`` when the caller has one.
     Returns (scene points with d_th < distance to the model <= band) / max(1, scene points within
     d_th): 0 for a model alone in free space, about 1 or more when another surface runs alongside.
     """
@@ -26,7 +28,8 @@ def unexplained_ratio(placed: np.ndarray, scene: np.ndarray, distance: float, ba
     near = scene[((scene >= low) & (scene <= high)).all(axis=1)]
     if len(near) == 0:
         return 0.0
-    gap, _ = cKDTree(placed).query(near, k=1, distance_upper_bound=band)
+    tree = cKDTree(placed) if placed_tree is None else placed_tree
+    gap, _ = tree.query(near, k=1, distance_upper_bound=band)
     explained = int((gap <= distance).sum())
     unexplained = (gap > distance) & np.isfinite(gap)
     if up is not None and mount_clearance > 0:

@@ -19,7 +19,7 @@ from plugins.articulate.articulate import ArticulateConfig, articulate
 from plugins.io.urdf import read_urdf_kinematics
 from plugins.synth.robots import BUILTIN_ROBOTS, resolve_urdf
 
-from ..plugins.articulate.scans import UR10_HOME, scan_robot
+from ..plugins.articulate.scans import UR10_HOME, model_cloud, scan_robot
 
 SCANS = 20
 
@@ -71,14 +71,7 @@ def test_seconds_of_a_candidate_refit(ur10, benchmark):
     """The cost a filter candidate adds: one posed UR10 given only as a candidate (no instance), the
     model cloud at 1 cm, against the stage with the candidate switched off (interleaved rounds)."""
     pytest.importorskip("torch")
-    from plugins.lib.clouds import estimate_normals, orient_towards_point, voxel_downsample
-    from plugins.lib.meshes import sample_mesh_surface
-    from plugins.io.urdf import posed_mesh
-
-    vertices, faces = posed_mesh(ur10, ur10.nominal)
-    points, _, _ = voxel_downsample(sample_mesh_surface(vertices, faces, 400_000, np.random.default_rng(0)), 0.01)
-    model = PointCloud(points, normals=orient_towards_point(points, estimate_normals(points, 0.03, 30),
-                                                             points.mean(axis=0)))
+    model = model_cloud(ur10)
     scan = scan_robot(ur10, np.random.default_rng(1))
     cloud = PointCloud(scan.points, normals=scan.normals)
     candidates = Registrations(scan.prior[None], [0.3], [0.3], [0.01], [500])

@@ -45,6 +45,19 @@ def ur10_model(samples: int = 8000):
     return read_urdf_kinematics(str(path), joints=UR10_HOME, name="ur10", samples=samples)
 
 
+def model_cloud(model, voxel: float = 0.01):
+    """The robot at its nominal configuration as the fine model cloud preprocess makes: surface
+    samples averaged in ``voxel`` cells, normals outwards."""
+    from mrg_pipeline.artefacts import PointCloud
+    from plugins.lib.clouds import voxel_downsample
+    from plugins.lib.meshes import sample_mesh_surface
+
+    vertices, faces = posed_mesh(model, model.nominal)
+    points, _, _ = voxel_downsample(sample_mesh_surface(vertices, faces, 400_000, np.random.default_rng(0)), voxel)
+    normals = orient_towards_point(points, estimate_normals(points, 0.03, 30), points.mean(axis=0))
+    return PointCloud(points, normals=normals)
+
+
 def random_configuration(model, rng: np.random.Generator, spread: float = 0.35, wrist_spread: float = 0.7):
     """(A,) actuated values: the nominal ones plus uniform offsets (wrists twice as wide)."""
     names = [model.joint_names[j] for j in model.actuated]

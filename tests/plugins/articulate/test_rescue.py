@@ -12,10 +12,9 @@ from scipy.spatial import cKDTree
 from mrg_pipeline.artefacts import PointCloud, Registrations
 from plugins.articulate.articulate import ArticulateConfig, articulate
 from plugins.articulate.rescue import PosedSurface
-from plugins.io.urdf import link_transforms, posed_mesh
-from plugins.lib.clouds import estimate_normals, orient_towards_point, voxel_downsample
-from plugins.lib.meshes import sample_mesh_surface
+from plugins.io.urdf import link_transforms
 
+from . import scans
 from .scans import scan_robot, ur10_model
 
 
@@ -27,10 +26,7 @@ def ur10():
 @pytest.fixture(scope="module")
 def model_cloud(ur10):
     """The UR10 at its nominal configuration as the fine model cloud preprocess makes (1 cm voxels)."""
-    vertices, faces = posed_mesh(ur10, ur10.nominal)
-    points, _, _ = voxel_downsample(sample_mesh_surface(vertices, faces, 400_000, np.random.default_rng(0)), 0.01)
-    normals = orient_towards_point(points, estimate_normals(points, 0.03, 30), points.mean(axis=0))
-    return PointCloud(points, normals=normals)
+    return scans.model_cloud(ur10)
 
 
 @pytest.fixture(scope="module")
