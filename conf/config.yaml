@@ -3,11 +3,12 @@
 defaults:
   - input: default
   - preprocess: default
-  # The learned MRG matcher: pose hypotheses straight from the clouds (conf/estimator/mrg.yaml,
-  # the shipped checkpoint), so no putative-correspondence node. The learning-free path (FPFH,
-  # sequential RANSAC + PPF) is `+experiment=learning_free`.
+  # The learned MRG matcher: pose hypotheses straight from the clouds, from the two shipped
+  # networks (conf/estimator/mrg_ensemble.yaml; one network: estimator=mrg), so no
+  # putative-correspondence node. The learning-free path (FPFH, sequential RANSAC + PPF) is
+  # `+experiment=learning_free`.
   - correspondences: null
-  - estimator: mrg
+  - estimator: mrg_ensemble
   - filter: default
   - export: default
   - evaluate: default

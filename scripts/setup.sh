@@ -25,7 +25,8 @@ fi
 
 VENV="${MRG_VENV:-.venv}"
 [ -x "$VENV/bin/python" ] || python3 -m venv "$VENV"
-# torch first, pinned to the local CPU build: any other spec would pull a multi-GB CUDA build.
-"$VENV/bin/python" -m pip install -q --disable-pip-version-check torch==2.13.0
-"$VENV/bin/python" -m pip install -q --disable-pip-version-check -e ".[test]"
+# --no-cache-dir: the wheels come from local disk, so a copy in pip's cache only costs disk (an
+# install that ran out of it failed CI once). torch first, pinned to the local CPU build: any other spec would pull a multi-GB CUDA build.
+"$VENV/bin/python" -m pip install -q --no-cache-dir --disable-pip-version-check torch==2.13.0
+"$VENV/bin/python" -m pip install -q --no-cache-dir --disable-pip-version-check -e ".[test]"
 echo "set-up done: $VENV"

@@ -7,7 +7,7 @@
 #
 #   python -m mrg_pipeline +experiment=mrg mrg_weights.checkpoint=runs/mrg/train/model.pt
 defaults:
-  - override /estimator: mrg
+  - override /estimator: mrg_ensemble
   - override /correspondences: null
 
 sim:

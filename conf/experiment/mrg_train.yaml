@@ -10,4 +10,5 @@
 defaults:
   - mrg
   - _self_
+  - override /estimator: mrg   # the trained network alone
   - override /mrg_weights: train

@@ -8,7 +8,11 @@ from pathlib import Path
 
 from mrg_pipeline.artefacts import NetworkWeights
 
-DEFAULT_CHECKPOINT = str(Path(__file__).resolve().parent / "checkpoints" / "mrg_default.pt")
+SHIPPED_DIR = str(Path(__file__).resolve().parent / "checkpoints")
+DEFAULT_CHECKPOINT = str(Path(SHIPPED_DIR) / "mrg_default.pt")
+# The second shipped network, run beside the first by default (conf/estimator/mrg_ensemble.yaml):
+# the first fine-tuned further on the whole arm catalogue (docs/training/mrg_generality/README.md, run 8).
+GENERALITY_CHECKPOINT = str(Path(SHIPPED_DIR) / "mrg_generality.pt")
 
 
 def weights_from_checkpoint(path: str, field: str = "mrg_weights.checkpoint") -> NetworkWeights:

@@ -1,9 +1,10 @@
 """``mrg_matching``: the MRG network as a pipeline stage.
 
 model (the CAD model's coarse cloud, ``preprocess.model_coarse``), scene (the scan's coarse
-cloud, ``preprocess.scene_coarse``) and weights (the network: an ``mrg_weights`` node, weights.py,
-reads a checkpoint file; a ``train_mrg`` node trains it) -> hypotheses (one pose per candidate
-instance, for ``filter_optimize``) and correspondences (the dense matches they came from).
+cloud, ``preprocess.scene_coarse``) and weights (one network or several: each an ``mrg_weights``
+node, weights.py, reads a checkpoint file; a ``train_mrg`` node trains one) -> hypotheses (one pose
+per candidate instance and network, for ``filter_optimize``) and correspondences (the dense
+matches they came from).
 runtime.py picks its threads and precision, orientations.py the model's mountings it tries.
 
 torch is imported when the stage runs, not when the plugins are loaded, so listing stages or
@@ -121,26 +122,80 @@ def _check(config: MRGMatchingConfig) -> None:
     inputs={"model": PointCloud, "scene": PointCloud, "weights": NetworkWeights},
     outputs={"hypotheses": InstanceHypotheses, "correspondences": Correspondences},
     config=MRGMatchingConfig,
+    # several networks: each proposes, the filter verifies every proposal (conf/estimator/mrg.yaml)
+    fan_in=("weights",),
     # the network's file is the weights node's setting (conf/mrg_weights/default.yaml)
     moved_fields={"checkpoint": "mrg_weights.checkpoint"},
 )
-def mrg_matching(config: MRGMatchingConfig, model: PointCloud, scene: PointCloud, weights: NetworkWeights) -> dict:
-    """The MRG network (backbone, instance-focused transformer, IHG, fine matching, weighted SVD).
+def mrg_matching(config: MRGMatchingConfig, model: PointCloud, scene: PointCloud,
+                 weights: list[NetworkWeights]) -> dict:
+    """The MRG network (backbone, instance-focused transformer, IHG, fine matching, weighted SVD),
+    once per network on ``weights`` (in wiring order) and model orientation.
 
     hypotheses: (H, 4, 4) world-frame model -> scene poses (x_scene = R x_model + t, origins
-        applied), one per candidate instance that had >= min_correspondences dense matches, best
-        ``num_hypotheses`` by score; score = summed confidence of the dense correspondences (of all
-        candidates) within inlier_threshold of the pose, inlier_counts = their number.
-    correspondences: dense matches of all candidates, rows of ``model`` / ``scene``; score is
-        the optimal-transport assignment probability in [0, 1] (best over candidates).
+        applied), one per candidate instance that had >= min_correspondences dense matches: each
+        network's best ``num_hypotheses`` by score, network after network (as union_hypotheses
+        joins estimators: scores are not compared across networks); score = summed confidence of
+        that network's dense correspondences within inlier_threshold of the pose, inlier_counts =
+        their number.
+    correspondences: dense matches of all candidates and networks, rows of ``model`` / ``scene``;
+        score is the optimal-transport assignment probability in [0, 1] (best over candidates).
     """
+    import torch
+
+    networks = list(weights) if isinstance(weights, (list, tuple)) else [weights]
+    _check(config)
+    threads = torch.get_num_threads()
+    probe = runtime.IdleCpuProbe() if config.threads == 0 else None
+    chosen: list[int] = []
+
+    def network_threads() -> None:
+        """Before each network run; the count is chosen before the first, once the first inputs
+        have been built (the probe's sample window)."""
+        if not chosen:
+            chosen.append(config.threads or probe.threads())
+            torch.set_num_threads(chosen[0])
+
+    proposals, matches, inputs = [], [], {}
+    try:
+        for index, one in enumerate(networks):
+            field = "mrg_matching.weights" + (f"[{index}]" if len(networks) > 1 else "")
+            runs = _network_runs(config, model, scene, one, field, network_threads, inputs)
+            proposals.append(_hypotheses(runs, config.num_hypotheses))
+            matches.extend(runs)
+    finally:
+        torch.set_num_threads(threads)
+
+    local = np.concatenate([p[0] for p in proposals]).reshape(-1, 4, 4)
+    transforms = local_to_world(local, model.origin, scene.origin)
+    hypotheses = InstanceHypotheses(transforms.reshape(-1, 4, 4), np.concatenate([p[1] for p in proposals]),
+                                    np.concatenate([p[2] for p in proposals]))
+
+    model_rows = np.concatenate([run["model_rows"] for run in matches])
+    scene_rows = np.concatenate([run["scene_rows"] for run in matches])
+    score = np.concatenate([run["corr_scores"] for run in matches])
+    # Two dense points can share their nearest input row (and orientations and networks can
+    # repeat a match): keep one pair per row pair, best score first.
+    key = model_rows * (len(scene) + 1) + scene_rows
+    order = np.lexsort((-score, key))
+    first = np.r_[True, key[order][1:] != key[order][:-1]] if len(key) else np.zeros(0, bool)
+    pick = order[first]
+    correspondences = Correspondences(model_rows[pick], scene_rows[pick], np.clip(score[pick], 0.0, 1.0))
+    return {"hypotheses": hypotheses, "correspondences": correspondences}
+
+
+def _network_runs(config: MRGMatchingConfig, model: PointCloud, scene: PointCloud, weights: NetworkWeights,
+                  field: str, network_threads, inputs: dict) -> list[dict]:
+    """One network's runs (``_run_outputs``), one per model orientation, less the orientations whose
+    best score is under half the best (they found nothing comparable and add only false matches).
+    ``inputs`` holds the clouds' network inputs by the settings they were built with, so networks
+    of one architecture build them once; ``network_threads()`` is called before each run."""
     import torch
 
     from .data import cloud_inputs, pair_batch, to_device
 
-    _check(config)
     precision = runtime.resolve_precision(config.precision, config.device)
-    network, trained = model_from_weights(weights, "mrg_matching.weights", config.device, precision)
+    network, trained = model_from_weights(weights, field, config.device, precision)
     origin = f"network '{weights.metadata.get('source', 'input')}'"
     for name in SWITCH_FIELDS:
         if getattr(config, name) is not None and getattr(config, name) != getattr(trained, name):
@@ -151,44 +206,36 @@ def mrg_matching(config: MRGMatchingConfig, model: PointCloud, scene: PointCloud
     cfg = inference_config(trained, config)
     check_config(cfg, "mrg_matching")
 
-    threads = torch.get_num_threads()
-    probe = runtime.IdleCpuProbe() if config.threads == 0 else None
     runs = []
-    try:
-        # The scan's inputs are built once and paired with the model in each orientation.
-        scene_inputs = cloud_inputs(scene.points, cfg, None, config.workers)
-        for rotation in model_orientations(config.orientations):
-            model_inputs = cloud_inputs(model.points.astype(np.float64) @ rotation.T, cfg, None, config.workers)
-            batch = to_device(pair_batch(model_inputs, scene_inputs), config.device)
-            if not runs:  # the first network run: the inputs have been built, the probe has sampled
-                torch.set_num_threads(config.threads or probe.threads())
-            with torch.inference_mode():  # no autograd bookkeeping; the modules take their inference paths
-                out = network(batch, cfg)
-            runs.append(_run_outputs(out, batch, rotation))
-    finally:
-        torch.set_num_threads(threads)
-
-    # Orientations that found nothing comparable to the best one add only false matches.
+    # The scan's inputs are built once and paired with the model in each orientation.
+    settings = repr(cfg)
+    scene_inputs = _inputs(inputs, ("scene", settings), lambda: cloud_inputs(scene.points, cfg, None, config.workers))
+    for turn, rotation in enumerate(model_orientations(config.orientations)):
+        model_inputs = _inputs(inputs, ("model", turn, settings), lambda: cloud_inputs(
+            model.points.astype(np.float64) @ rotation.T, cfg, None, config.workers))
+        batch = to_device(pair_batch(model_inputs, scene_inputs), config.device)
+        network_threads()
+        with torch.inference_mode():  # no autograd bookkeeping; the modules take their inference paths
+            out = network(batch, cfg)
+        runs.append(_run_outputs(out, batch, rotation))
     best = max(run["scores"].max(initial=0.0) for run in runs)
-    kept = [run for run in runs if run["scores"].max(initial=0.0) >= 0.5 * best]
-    scores = np.concatenate([run["scores"] for run in kept])
-    order = best_of_each_run([run["scores"] for run in kept], config.num_hypotheses)
-    local = np.concatenate([run["transforms"] for run in kept])[order]
-    transforms = local_to_world(local, model.origin, scene.origin)
-    inlier_counts = np.concatenate([run["inlier_counts"] for run in kept])[order]
-    hypotheses = InstanceHypotheses(transforms.reshape(-1, 4, 4), scores[order], inlier_counts)
+    return [run for run in runs if run["scores"].max(initial=0.0) >= 0.5 * best]
 
-    model_rows = np.concatenate([run["model_rows"] for run in kept])
-    scene_rows = np.concatenate([run["scene_rows"] for run in kept])
-    score = np.concatenate([run["corr_scores"] for run in kept])
-    # Two dense points can share their nearest input row (and orientations can repeat a match):
-    # keep one pair per row pair, best score first.
-    key = model_rows * (len(scene) + 1) + scene_rows
-    order = np.lexsort((-score, key))
-    first = np.r_[True, key[order][1:] != key[order][:-1]] if len(key) else np.zeros(0, bool)
-    pick = order[first]
-    correspondences = Correspondences(model_rows[pick], scene_rows[pick], np.clip(score[pick], 0.0, 1.0))
-    return {"hypotheses": hypotheses, "correspondences": correspondences}
+
+def _inputs(memo: dict, key: tuple, build):
+    """``build()`` once per ``key`` (the settings' repr: equal settings share the inputs)."""
+    if key not in memo:
+        memo[key] = build()
+    return memo[key]
+
+
+def _hypotheses(runs: list[dict], count: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One network's hypotheses: transforms (H, 4, 4) local, scores (H,), inlier_counts (H,), each
+    orientation's best ``count`` (best_of_each_run), by descending score."""
+    order = best_of_each_run([run["scores"] for run in runs], count)
+    return (np.concatenate([run["transforms"] for run in runs])[order],
+            np.concatenate([run["scores"] for run in runs])[order],
+            np.concatenate([run["inlier_counts"] for run in runs])[order])
 
 
 def best_of_each_run(run_scores: list[np.ndarray], count: int) -> np.ndarray:

@@ -10,7 +10,7 @@ from pathlib import Path
 from mrg_pipeline.artefacts import NetworkWeights
 from mrg_pipeline.registry import non_key, stage
 
-from .checkpoint_io import DEFAULT_CHECKPOINT, weights_from_checkpoint
+from .checkpoint_io import DEFAULT_CHECKPOINT, SHIPPED_DIR, weights_from_checkpoint
 
 # Networks adapted to one robot (`+experiment=adapt`, plugins/adapt), relative to the directory
 # runs start from: <store>/<sha256 of the model file>/model.pt.
@@ -37,11 +37,23 @@ def adapted_checkpoint(model=None, store: str = ADAPTED_STORE) -> str:
     return str(path) if path is not None and path.is_file() else DEFAULT_CHECKPOINT
 
 
+def shipped_checkpoint(name: str) -> str:
+    """The path of the shipped checkpoint file ``name`` (plugins/mrg/checkpoints/), wherever the
+    package is installed; conf/mrg_weights/generality.yaml resolves through it."""
+    path = Path(SHIPPED_DIR) / name
+    if not path.is_file():
+        known = ", ".join(sorted(p.name for p in Path(SHIPPED_DIR).glob("*.pt")))
+        raise FileNotFoundError(f"mrg_shipped_checkpoint: no shipped checkpoint '{name}' in {SHIPPED_DIR}; shipped: {known}")
+    return str(path)
+
+
 def _register_resolver() -> None:
     from omegaconf import OmegaConf
 
     if not OmegaConf.has_resolver("mrg_checkpoint"):
         OmegaConf.register_new_resolver("mrg_checkpoint", adapted_checkpoint)
+    if not OmegaConf.has_resolver("mrg_shipped_checkpoint"):
+        OmegaConf.register_new_resolver("mrg_shipped_checkpoint", shipped_checkpoint)
 
 
 _register_resolver()

@@ -133,7 +133,7 @@ def test_unset_inference_settings_take_the_networks_own_and_set_ones_replace_the
     assert matching.inference_config(trained, MRGMatchingConfig(k=4, tau=0.6)).tau == 0.6
 
 
-@pytest.mark.parametrize("name", ["mrg_default.pt"])
+@pytest.mark.parametrize("name", ["mrg_default.pt", "mrg_generality.pt"])
 def test_shipped_checkpoints_store_the_inference_settings_the_stage_used_to_default_to(name):
     """The stage's inference settings that default to null (k, tau, ...) defaulted to MRGConfig's
     values before; the shipped networks were trained and stored with those, so a default run is
@@ -164,6 +164,49 @@ def test_experiment_mrg_drops_fpfh_and_draws_the_networks_matches(tmp_path):
     assert pipeline.nodes["estimator"].spec.name == "mrg_matching"
     assert pipeline.nodes["sim"].wiring["correspondences"] == [("estimator", "correspondences")]
     assert pipeline.nodes["sim"].config.correspondence_labels == ["dense"]
+
+
+def test_several_networks_each_propose_their_own_best_hypotheses(checkpoint, toy_preprocessed, tmp_path):
+    """Networks on the weights port, in wiring order: the hypotheses are each network's own (as
+    union_hypotheses joins estimators), the correspondences every network's, one pair per row pair."""
+    from plugins.estimators.union import UnionHypothesesConfig, union_hypotheses
+
+    torch.manual_seed(1)
+    other = tmp_path / "other.pt"
+    torch.save({"model": MRGNet(tiny_config()).state_dict(), "config": config_to_dict(tiny_config())}, other)
+    model, scene = toy_preprocessed["model_coarse"], toy_preprocessed["scene_coarse"]
+    config = _config(num_hypotheses=6)
+    first, second = (_match(path, config, model, scene) for path in (checkpoint, str(other)))
+    both = mrg_matching(config, model=model, scene=scene,
+                        weights=[weights_from_checkpoint(checkpoint), weights_from_checkpoint(str(other))])
+    joined = union_hypotheses(UnionHypothesesConfig(), [first["hypotheses"], second["hypotheses"]])["hypotheses"]
+    assert len(first["hypotheses"]) and len(second["hypotheses"])
+    assert not np.array_equal(first["hypotheses"].transforms[0], second["hypotheses"].transforms[0])
+    for name in ("transforms", "scores", "inlier_counts"):
+        assert np.array_equal(getattr(both["hypotheses"], name), getattr(joined, name)), name
+    pairs = {(m, s) for one in (first, second)
+             for m, s in zip(one["correspondences"].model_rows, one["correspondences"].scene_rows)}
+    got = both["correspondences"]
+    assert set(zip(got.model_rows, got.scene_rows)) == pairs and len(got) == len(pairs)
+    with pytest.raises(ValueError, match=r"mrg_matching.use_ram=False but the network 'other.pt' was trained"):
+        mrg_matching(dataclasses.replace(config, use_ram=False), model=model, scene=scene,
+                     weights=[weights_from_checkpoint(str(other))])
+
+
+def test_the_default_estimator_runs_both_shipped_networks_and_estimator_mrg_one(compose_config):
+    from mrg_pipeline.dag import build_pipeline
+
+    pipeline = build_pipeline(compose_config([]))
+    assert pipeline.nodes["estimator"].wiring["weights"] == [("mrg_weights", "weights"),
+                                                              ("mrg_weights_generality", "weights")]
+    assert Path(pipeline.nodes["mrg_weights_generality"].config.checkpoint) == \
+        Path(checkpoint_io.GENERALITY_CHECKPOINT)
+    single = build_pipeline(compose_config(["estimator=mrg"]))
+    assert single.nodes["estimator"].wiring["weights"] == [("mrg_weights", "weights")]
+    assert "mrg_weights_generality" not in single.nodes
+    trained = build_pipeline(compose_config(["+experiment=mrg_train"]))
+    assert trained.nodes["estimator"].wiring["weights"] == [("mrg_weights", "weights")]
+    assert trained.nodes["mrg_weights"].spec.name == "train_mrg"
 
 
 def test_precision_and_threads_settings():
@@ -326,7 +369,8 @@ def test_the_network_file_is_set_on_the_weights_node_and_the_old_spelling_names_
     from mrg_pipeline.dag import PipelineError, build_pipeline
 
     cfg = compose_config([])
-    assert "checkpoint" not in cfg.estimator and cfg.estimator.inputs.weights == "mrg_weights.weights"
+    assert "checkpoint" not in cfg.estimator
+    assert list(cfg.estimator.inputs.weights) == ["mrg_weights.weights", "mrg_weights_generality.weights"]
     with pytest.raises(UserError, match=r"^estimator.checkpoint is no setting of stage mrg_matching any more; "
                                         r"set mrg_weights.checkpoint=my.pt instead$"):
         check_moved_settings(["estimator.checkpoint=my.pt", "filter.theta=0.7"])
