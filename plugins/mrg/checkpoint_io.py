@@ -1,4 +1,4 @@
-"""The network's checkpoint files: the shipped one, reading a checkpoint into NetworkWeights, and
+"""The network's checkpoint files: the shipped ones, reading a checkpoint into NetworkWeights, and
 NetworkWeights into an MRGNet (built once per process and weights digest)."""
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ SHIPPED_DIR = str(Path(__file__).resolve().parent / "checkpoints")
 DEFAULT_CHECKPOINT = str(Path(SHIPPED_DIR) / "mrg_default.pt")
 # The second shipped network, run beside the first by default (conf/estimator/mrg_ensemble.yaml):
 # the first fine-tuned further on the whole arm catalogue (docs/training/mrg_generality/README.md, run 8).
-GENERALITY_CHECKPOINT = str(Path(SHIPPED_DIR) / "mrg_generality.pt")
+CATALOGUE_CHECKPOINT = str(Path(SHIPPED_DIR) / "mrg_catalogue.pt")
 
 
 def weights_from_checkpoint(path: str, field: str = "mrg_weights.checkpoint") -> NetworkWeights:

@@ -82,7 +82,9 @@ def test_a_contract_run_of_the_model_uses_it_and_its_manifest_names_it(compose_c
     cfg = compose_config([f"input.scene={scene}", f"input.model={robot_stl}"])
     assert Path(OmegaConf.to_container(cfg, resolve=True)["mrg_weights"]["checkpoint"]).resolve() == stored
     pipeline = build_pipeline(cfg)
-    assert pipeline.nodes["estimator"].wiring["weights"] == ("mrg_weights", "weights")
+    # the adapted network takes the first network's place; the catalogue network stays beside it
+    assert pipeline.nodes["estimator"].wiring["weights"] == [("mrg_weights", "weights"),
+                                                              ("mrg_weights_catalogue", "weights")]
     result = run_pipeline(pipeline, Cache(tmp_path / "cache"), requested=[], progress=False)
     stages = {row["name"]: row for row in result.manifest()["stages"]}
     assert Path(stages["mrg_weights"]["files"]["checkpoint"]).resolve() == stored

@@ -133,7 +133,7 @@ def test_unset_inference_settings_take_the_networks_own_and_set_ones_replace_the
     assert matching.inference_config(trained, MRGMatchingConfig(k=4, tau=0.6)).tau == 0.6
 
 
-@pytest.mark.parametrize("name", ["mrg_default.pt", "mrg_generality.pt"])
+@pytest.mark.parametrize("name", ["mrg_default.pt", "mrg_catalogue.pt"])
 def test_shipped_checkpoints_store_the_inference_settings_the_stage_used_to_default_to(name):
     """The stage's inference settings that default to null (k, tau, ...) defaulted to MRGConfig's
     values before; the shipped networks were trained and stored with those, so a default run is
@@ -198,12 +198,12 @@ def test_the_default_estimator_runs_both_shipped_networks_and_estimator_mrg_one(
 
     pipeline = build_pipeline(compose_config([]))
     assert pipeline.nodes["estimator"].wiring["weights"] == [("mrg_weights", "weights"),
-                                                              ("mrg_weights_generality", "weights")]
-    assert Path(pipeline.nodes["mrg_weights_generality"].config.checkpoint) == \
-        Path(checkpoint_io.GENERALITY_CHECKPOINT)
+                                                              ("mrg_weights_catalogue", "weights")]
+    assert Path(pipeline.nodes["mrg_weights_catalogue"].config.checkpoint) == \
+        Path(checkpoint_io.CATALOGUE_CHECKPOINT)
     single = build_pipeline(compose_config(["estimator=mrg"]))
     assert single.nodes["estimator"].wiring["weights"] == [("mrg_weights", "weights")]
-    assert "mrg_weights_generality" not in single.nodes
+    assert "mrg_weights_catalogue" not in single.nodes
     trained = build_pipeline(compose_config(["+experiment=mrg_train"]))
     assert trained.nodes["estimator"].wiring["weights"] == [("mrg_weights", "weights")]
     assert trained.nodes["mrg_weights"].spec.name == "train_mrg"
@@ -370,7 +370,7 @@ def test_the_network_file_is_set_on_the_weights_node_and_the_old_spelling_names_
 
     cfg = compose_config([])
     assert "checkpoint" not in cfg.estimator
-    assert list(cfg.estimator.inputs.weights) == ["mrg_weights.weights", "mrg_weights_generality.weights"]
+    assert list(cfg.estimator.inputs.weights) == ["mrg_weights.weights", "mrg_weights_catalogue.weights"]
     with pytest.raises(UserError, match=r"^estimator.checkpoint is no setting of stage mrg_matching any more; "
                                         r"set mrg_weights.checkpoint=my.pt instead$"):
         check_moved_settings(["estimator.checkpoint=my.pt", "filter.theta=0.7"])
