@@ -178,6 +178,11 @@ class ArticulateConfig:
     # ... but about the first joint's axis (the base's turn that joint undoes) this one: the base's
     # own surface decides how the arm's direction splits between the base and the joint.
     prior_yaw_rad: float = 0.3
+    # A rigid registration whose base axis leans from the world's vertical (up or down) by more than
+    # 1 and at most this many degrees is also fitted from the base stood upright, and the fit that
+    # explains more scan points is kept (robots are mounted level; a rigid model fitted to a posed
+    # arm leans with it). 0: off.
+    level_start_deg: float = 30.0
     min_points: int = 200           # scan points on the rigid model needed to try a fit
     crop_margin_m: float = 0.1      # scan points within the robot's reach plus this are looked at
     # The filter's candidates (fits its explained-scene bound rejected: an arm posed otherwise than

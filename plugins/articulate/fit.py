@@ -25,6 +25,12 @@ near it are moved into that frame once, and the unknowns are a correction C of t
    ``start_distance`` to ``inlier_distance``; q is clipped to the search range (within the URDF's
    limits) after each step.
 
+A rigid registration whose base leans from the vertical by a few degrees (up to
+``level_start_deg``) is fitted a second time from the base stood upright about its own origin, and
+the fit that explains more scan points is kept: robots are mounted level, and a rigid model fitted
+to an arm posed otherwise than its model file leans to meet the arm, which the base prior would
+keep.
+
 The Jacobian is analytic: a sample p moved by revolute joint a (axis u, through o) has
 dp/dq_a = u x (p - o); a prismatic one dp/dq_a = u; the base correction's rows are those of a
 rigid left perturbation.
@@ -65,6 +71,7 @@ class FitSettings:
     prior_yaw_rad: float
     min_points: int
     crop_margin_m: float
+    level_start_deg: float = 0.0
     workers: int = 1
 
 
@@ -88,6 +95,8 @@ YAW_MARGIN = 0.08
 MIN_SWEEP_SAMPLES = 150
 # The prior's scale: a correction of one prior sigma costs as much as a mean squared residual of this.
 PRIOR_SCALE_M = 0.005
+# A base leaning less than this from the vertical is upright (a rigid fit's own noise).
+LEVEL_MIN_DEG = 1.0
 
 
 class ArticulatedModel:
@@ -176,16 +185,60 @@ def fit_instance(model: ArticulatedModel, scene_points: np.ndarray, scene_normal
     inverse = np.linalg.inv(base)
     points = scene_points[near] @ inverse[:3, :3].T + inverse[:3, 3]
     normals = None if scene_normals is None else scene_normals[near] @ inverse[:3, :3].T
-    scan = _Scan(scene_tree, scene_normals, base)
 
-    identity = np.eye(4)
-    start = _explained(model, points, normals, identity, q0, settings)
+    start = _explained(model, points, normals, np.eye(4), q0, settings)
     if start[0] < settings.min_points:
         return _kept(rigid, f"rigid: {start[0]} scan points on the rigid model, fewer than "
                             f"min_points={settings.min_points}")
 
-    correction, q = identity.copy(), q0.copy()
     bounds = _bounds(model, settings)
+    fits = [_fit_from(model, scene_tree, scene_normals, base, points, normals, q0, settings, bounds)]
+    level = _levelled(base, settings.level_start_deg)
+    if level is not None:
+        # the rigid fit may lean with the arm's pose: also fit from the base stood upright (below)
+        inverse = np.linalg.inv(level)
+        fits.append(_fit_from(model, scene_tree, scene_normals, base @ level,
+                              points @ inverse[:3, :3].T + inverse[:3, 3],
+                              None if normals is None else normals @ inverse[:3, :3].T, q0, settings, bounds))
+    # the start that explains most scan points (the same scan points, each fit in its own frame);
+    # on a tie the rigid registration's own
+    transform, q, end = max(fits, key=lambda fit: fit[2][0])
+    if end[0] < start[0]:
+        return _kept(rigid, f"rigid: the articulated fit explains {end[0]} scan points, the rigid pose {start[0]}")
+    link_points, link_rms, confidence = end[1], end[2], end[3]
+    frames = transform[None] @ model.frames(q)
+    return InstanceFit(transform, q, frames, link_rms, link_points, confidence, True, "fitted")
+
+
+def _levelled(base: np.ndarray, max_tilt_deg: float) -> np.ndarray | None:
+    """(4, 4) the turn about the base frame's origin that stands ``base``'s z axis on the world's
+    vertical, up or down, when it leans from it by more than LEVEL_MIN_DEG and at most
+    ``max_tilt_deg``; None otherwise (an upright base, a wall mount, the start off).
+
+    Robots are mounted level (floors, pedestals, rails, ceilings), but a rigid model fitted to an arm
+    posed otherwise than its model file leans to meet the arm, and the base prior would hold that
+    lean. The turn is about the base's own origin, where it stands on its mount."""
+    axis = base[:3, 2]
+    vertical = np.array([0.0, 0.0, 1.0 if axis[2] >= 0 else -1.0])
+    tilt = np.degrees(np.arccos(np.clip(abs(axis[2]), -1.0, 1.0)))
+    if max_tilt_deg <= 0 or tilt <= LEVEL_MIN_DEG or tilt > max_tilt_deg:
+        return None
+    # the world turn taking the axis to the vertical, expressed in the base frame
+    cross = np.cross(axis, vertical)
+    turn = Rotation.from_rotvec(cross / np.linalg.norm(cross) * np.radians(tilt)).as_matrix()
+    level = np.eye(4)
+    level[:3, :3] = base[:3, :3].T @ turn @ base[:3, :3]
+    return level
+
+
+def _fit_from(model: ArticulatedModel, scene_tree: cKDTree, scene_normals, base: np.ndarray, points, normals,
+              q0: np.ndarray, settings: FitSettings, bounds: np.ndarray):
+    """The coarse-to-fine fit (module docstring) from the base prior ``base`` (4, 4), with the scan
+    points near the instance given in its frame. Returns (the fitted base pose (4, 4) scene-local, q,
+    ``_explained`` of the fit)."""
+    identity = np.eye(4)
+    scan = _Scan(scene_tree, scene_normals, base)
+    correction, q = identity.copy(), q0.copy()
     passes = max(settings.search_passes, 0)
     fine_iterations = max(settings.iterations // max(passes, 1), 1)
     for step in range(max(passes, 1)):
@@ -206,14 +259,7 @@ def fit_instance(model: ArticulatedModel, scene_points: np.ndarray, scene_normal
         first = settings.start_distance / shrink ** 0.5
         correction, q = _refine(model, points, normals, correction, q, settings, fine_iterations,
                                 max(first, settings.inlier_distance), bounds)
-
-    end = _explained(model, points, normals, correction, q, settings)
-    if end[0] < start[0]:
-        return _kept(rigid, f"rigid: the articulated fit explains {end[0]} scan points, the rigid pose {start[0]}")
-    link_points, link_rms, confidence = end[1], end[2], end[3]
-    transform = base @ correction
-    frames = transform[None] @ model.frames(q)
-    return InstanceFit(transform, q, frames, link_rms, link_points, confidence, True, "fitted")
+    return base @ correction, q, _explained(model, points, normals, correction, q, settings)
 
 
 class _Scan:

@@ -94,3 +94,23 @@ def test_mrg_matching_demo_cell(benchmark, demo_clouds, threads, precision):
     benchmark.extra_info["parts"] = _parts(config, model, scene)
     benchmark.extra_info["load_average"] = [round(value, 2) for value in os.getloadavg()]
     print("MRG", benchmark.extra_info)
+
+
+@pytest.mark.parametrize("networks", ["mrg_default.pt", "mrg_default.pt+mrg_catalogue.pt"])
+def test_mrg_matching_one_or_both_shipped_networks(benchmark, demo_clouds, networks):
+    """The default estimator runs both shipped networks (conf/estimator/mrg_ensemble.yaml); one
+    thread, float32, so the two rows compare on a loaded machine too."""
+    from pathlib import Path
+
+    from plugins.mrg.checkpoint_io import SHIPPED_DIR, weights_from_checkpoint
+    from plugins.mrg.matching import mrg_matching, MRGMatchingConfig
+
+    model, scene = demo_clouds
+    config = MRGMatchingConfig(threads=1, precision="float32")
+    weights = [weights_from_checkpoint(str(Path(SHIPPED_DIR) / name)) for name in networks.split("+")]
+    mrg_matching(config, model=model, scene=scene, weights=weights)  # builds the networks once
+    result = benchmark.pedantic(lambda: mrg_matching(config, model=model, scene=scene, weights=weights),
+                                rounds=3, iterations=1)
+    assert len(result["hypotheses"]) > 0
+    benchmark.extra_info["hypotheses"] = len(result["hypotheses"])
+    benchmark.extra_info["load_average"] = [round(value, 2) for value in os.getloadavg()]
