@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Dict, List, Optional
@@ -148,7 +149,6 @@ def _catalogue_kinematics(robot: str, name: str, samples: int) -> KinematicModel
             home[joint.name] = float(np.clip(given.get(joint.name, 0.0), low, high))
     # the meshes the generator drew the robot with (a catalogue spec may name the collision ones)
     model = _kinematic_model(urdf, str(path), home, int(samples), spec.geometry)
-    import dataclasses
 
     return dataclasses.replace(model, name=name)
 
@@ -181,7 +181,7 @@ class ArticulateConfig:
     # A rigid registration whose base axis leans from the world's vertical (up or down) by more than
     # 1 and at most this many degrees is also fitted from the base stood upright, and the fit that
     # explains more scan points is kept (robots are mounted level; a rigid model fitted to a posed
-    # arm leans with it). 0: off.
+    # arm leans with it). The filter's instances only, not its candidates. 0: off.
     level_start_deg: float = 30.0
     min_points: int = 200           # scan points on the rigid model needed to try a fit
     crop_margin_m: float = 0.1      # scan points within the robot's reach plus this are looked at
@@ -254,10 +254,14 @@ def articulate(config: ArticulateConfig, registrations: Registrations, kinematic
         normals = None if cloud.normals is None else cloud.normals.astype(np.float64)
         tree = cKDTree(local)
 
-        def fit(transform: np.ndarray):
+        # A candidate (a fit the filter rejected) is refitted from its own pose only: stood upright
+        # too, its second start finds poses on clutter that pass the bound.
+        candidate_settings = dataclasses.replace(settings, level_start_deg=0.0)
+
+        def fit(transform: np.ndarray, candidate: bool = False):
             base = transform.copy()
             base[:3, 3] -= cloud.origin
-            result = fit_instance(prepared, local, normals, tree, base, settings)
+            result = fit_instance(prepared, local, normals, tree, base, candidate_settings if candidate else settings)
             result.transform[:3, 3] += cloud.origin
             result.link_frames[:, :3, 3] += cloud.origin
             return result
@@ -325,7 +329,7 @@ def _rescued(config: ArticulateConfig, rows: list[dict], registrations: Registra
         start = surface.scene_rows(surface.place(rigid @ nominal_frames)[0])
         if len(start) == 0 or claimed[start].mean() > config.max_shared:
             continue  # the rigid fit lies on an instance already found
-        result = fit(candidates.transforms[c])
+        result = fit(candidates.transforms[c], candidate=True)
         if not result.fitted:
             continue
         verdict = surface.judge(origin[None] @ result.link_frames, result.transform[:3, 2])

@@ -162,3 +162,41 @@ def test_articulations_codec_roundtrip_with_link_frames(tmp_path):
         children = [__import__("json").loads(m.data)["child_frame_id"]
                     for _, _, m in make_reader(stream).iter_messages(topics=["/articulations/tf"])]
     assert children == [f"instance_{i:02d}/{link}" for i in (1, 2) for link in "abc"]
+
+
+def _tilted(pose: np.ndarray, degrees: float, axis) -> np.ndarray:
+    """``pose`` turned by ``degrees`` about a horizontal world ``axis`` through its origin."""
+    from scipy.spatial.transform import Rotation
+
+    turn = np.eye(4)
+    turn[:3, :3] = Rotation.from_rotvec(np.radians(degrees) * np.asarray(axis, float)).as_matrix()
+    out = pose.copy()
+    out[:3, :3] = turn[:3, :3] @ pose[:3, :3]
+    return out
+
+
+def _lean_deg(pose: np.ndarray) -> float:
+    return float(np.degrees(np.arccos(np.clip(pose[2, 2], -1.0, 1.0))))
+
+
+@pytest.mark.parametrize("level_start_deg, upright", [(30.0, True), (0.0, False)])
+def test_a_rigid_fit_leaning_with_the_arm_is_stood_upright(ur10, level_start_deg, upright):
+    """A posed UR10 standing on the floor whose rigid registration leans 12 deg (the rigid model
+    tilted to meet the arm): with the levelled start the fitted base stands within 1.5 deg of the
+    vertical and its joints are found; without it the base prior keeps most of the lean."""
+    rng = np.random.default_rng(11)
+    q = np.clip(ur10.nominal[ur10.actuated] + np.array([0.3, 0.45, -0.5, 0.5, 0.4, 0.3]),
+                *ur10.joint_limits[ur10.actuated].T)
+    scan = scan_robot(ur10, rng, q=q, base_error_m=0.0, base_error_deg=0.0)
+    leaning = _tilted(scan.pose, 12.0, [0.6, 0.8, 0.0])
+    cloud = PointCloud(scan.points, normals=scan.normals)
+    out = articulate(ArticulateConfig(level_start_deg=level_start_deg), _registrations([leaning]), ur10, [cloud])
+    fitted = out["registrations"].transforms[0]
+    if upright:
+        assert out["articulations"].fitted.tolist() == [True]
+        assert _lean_deg(fitted) <= 1.5
+        assert np.linalg.norm(fitted[:3, 3] - scan.pose[:3, 3]) < 0.02
+        error = np.rad2deg(np.abs(out["articulations"].joints[0] - scan.q))
+        assert np.median(error) <= 3.0, error
+    else:
+        assert _lean_deg(fitted) > 4.0
