@@ -161,6 +161,11 @@ class ArticulateConfig:
     # search_steps values across that range, search_passes times, the last around the current value.
     search_range: float = 0.8
     search_range_m: float = 0.1
+    # A revolute joint the fit leaves within a coarse step of its range's edge is searched again
+    # within +-search_range_max rad (and the URDF's limits), and the fit that explains more scan
+    # points is kept: an arm may stand beyond the range, but a wider range for every joint invites
+    # twin poses of symmetric links. The filter's instances only, not its candidates. <= search_range: off.
+    search_range_max: float = 1.6
     search_steps: int = 25
     search_passes: int = 3
     search_samples: int = 1000      # surface samples a sweep scores
@@ -254,9 +259,10 @@ def articulate(config: ArticulateConfig, registrations: Registrations, kinematic
         normals = None if cloud.normals is None else cloud.normals.astype(np.float64)
         tree = cKDTree(local)
 
-        # A candidate (a fit the filter rejected) is refitted from its own pose only: stood upright
-        # too, its second start finds poses on clutter that pass the bound.
-        candidate_settings = dataclasses.replace(settings, level_start_deg=0.0)
+        # A candidate (a fit the filter rejected) is fitted once, from its own pose and within the
+        # search range: given the second starts and searches too, it found poses on clutter that
+        # pass the bound.
+        candidate_settings = dataclasses.replace(settings, level_start_deg=0.0, search_range_max=0.0)
 
         def fit(transform: np.ndarray, candidate: bool = False):
             base = transform.copy()

@@ -25,6 +25,9 @@ near it are moved into that frame once, and the unknowns are a correction C of t
    ``start_distance`` to ``inlier_distance``; q is clipped to the search range (within the URDF's
    limits) after each step.
 
+A joint the fit leaves at the edge of its search range is searched again as far as
+``search_range_max``, and the fit that explains more scan points is kept.
+
 A rigid registration whose base leans from the vertical by a few degrees (up to
 ``level_start_deg``) is fitted a second time from the base stood upright about its own origin, and
 the fit that explains more scan points is kept: robots are mounted level, and a rigid model fitted
@@ -72,6 +75,7 @@ class FitSettings:
     min_points: int
     crop_margin_m: float
     level_start_deg: float = 0.0
+    search_range_max: float = 0.0
     workers: int = 1
 
 
@@ -191,18 +195,26 @@ def fit_instance(model: ArticulatedModel, scene_points: np.ndarray, scene_normal
         return _kept(rigid, f"rigid: {start[0]} scan points on the rigid model, fewer than "
                             f"min_points={settings.min_points}")
 
-    bounds = _bounds(model, settings)
-    fits = [_fit_from(model, scene_tree, scene_normals, base, points, normals, q0, settings, bounds)]
+    widths = _widths(model, settings)
+    starts = [(base, points, normals)]
     level = _levelled(base, settings.level_start_deg)
     if level is not None:
         # the rigid fit may lean with the arm's pose: also fit from the base stood upright (below)
         inverse = np.linalg.inv(level)
-        fits.append(_fit_from(model, scene_tree, scene_normals, base @ level,
-                              points @ inverse[:3, :3].T + inverse[:3, 3],
-                              None if normals is None else normals @ inverse[:3, :3].T, q0, settings, bounds))
+        starts.append((base @ level, points @ inverse[:3, :3].T + inverse[:3, 3],
+                       None if normals is None else normals @ inverse[:3, :3].T))
+    fits = [_fit_from(model, scene_tree, scene_normals, *one, q0, settings, widths) for one in starts]
     # the start that explains most scan points (the same scan points, each fit in its own frame);
     # on a tie the rigid registration's own
-    transform, q, end = max(fits, key=lambda fit: fit[2][0])
+    best = max(range(len(fits)), key=lambda i: fits[i][2][0])
+    edge = _at_the_edge(model, fits[best][1], widths, settings)
+    if edge.any():
+        # a joint the fit left at the edge of its search range may stand beyond it: search those
+        # joints again as far as search_range_max
+        wider = np.where(edge, settings.search_range_max, widths)
+        fits.append(_fit_from(model, scene_tree, scene_normals, *starts[best], q0, settings, wider))
+        best = max(range(len(fits)), key=lambda i: fits[i][2][0])
+    transform, q, end = fits[best]
     if end[0] < start[0]:
         return _kept(rigid, f"rigid: the articulated fit explains {end[0]} scan points, the rigid pose {start[0]}")
     link_points, link_rms, confidence = end[1], end[2], end[3]
@@ -231,11 +243,31 @@ def _levelled(base: np.ndarray, max_tilt_deg: float) -> np.ndarray | None:
     return level
 
 
+def _widths(model: ArticulatedModel, settings: FitSettings) -> np.ndarray:
+    """(A,) each joint's search range about its nominal value (rad, or m for a prismatic joint)."""
+    return np.where(model.prismatic, settings.search_range_m, settings.search_range)
+
+
+def _at_the_edge(model: ArticulatedModel, q: np.ndarray, widths: np.ndarray, settings: FitSettings) -> np.ndarray:
+    """(A,) bool: revolute joints whose fitted value lies within a coarse step of their search
+    range's edge, where the URDF's limits and search_range_max would let the range grow."""
+    if settings.search_range_max <= settings.search_range:
+        return np.zeros(len(q), bool)
+    step = 2.0 * widths / max(settings.search_steps - 1, 1)
+    offset = q - model.nominal
+    room_low = model.nominal - widths - model.limits[:, 0] > step
+    room_high = model.limits[:, 1] - (model.nominal + widths) > step
+    low = (offset <= -widths + step) & room_low
+    high = (offset >= widths - step) & room_high
+    return ~model.prismatic & (low | high)
+
+
 def _fit_from(model: ArticulatedModel, scene_tree: cKDTree, scene_normals, base: np.ndarray, points, normals,
-              q0: np.ndarray, settings: FitSettings, bounds: np.ndarray):
+              q0: np.ndarray, settings: FitSettings, widths: np.ndarray):
     """The coarse-to-fine fit (module docstring) from the base prior ``base`` (4, 4), with the scan
-    points near the instance given in its frame. Returns (the fitted base pose (4, 4) scene-local, q,
-    ``_explained`` of the fit)."""
+    points near the instance given in its frame, each joint searched within ``widths`` (A,) of its
+    nominal value. Returns (the fitted base pose (4, 4) scene-local, q, ``_explained`` of the fit)."""
+    bounds = _bounds(model, widths)
     identity = np.eye(4)
     scan = _Scan(scene_tree, scene_normals, base)
     correction, q = identity.copy(), q0.copy()
@@ -245,7 +277,7 @@ def _fit_from(model: ArticulatedModel, scene_tree: cKDTree, scene_normals, base:
         # the last sweep looks closer around the previous answer
         shrink = 3.0 if (step and step == passes - 1) else 1.0
         if passes:
-            q = _sweep(model, scan, points, normals, correction, q, settings, shrink, bounds)
+            q = _sweep(model, scan, points, normals, correction, q, settings, shrink, bounds, widths)
         if step == 0 and model.base_joint is not None:
             turn, q = _base_yaw(model, scan, correction, q, settings, bounds)
             if turn is not None:
@@ -297,11 +329,10 @@ def _compatible(model_normals: np.ndarray, scene_normals: np.ndarray | None, ind
     return np.abs(np.einsum("ij,ij->i", model_normals, scene_normals[index])) >= cos
 
 
-def _bounds(model: ArticulatedModel, settings: FitSettings) -> np.ndarray:
+def _bounds(model: ArticulatedModel, width: np.ndarray) -> np.ndarray:
     """(A, 2) the values the fit may give each joint: within the URDF's limits and within the search
-    range of the nominal configuration. A symmetric distal part (a wrist turned half a turn looks
-    alike) must not walk off to a twin pose pass by pass."""
-    width = np.where(model.prismatic, settings.search_range_m, settings.search_range)
+    range ``width`` (A,) of the nominal configuration. A symmetric distal part (a wrist turned half
+    a turn looks alike) must not walk off to a twin pose pass by pass."""
     low = np.maximum(model.limits[:, 0], model.nominal - width)
     high = np.minimum(model.limits[:, 1], model.nominal + width)
     return np.stack([low, np.maximum(high, low)], axis=1)
@@ -342,7 +373,7 @@ def _base_yaw(model: ArticulatedModel, scan: _Scan, correction, q, settings: Fit
 
 
 def _sweep(model: ArticulatedModel, scan: _Scan, points, normals, correction, q, settings: FitSettings,
-           shrink: float, bounds: np.ndarray):
+           shrink: float, bounds: np.ndarray, widths: np.ndarray):
     """One coarse pass along the chain (module docstring, step 1): a full pass tries the whole search
     range around the nominal value, a shrunk one a part of it around the current value."""
     q = q.copy()
@@ -354,7 +385,7 @@ def _sweep(model: ArticulatedModel, scan: _Scan, points, normals, correction, q,
         index = model.coarse[moved]
         if len(index) == 0:
             continue
-        width = (settings.search_range_m if model.prismatic[a] else settings.search_range) / shrink
+        width = widths[a] / shrink
         centre = model.nominal[a] if shrink == 1 else q[a]
         values = np.clip(centre + width * offsets, *bounds[a])
         batch = np.repeat(q[None], len(values), axis=0)

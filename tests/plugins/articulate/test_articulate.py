@@ -200,3 +200,21 @@ def test_a_rigid_fit_leaning_with_the_arm_is_stood_upright(ur10, level_start_deg
         assert np.median(error) <= 3.0, error
     else:
         assert _lean_deg(fitted) > 4.0
+
+
+@pytest.mark.parametrize("search_range_max, found", [(1.6, True), (0.0, False)])
+def test_a_joint_beyond_the_search_range_is_searched_again_further(ur10, search_range_max, found):
+    """The UR10's shoulder 1.2 rad from its home value, beyond the +-0.8 rad search range: the fit
+    leaves it at the range's edge, searches it again within +-1.6 rad and finds it (and the joints
+    after it) within 3 deg; without the second search it stays at the edge, 20+ deg off."""
+    rng = np.random.default_rng(4)
+    q = ur10.nominal[ur10.actuated].copy()
+    q[1] -= 1.2
+    scan = scan_robot(ur10, rng, q=np.clip(q, *ur10.joint_limits[ur10.actuated].T))
+    cloud = PointCloud(scan.points, normals=scan.normals)
+    out = articulate(ArticulateConfig(search_range_max=search_range_max), _registrations([scan.prior]), ur10, [cloud])
+    error = np.rad2deg(np.abs(out["articulations"].joints[0] - scan.q))
+    if found:
+        assert np.all(error[:5] <= 3.0), error      # wrist_3's flange is round: its angle is not observed
+    else:
+        assert error[1] > 20.0, error

@@ -89,9 +89,9 @@ def test_theta_sweep_reruns_only_filter_and_evaluate(warm, tmp_path):
     cfg = _compose(tmp_path / "cache", ["filter.theta=0.7"])
     from plugins.benchmark.benchmark import metrics_subgraph
 
-    # every node but the sources (input, kinematics, mrg_weights: not read when what reads them is
-    # cached), filter, articulate and evaluate
-    upstream = len(metrics_subgraph(cfg)[0]) - 6
+    # every node but the sources (input, kinematics, both networks' mrg_weights: not read when
+    # what reads them is cached), filter, articulate and evaluate
+    upstream = len(metrics_subgraph(cfg)[0]) - 7
     swept = run_benchmark(cfg, tmp_path / "run")
     assert all(s["stages_ran"] == 3 and s["stages_cached"] == upstream for s in swept["scenes"])
 

@@ -197,11 +197,11 @@ def test_table6_rows_train_one_network_per_k_and_the_extras_use_the_shipped_one(
     trained = {}
     for k in (4, 8, 16, 32, 48, 64):
         pipeline = build_pipeline(method_config(cfg, compare, f"k={k} trained at k", "filtered"))
-        assert pipeline.nodes["estimator"].wiring["weights"] == ("mrg_weights", "weights")
+        assert pipeline.nodes["estimator"].wiring["weights"] == [("mrg_weights", "weights")]
         assert pipeline.nodes["mrg_weights"].config.model.k == k and pipeline.nodes["estimator"].config.k is None
         trained[k] = json.dumps(pipeline.nodes["mrg_weights"].key_config(), sort_keys=True)
         shipped = build_pipeline(method_config(cfg, compare, f"k={k} shipped network", "filtered"))
-        assert shipped.nodes["estimator"].wiring["weights"] == ("mrg_weights", "weights")
+        assert shipped.nodes["estimator"].wiring["weights"] == [("mrg_weights", "weights")]
         assert shipped.nodes["mrg_weights"].spec.name == "mrg_weights" and shipped.nodes["estimator"].config.k == k
     assert len(set(trained.values())) == 6
 
@@ -220,7 +220,7 @@ def test_architecture_rows_train_their_own_network_with_the_rows_switches(tmp_pa
         pipeline = build_pipeline(row_cfg)
         estimator, trainer = pipeline.nodes["estimator"], pipeline.nodes["mrg_weights"]
         assert trainer.spec.name == "train_mrg"
-        assert estimator.wiring["weights"] == ("mrg_weights", "weights")
+        assert estimator.wiring["weights"] == [("mrg_weights", "weights")]
         # the inputs stay as conf/estimator/mrg.yaml wires them, the weights port included
         assert estimator.wiring["model"] == ("preprocess", "model_coarse")
         for name in ("use_ift", "use_ram", "use_nmm", "embedding_ram", "embedding_nmm"):
@@ -243,6 +243,6 @@ def test_mrg_train_experiment_feeds_the_trained_weights_to_the_matcher(tmp_path)
 
     pipeline = build_pipeline(cfg)
     assert pipeline.nodes["mrg_weights"].spec.name == "train_mrg"
-    assert pipeline.nodes["estimator"].wiring["weights"] == ("mrg_weights", "weights")
+    assert pipeline.nodes["estimator"].wiring["weights"] == [("mrg_weights", "weights")]
     assert "correspondences" not in pipeline.nodes
     assert pipeline.nodes["mrg_weights"].config.epochs == 25
