@@ -25,15 +25,12 @@ import sys
 import time
 
 import numpy as np
-from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 from scipy.spatial import cKDTree
 
 from mrg_pipeline.artefacts import GroundTruth, Registrations
-from plugins.benchmark.benchmark import benchmark_config, metrics_subgraph, scene_config, synthetic_scenes
-from mrg_pipeline.cache import Cache
-from mrg_pipeline.cli import resolve_cache_dir
-from mrg_pipeline.config import conf_dir, register_schemas
+from plugins.benchmark.benchmark import metrics_subgraph, scene_config
+from plugins.benchmark.split import open_split
 from mrg_pipeline.dag import build_pipeline
 from mrg_pipeline.geometry import model_diameter, pairwise_add, rotation_error_deg, transform_points, world_to_local
 from mrg_pipeline.runner import run_pipeline
@@ -48,14 +45,8 @@ SEEDS = (256, 64, 16)
 
 def scenes_and_outputs(overrides: list[str], nodes: list[str]):
     """Yield (scene, outputs of ``nodes``, the scene's resolved config) for every benchmark scene."""
-    register_schemas()
-    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
-        cfg = compose("config", overrides=["+experiment=benchmark", "progress=false", *overrides])
-    bench = benchmark_config(cfg.benchmark)
-    cache = Cache(resolve_cache_dir(cfg.cache.dir))
-    scenes, _ = synthetic_scenes(bench, cache.directory, progress=False)
-    if bench.max_scenes > 0:
-        scenes = scenes[: bench.max_scenes]
+    split = open_split(overrides)
+    cfg, bench, cache, scenes = split.cfg, split.bench, split.cache, split.scenes
     for scene in scenes:
         scene_cfg = scene_config(cfg, bench.input_node, scene)
         entries, _ = metrics_subgraph(scene_cfg)

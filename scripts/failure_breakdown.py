@@ -22,17 +22,13 @@ import collections
 import sys
 
 import numpy as np
-from hydra import compose, initialize_config_dir
 
 from mrg_pipeline.artefacts import GroundTruth
-from mrg_pipeline.cache import Cache
-from mrg_pipeline.cli import resolve_cache_dir
-from mrg_pipeline.config import conf_dir, register_schemas
 from mrg_pipeline.dag import build_pipeline
 from mrg_pipeline.geometry import rotation_error_deg, transform_points
 from mrg_pipeline.runner import run_pipeline
-from plugins.benchmark.benchmark import (benchmark_config, metrics_subgraph, scene_config, synthetic_scenes,
-                                         visible_points)
+from plugins.benchmark.benchmark import metrics_subgraph, scene_config, visible_points
+from plugins.benchmark.split import open_split
 from plugins.dataset.synthetic.format import read_index, read_scene_file
 from plugins.evaluate.metrics import (VISIBILITY_EDGES, VISIBLE_POINTS_EDGES, EvaluateConfig, bucket_index,
                                       bucket_labels)
@@ -54,16 +50,10 @@ def _errors(predicted: np.ndarray, truth: np.ndarray) -> tuple[np.ndarray, np.nd
 def main(prefix: str, overrides: list[str]) -> None:
     from scipy.spatial import cKDTree
 
-    register_schemas()
-    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
-        cfg = compose("config", overrides=["+experiment=benchmark", "progress=false", *overrides])
+    split = open_split(overrides)
+    cfg, bench, cache, scenes = split.cfg, split.bench, split.cache, split.scenes
     thresholds = EvaluateConfig()
-    bench = benchmark_config(cfg.benchmark)
-    cache = Cache(resolve_cache_dir(cfg.cache.dir))
-    scenes, info = synthetic_scenes(bench, cache.directory, progress=False)
-    records = {r["scene_id"]: r for r in read_index(info["root"])["scenes"]}
-    if bench.max_scenes > 0:
-        scenes = scenes[: bench.max_scenes]
+    records = {r["scene_id"]: r for r in read_index(split.info["root"])["scenes"]}
     rows, false_rows = [], []
     for scene in scenes:
         record = records[scene.scene_id]

@@ -19,14 +19,11 @@ from __future__ import annotations
 import sys
 
 import numpy as np
-from hydra import compose, initialize_config_dir
 
 from mrg_pipeline.artefacts import GroundTruth
-from plugins.benchmark.benchmark import benchmark_config, metrics_subgraph, scene_config, synthetic_scenes
+from plugins.benchmark.benchmark import metrics_subgraph, scene_config
+from plugins.benchmark.split import open_split
 from plugins.dataset.synthetic.format import read_index
-from mrg_pipeline.cache import Cache
-from mrg_pipeline.cli import resolve_cache_dir
-from mrg_pipeline.config import conf_dir, register_schemas
 from mrg_pipeline.dag import build_pipeline
 from mrg_pipeline.geometry import rotation_error_deg, transform_points, world_to_local
 from mrg_pipeline.runner import run_pipeline
@@ -48,22 +45,14 @@ def main(arguments: list[str]) -> None:
             mounts = [float(value) for value in argument.split("=", 1)[1].split(",")]
         else:
             overrides.append(argument)
-    register_schemas()
-    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
-        cfg = compose("config", overrides=["+experiment=benchmark", "progress=false",
-                                           f"filter.min_overlap={low}",
-                                           f"filter.min_overlap_explained={low}", *overrides])
+    split = open_split([f"filter.min_overlap={low}", f"filter.min_overlap_explained={low}", *overrides])
+    cfg, bench, cache, scenes = split.cfg, split.bench, split.cache, split.scenes
     defaults = FilterOptimizeConfig(**{name: value for name, value in cfg.filter.items()
                                         if name in FilterOptimizeConfig.__dataclass_fields__ and name not in
                                         ("min_overlap", "min_overlap_explained")})
 
     thresholds = EvaluateConfig()  # the paper's success thresholds, as the benchmark counts them
-    bench = benchmark_config(cfg.benchmark)
-    cache = Cache(resolve_cache_dir(cfg.cache.dir))
-    scenes, info = synthetic_scenes(bench, cache.directory, progress=False)
-    records = {r["scene_id"]: r for r in read_index(info["root"])["scenes"]}
-    if bench.max_scenes > 0:
-        scenes = scenes[: bench.max_scenes]
+    records = {r["scene_id"]: r for r in read_index(split.info["root"])["scenes"]}
     print("scene tier overlap unexplained_ratio true_fit bound kept inliers rmse_mm score visible_fraction "
           "near_robot near_te_m near_re_deg joint_spread",
           *[f"unexplained_mount{value:g}" for value in mounts])

@@ -17,14 +17,11 @@ from __future__ import annotations
 import sys
 
 import numpy as np
-from hydra import compose, initialize_config_dir
 from scipy.spatial import cKDTree
 
 from mrg_pipeline.artefacts import GroundTruth
-from plugins.benchmark.benchmark import benchmark_config, metrics_subgraph, scene_config, synthetic_scenes
-from mrg_pipeline.cache import Cache
-from mrg_pipeline.cli import resolve_cache_dir
-from mrg_pipeline.config import conf_dir, register_schemas
+from plugins.benchmark.benchmark import metrics_subgraph, scene_config
+from plugins.benchmark.split import open_split
 from mrg_pipeline.dag import build_pipeline
 from mrg_pipeline.geometry import invert_transform, rotation_error_deg, transform_points
 from mrg_pipeline.runner import run_pipeline
@@ -51,12 +48,8 @@ def oracle_fit(pose: np.ndarray, model: np.ndarray, normals: np.ndarray, points:
 
 
 def main(out: str, overrides: list[str]) -> None:
-    register_schemas()
-    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
-        cfg = compose("config", overrides=["+experiment=benchmark", "progress=false", *overrides])
-    bench = benchmark_config(cfg.benchmark)
-    cache = Cache(resolve_cache_dir(cfg.cache.dir))
-    scenes, _ = synthetic_scenes(bench, cache.directory, progress=False)
+    split = open_split(overrides)
+    cfg, bench, cache, scenes = split.cfg, split.bench, split.cache, split.scenes
     with open(out, "w") as table:
         table.write("scene tier j te_pipe re_pipe te_oracle re_oracle d_pipe_oracle ex ey ez ox oy oz npts\n")
         for scene in scenes:

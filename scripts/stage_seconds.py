@@ -14,29 +14,20 @@ import collections
 import sys
 
 import numpy as np
-from hydra import compose, initialize_config_dir
 
-from mrg_pipeline.cache import Cache
-from mrg_pipeline.cli import resolve_cache_dir
-from mrg_pipeline.config import conf_dir, register_schemas
 from mrg_pipeline.dag import build_pipeline
 from mrg_pipeline.runner import run_pipeline
-from plugins.benchmark.benchmark import benchmark_config, metrics_subgraph, scene_config, synthetic_scenes
+from plugins.benchmark.benchmark import metrics_subgraph, scene_config
+from plugins.benchmark.split import open_split
 
 
 def main(overrides: list[str]) -> None:
-    register_schemas()
-    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
-        cfg = compose("config", overrides=["+experiment=benchmark", "progress=false", *overrides])
-    bench = benchmark_config(cfg.benchmark)
-    cache = Cache(resolve_cache_dir(cfg.cache.dir))
-    scenes, _ = synthetic_scenes(bench, cache.directory, progress=False)
-    if bench.max_scenes > 0:
-        scenes = scenes[: bench.max_scenes]
+    split = open_split(overrides)
+    cache, scenes = split.cache, split.scenes
     seconds: dict[str, list[float]] = collections.defaultdict(list)
     totals = []
     for scene in scenes:
-        entries, _ = metrics_subgraph(scene_config(cfg, bench.input_node, scene))
+        entries, _ = metrics_subgraph(scene_config(split.cfg, split.bench.input_node, scene))
         pipeline = build_pipeline(entries)
         result = run_pipeline(pipeline, cache, requested=list(pipeline.nodes), progress=False)
         total = 0.0
