@@ -29,11 +29,16 @@ def ur10():
     return read_urdf_kinematics(str(resolve_urdf(BUILTIN_ROBOTS["ur10"])), joints=UR10_HOME, name="ur10")
 
 
-def _one(model, seed):
+# the default, and the fit from the rigid registration alone (no levelled start, no second search
+# of a joint left at its range's edge): what those two cost and give
+CONFIGS = {"default": ArticulateConfig(), "one start": ArticulateConfig(level_start_deg=0.0, search_range_max=0.0)}
+
+
+def _one(model, seed, config):
     scan = scan_robot(model, np.random.default_rng(seed))
     registrations = Registrations(scan.prior[None], [1.0], [1.0], [0.0], [1])
     started = time.process_time()
-    out = articulate(ArticulateConfig(), registrations, model, [PointCloud(scan.points, normals=scan.normals)])
+    out = articulate(config, registrations, model, [PointCloud(scan.points, normals=scan.normals)])
     seconds = time.process_time() - started
     found = out["articulations"]
     points = np.bincount(scan.labels[scan.labels >= 0], minlength=len(model.link_names))
@@ -44,16 +49,18 @@ def _one(model, seed):
     return error, observed, seconds, translation, bool(found.fitted[0])
 
 
-def test_joint_errors_and_seconds_per_instance(ur10, benchmark):
+@pytest.mark.parametrize("name", list(CONFIGS))
+def test_joint_errors_and_seconds_per_instance(ur10, benchmark, name):
     torch = pytest.importorskip("torch")
     torch.set_num_threads(1)
-    rows = [_one(ur10, seed) for seed in range(SCANS)]
+    config = CONFIGS[name]
+    rows = [_one(ur10, seed, config) for seed in range(SCANS)]
     errors = np.concatenate([e[o] for e, o, *_ in rows])
     seconds = np.array([r[2] for r in rows])
     names = [ur10.joint_names[j] for j in ur10.actuated]
     per_joint = {n: np.round(np.median([e[k] for e, o, *_ in rows if o[k]]), 2) if any(o[k] for _, o, *_ in rows)
                  else None for k, n in enumerate(names)}
-    print(f"\n{SCANS} scans, {len(errors)} joints with >= 200 points: median {np.median(errors):.2f} deg, "
+    print(f"\n{name}: {SCANS} scans, {len(errors)} joints with >= 200 points: median {np.median(errors):.2f} deg, "
           f"p90 {np.percentile(errors, 90):.2f} deg, max {errors.max():.2f} deg; fitted {sum(r[4] for r in rows)}/"
           f"{SCANS}; CPU s per instance mean {seconds.mean():.2f}, max {seconds.max():.2f}; base translation "
           f"error median {np.median([r[3][0] for r in rows]) * 100:.1f} -> "
@@ -63,7 +70,7 @@ def test_joint_errors_and_seconds_per_instance(ur10, benchmark):
     scan = scan_robot(ur10, np.random.default_rng(0))
     registrations = Registrations(scan.prior[None], [1.0], [1.0], [0.0], [1])
     cloud = PointCloud(scan.points, normals=scan.normals)
-    benchmark.pedantic(articulate, args=(ArticulateConfig(), registrations, ur10, [cloud]), rounds=3, iterations=1)
+    benchmark.pedantic(articulate, args=(config, registrations, ur10, [cloud]), rounds=3, iterations=1)
     assert np.median(errors) <= 2.0 and np.percentile(errors, 90) <= 5.0
 
 
