@@ -259,9 +259,11 @@ def _touched(call: dict, truth: GroundTruth, model_points: np.ndarray, scene_ori
 
 
 def ihg_study(overrides: list[str]) -> None:
+    from plugins.mrg.checkpoint_io import weights_from_checkpoint
     from plugins.mrg.matching import mrg_matching, MRGMatchingConfig
 
     thresholds = EvaluateConfig()
+    weights = None  # the network of the mrg_weights node (estimator=mrg runs it alone), read once
     rows: dict[tuple[int, bool], dict] = {}
     for scene, outputs, scene_cfg, input_node in scenes_and_outputs(overrides, ["preprocess"]):
         truth = _truth(outputs, input_node)
@@ -269,6 +271,8 @@ def ihg_study(overrides: list[str]) -> None:
         values = {k: v for k, v in OmegaConf.to_container(scene_cfg.estimator, resolve=True).items()
                   if k not in ("stage", "inputs")}
         base = MRGMatchingConfig(**{**values, "threads": 1})
+        if weights is None:
+            weights = weights_from_checkpoint(OmegaConf.to_container(scene_cfg.mrg_weights, resolve=True)["checkpoint"])
         filter_config = _filter_config(scene_cfg)
         model_points = args["model"].points.astype(np.float64)
         for seeds in SEEDS:
@@ -276,7 +280,8 @@ def ihg_study(overrides: list[str]) -> None:
                 config = dataclasses.replace(base, num_correspondences=seeds, use_ihg=use_ihg)
                 tick = time.perf_counter()
                 with HypothesisRecorder() as recorder:
-                    hypotheses = mrg_matching(config, model=args["model"], scene=args["scene"])["hypotheses"]
+                    hypotheses = mrg_matching(config, model=args["model"], scene=args["scene"],
+                                              weights=weights)["hypotheses"]
                 network = time.perf_counter() - tick
                 registrations = fo.filter_optimize(filter_config, hypotheses=hypotheses, **args)["registrations"]
                 call = recorder.calls[0]
