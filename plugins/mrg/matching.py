@@ -122,7 +122,7 @@ def _check(config: MRGMatchingConfig) -> None:
     inputs={"model": PointCloud, "scene": PointCloud, "weights": NetworkWeights},
     outputs={"hypotheses": InstanceHypotheses, "correspondences": Correspondences},
     config=MRGMatchingConfig,
-    # several networks: each proposes, the filter verifies every proposal (conf/estimator/mrg.yaml)
+    # several networks: each proposes, the filter verifies every proposal (conf/estimator/mrg_ensemble.yaml)
     fan_in=("weights",),
     # the network's file is the weights node's setting (conf/mrg_weights/default.yaml)
     moved_fields={"checkpoint": "mrg_weights.checkpoint"},
@@ -168,7 +168,7 @@ def mrg_matching(config: MRGMatchingConfig, model: PointCloud, scene: PointCloud
 
     local = np.concatenate([p[0] for p in proposals]).reshape(-1, 4, 4)
     transforms = local_to_world(local, model.origin, scene.origin)
-    hypotheses = InstanceHypotheses(transforms.reshape(-1, 4, 4), np.concatenate([p[1] for p in proposals]),
+    hypotheses = InstanceHypotheses(transforms, np.concatenate([p[1] for p in proposals]),
                                     np.concatenate([p[2] for p in proposals]))
 
     model_rows = np.concatenate([run["model_rows"] for run in matches])

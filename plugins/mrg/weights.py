@@ -39,7 +39,7 @@ def adapted_checkpoint(model=None, store: str = ADAPTED_STORE) -> str:
 
 def shipped_checkpoint(name: str) -> str:
     """The path of the shipped checkpoint file ``name`` (plugins/mrg/checkpoints/), wherever the
-    package is installed; conf/mrg_weights/generality.yaml resolves through it."""
+    package is installed; conf/mrg_weights/catalogue.yaml resolves through it."""
     path = Path(SHIPPED_DIR) / name
     if not path.is_file():
         known = ", ".join(sorted(p.name for p in Path(SHIPPED_DIR).glob("*.pt")))
