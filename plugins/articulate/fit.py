@@ -168,10 +168,13 @@ class ArticulatedModel:
         samples = self.samples if index is None else self.samples[index]
         normals = self.normals if index is None else self.normals[index]
         world = correction[None] @ frames if frames.ndim == 3 else correction @ frames
-        chosen = world[..., link, :, :]
-        rotation, translation = chosen[..., :3, :3], chosen[..., :3, 3]
-        points = np.einsum("...ij,...j->...i", rotation, samples) + translation
-        return points, np.einsum("...ij,...j->...i", rotation, normals)
+        chosen = world[..., link, :3, :]
+        # R s as three column products: einsum's generic broadcasting loop is several times slower here
+        columns = [chosen[..., :, c] for c in range(3)]
+        points = chosen[..., :, 3] + columns[0] * samples[:, 0:1] + columns[1] * samples[:, 1:2] \
+            + columns[2] * samples[:, 2:3]
+        turned = columns[0] * normals[:, 0:1] + columns[1] * normals[:, 1:2] + columns[2] * normals[:, 2:3]
+        return points, turned
 
 
 def fit_instance(model: ArticulatedModel, scene_points: np.ndarray, scene_normals: np.ndarray | None,
@@ -203,7 +206,7 @@ def fit_instance(model: ArticulatedModel, scene_points: np.ndarray, scene_normal
         inverse = np.linalg.inv(level)
         starts.append((base @ level, points @ inverse[:3, :3].T + inverse[:3, 3],
                        None if normals is None else normals @ inverse[:3, :3].T))
-    fits = [_fit_from(model, scene_tree, scene_normals, *one, q0, settings, widths) for one in starts]
+    fits = [_fit_from(model, *one, q0, settings, widths) for one in starts]
     # the start that explains most scan points (the same scan points, each fit in its own frame);
     # on a tie the rigid registration's own
     best = max(range(len(fits)), key=lambda i: fits[i][2][0])
@@ -212,7 +215,7 @@ def fit_instance(model: ArticulatedModel, scene_points: np.ndarray, scene_normal
         # a joint the fit left at the edge of its search range may stand beyond it: search those
         # joints again as far as search_range_max
         wider = np.where(edge, settings.search_range_max, widths)
-        fits.append(_fit_from(model, scene_tree, scene_normals, *starts[best], q0, settings, wider))
+        fits.append(_fit_from(model, *starts[best], q0, settings, wider))
         best = max(range(len(fits)), key=lambda i: fits[i][2][0])
     transform, q, end = fits[best]
     if end[0] < start[0]:
@@ -262,14 +265,14 @@ def _at_the_edge(model: ArticulatedModel, q: np.ndarray, widths: np.ndarray, set
     return ~model.prismatic & (low | high)
 
 
-def _fit_from(model: ArticulatedModel, scene_tree: cKDTree, scene_normals, base: np.ndarray, points, normals,
-              q0: np.ndarray, settings: FitSettings, widths: np.ndarray):
+def _fit_from(model: ArticulatedModel, base: np.ndarray, points, normals, q0: np.ndarray, settings: FitSettings,
+              widths: np.ndarray):
     """The coarse-to-fine fit (module docstring) from the base prior ``base`` (4, 4), with the scan
     points near the instance given in its frame, each joint searched within ``widths`` (A,) of its
     nominal value. Returns (the fitted base pose (4, 4) scene-local, q, ``_explained`` of the fit)."""
     bounds = _bounds(model, widths)
     identity = np.eye(4)
-    scan = _Scan(scene_tree, scene_normals, base)
+    scan = _Scan(points, normals)
     correction, q = identity.copy(), q0.copy()
     passes = max(settings.search_passes, 0)
     fine_iterations = max(settings.iterations // max(passes, 1), 1)
@@ -286,7 +289,7 @@ def _fit_from(model: ArticulatedModel, scene_tree: cKDTree, scene_normals, base:
                 inverse = np.linalg.inv(turn)
                 points = points @ inverse[:3, :3].T + inverse[:3, 3]
                 normals = None if normals is None else normals @ inverse[:3, :3].T
-                scan = _Scan(scene_tree, scene_normals, base)
+                scan = _Scan(points, normals)
                 correction = identity.copy()
         first = settings.start_distance / shrink ** 0.5
         correction, q = _refine(model, points, normals, correction, q, settings, fine_iterations,
@@ -295,20 +298,21 @@ def _fit_from(model: ArticulatedModel, scene_tree: cKDTree, scene_normals, base:
 
 
 class _Scan:
-    """Nearest scan points of points given in the instance's frame, through the whole scene's tree."""
+    """Nearest scan points of points given in the instance's frame: a tree over the scan points within
+    the robot's reach (and crop margin) of its base, in that frame. The samples stay within the reach
+    of the corrected base, so for hits within a few centimetres these are the whole scene's nearest
+    points, in a smaller tree."""
 
-    def __init__(self, tree: cKDTree, normals: np.ndarray | None, base: np.ndarray) -> None:
-        self.tree, self.normals, self.base = tree, normals, base
+    def __init__(self, points: np.ndarray, normals: np.ndarray | None) -> None:
+        self.tree, self.normals = cKDTree(points), normals
 
     def hits(self, points: np.ndarray, normals: np.ndarray, distance: float, settings: FitSettings) -> np.ndarray:
         """(...,) bool: a scan point lies within ``distance`` of each point, its normal agreeing."""
-        rotation, translation = self.base[:3, :3], self.base[:3, 3]
-        flat = points.reshape(-1, 3) @ rotation.T + translation
-        d, nearest = self.tree.query(flat, distance_upper_bound=distance, workers=settings.workers)
+        d, nearest = self.tree.query(points.reshape(-1, 3), distance_upper_bound=distance, workers=settings.workers)
         hit = np.isfinite(d)
         if self.normals is not None:
-            turned = normals.reshape(-1, 3)[hit] @ rotation.T
-            hit[hit] = np.abs(np.einsum("ij,ij->i", turned, self.normals[nearest[hit]])) >= settings.normal_cos
+            agree = np.einsum("ij,ij->i", normals.reshape(-1, 3)[hit], self.normals[nearest[hit]])
+            hit[hit] = np.abs(agree) >= settings.normal_cos
         return hit.reshape(points.shape[:-1])
 
 
@@ -360,8 +364,8 @@ def _base_yaw(model: ArticulatedModel, scan: _Scan, correction, q, settings: Fit
     moves[:, :3, 3] = centre - np.einsum("tij,j->ti", rotations, centre)
     index = model.base_samples
     posed, posed_normals = model.posed(frames, np.eye(4), index)
-    turned = np.einsum("tij,pj->tpi", moves[:, :3, :3], posed) + moves[:, None, :3, 3]
-    turned_normals = np.einsum("tij,pj->tpi", moves[:, :3, :3], posed_normals)
+    turned = posed @ moves[:, :3, :3].transpose(0, 2, 1) + moves[:, None, :3, 3]
+    turned_normals = posed_normals @ moves[:, :3, :3].transpose(0, 2, 1)
     score = scan.hits(turned, turned_normals, settings.inlier_distance, settings).mean(axis=1)
     current = score[int(np.argmin(np.abs(turns)))]
     best = int(np.argmax(score - 1e-6 * np.abs(turns)))

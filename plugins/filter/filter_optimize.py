@@ -221,7 +221,8 @@ class _Overlap:
         out = []
         for start in range(0, len(transforms), per_batch):
             chunk = np.asarray(transforms[start:start + per_batch], np.float64)
-            placed = np.einsum("hij,nj->hni", chunk[:, :3, :3], self.model) + chunk[:, None, :3, 3]
+            # p R^T + t as transform_points does, one matrix product per hypothesis (einsum's broadcast loop is far slower)
+            placed = self.model @ chunk[:, :3, :3].transpose(0, 2, 1) + chunk[:, None, :3, 3]
             d, _ = self._query(placed.reshape(-1, 3), self.distance)
             out.append(np.isfinite(d).reshape(len(chunk), -1).sum(axis=1) / len(self.model))
         return np.concatenate(out) if out else np.zeros(0)

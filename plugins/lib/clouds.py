@@ -12,6 +12,16 @@ from scipy.spatial import cKDTree
 
 from .voxels import majority_labels, voxel_grid, voxel_means
 
+# Rows per block of orient_away_from_local_centroid's neighbourhood means.
+CENTROID_BLOCK = 8192
+
+
+def scan_tree(points: np.ndarray) -> cKDTree:
+    """A KD-tree over a scan's points (N, 3) for many-neighbour queries of the whole cloud: split at
+    sliding midpoints rather than medians, which builds faster and answers k-nearest queries faster on
+    a scan's uneven density; the neighbours found are the same."""
+    return cKDTree(points, balanced_tree=False)
+
 
 def finite_rows(*arrays: np.ndarray | None) -> np.ndarray:
     """(N,) bool: rows where every given float array is finite (None arrays are ignored)."""
@@ -118,7 +128,7 @@ def statistical_outliers(points: np.ndarray, neighbours: int, std_ratio: float, 
     """(N,) bool keep-mask: mean distance to ``neighbours`` NNs within mean + std_ratio * std of all points."""
     if len(points) <= neighbours:
         return np.ones(len(points), bool)
-    distances, _ = cKDTree(points).query(points, k=neighbours + 1, workers=workers)
+    distances, _ = scan_tree(points).query(points, k=neighbours + 1, workers=workers)
     mean_distance = distances[:, 1:].mean(axis=1)
     return mean_distance <= mean_distance.mean() + std_ratio * mean_distance.std()
 
@@ -146,8 +156,13 @@ def orient_away_from_local_centroid(
     CAD surface and its partial scan.
     """
     k = int(min(max(neighbours, 2), len(points)))
-    _, index = cKDTree(points).query(points, k=k, workers=workers)
-    centroid = points[index.reshape(-1)].reshape(len(points), k, 3).mean(axis=1)
+    _, index = scan_tree(points).query(points, k=k, workers=workers)
+    centroid = np.empty((len(points), 3))
+    # in blocks of rows: the gathered (rows, k, 3) neighbourhoods stay in cache instead of one
+    # (N, k, 3) array the size of the cloud times k; each row's mean is the same sum either way
+    for start in range(0, len(points), CENTROID_BLOCK):
+        rows = index[start:start + CENTROID_BLOCK]
+        centroid[start:start + len(rows)] = points[rows].mean(axis=1)
     flip = np.einsum("ij,ij->i", normals, points - centroid) < 0
     return np.where(flip[:, None], -normals, normals)
 
@@ -163,7 +178,7 @@ def orient_like_reference(
     workers: int = 1,
 ) -> np.ndarray:
     """Flip normals to agree with the nearest already-oriented reference normal (fine from coarse)."""
-    _, nearest = cKDTree(reference_points).query(points, k=1, workers=workers)
+    _, nearest = scan_tree(reference_points).query(points, k=1, workers=workers)
     flip = np.einsum("ij,ij->i", normals, reference_normals[nearest]) < 0
     return np.where(flip[:, None], -normals, normals)
 

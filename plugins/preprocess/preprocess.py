@@ -9,7 +9,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from mrg_pipeline.artefacts import PointCloud, TriangleMesh
 from mrg_pipeline.registry import non_key, stage
@@ -133,8 +132,10 @@ def _scene(config: PreprocessConfig, scene: PointCloud, rng: np.random.Generator
         )
     # The fine cloud inherits the outlier decision of its nearest coarse point, so both clouds drop
     # the same stray returns; the floor plane is applied to fine points directly (sharper edge).
-    _, nearest = cKDTree(coarse).query(fine, k=1, workers=config.workers)
-    fine_keep = inlier[nearest] & off_floor(fine)
+    # Floor points first: they are most of a cell's scan and need no nearest coarse point.
+    fine_keep = off_floor(fine)
+    _, nearest = ops.scan_tree(coarse).query(fine[fine_keep], k=1, workers=config.workers)
+    fine_keep[fine_keep] = inlier[nearest]
 
     coarse, coarse_colors, coarse_labels = (
         coarse[coarse_keep], None if coarse_colors is None else coarse_colors[coarse_keep],
