@@ -12,8 +12,6 @@ from __future__ import annotations
 
 import json
 import os
-import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -22,7 +20,7 @@ import pytest
 from mrg_pipeline.cache import Cache, active_cache
 
 from .export_workload import build_workload, stage_inputs
-from .old_new import old_new_summary
+from .old_new import old_new_summary, run_worker
 
 ROOT = Path(__file__).resolve().parents[2]
 ROUNDS = 5
@@ -64,10 +62,7 @@ def test_report(benchmark, workload):
 
 
 def _worker(tree: Path, workload: Path, cache_dir: Path) -> dict:
-    environment = {**os.environ, "PYTHONPATH": str(tree)}
-    done = subprocess.run([sys.executable, str(ROOT / "tests" / "benchmarks" / "export_workload.py"), str(workload),
-                           str(cache_dir)], cwd=tree, env=environment, capture_output=True, text=True, check=True)
-    return json.loads(done.stdout.strip().splitlines()[-1])
+    return run_worker("export_workload.py", tree, str(workload), str(cache_dir))
 
 
 @pytest.mark.skipif(not os.environ.get("MRG_BENCH_BASELINE"), reason="set MRG_BENCH_BASELINE to an older checkout")

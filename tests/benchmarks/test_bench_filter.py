@@ -14,17 +14,14 @@ from __future__ import annotations
 
 import json
 import os
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
 from ..plugins.filter.test_pose_bias import tls_cell  # noqa: F401  (the fixture)
 from .filter_workload import COUNTS, load_workload, run_filter, save_workload
-from .old_new import old_new_summary
+from .old_new import alternate_old_new
 
-ROOT = Path(__file__).resolve().parents[2]
 ROUNDS = 5
 
 
@@ -44,27 +41,9 @@ def test_filter_optimize(benchmark, workload, tls_cell, count):  # noqa: F811
     assert len(found) == len(tls_cell[1])
 
 
-def _worker(tree: Path, workload: Path) -> dict:
-    environment = {**os.environ, "PYTHONPATH": str(tree)}
-    done = subprocess.run([sys.executable, str(ROOT / "tests" / "benchmarks" / "filter_workload.py"), str(workload)],
-                          cwd=tree, env=environment, capture_output=True, text=True, check=True)
-    return json.loads(done.stdout.strip().splitlines()[-1])
-
-
 @pytest.mark.skipif(not os.environ.get("MRG_BENCH_BASELINE"), reason="set MRG_BENCH_BASELINE to an older checkout")
 def test_old_against_new(benchmark, workload):
-    trees = {"old": Path(os.environ["MRG_BENCH_BASELINE"]).resolve(), "new": ROOT}
-    runs = {name: [] for name in trees}
-    turn = [0]
-
-    def alternate():
-        names = list(trees) if turn[0] % 2 == 0 else list(trees)[::-1]
-        turn[0] += 1
-        for name in names:
-            runs[name].append(_worker(trees[name], workload))
-
-    benchmark.pedantic(alternate, rounds=ROUNDS, iterations=1)
-    summary = old_new_summary(runs)
+    summary = alternate_old_new(benchmark, "filter_workload.py", [str(workload)], ROUNDS)
     benchmark.extra_info.update(summary)
     print("FILTER", json.dumps(summary))
     for count in COUNTS:

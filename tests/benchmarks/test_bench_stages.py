@@ -13,17 +13,14 @@ from __future__ import annotations
 
 import json
 import os
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from .old_new import old_new_summary
+from .old_new import alternate_old_new
 from .stage_workload import SCANS, run_articulate, run_preprocess, save_workload
 
-ROOT = Path(__file__).resolve().parents[2]
 ROUNDS = 5
 
 
@@ -52,27 +49,10 @@ def test_articulate_ur10_scans(benchmark, workload):
     assert all(one["articulations"].fitted[0] for one in out)
 
 
-def _worker(tree: Path, workload: Path) -> dict:
-    environment = {**os.environ, "PYTHONPATH": str(tree), "OMP_NUM_THREADS": "1"}
-    done = subprocess.run([sys.executable, str(ROOT / "tests" / "benchmarks" / "stage_workload.py"), str(workload)],
-                          cwd=tree, env=environment, capture_output=True, text=True, check=True)
-    return json.loads(done.stdout.strip().splitlines()[-1])
-
-
 @pytest.mark.skipif(not os.environ.get("MRG_BENCH_BASELINE"), reason="set MRG_BENCH_BASELINE to an older checkout")
 def test_old_against_new(benchmark, workload):
-    trees = {"old": Path(os.environ["MRG_BENCH_BASELINE"]).resolve(), "new": ROOT}
-    runs = {name: [] for name in trees}
-    turn = [0]
-
-    def alternate():
-        names = list(trees) if turn[0] % 2 == 0 else list(trees)[::-1]
-        turn[0] += 1
-        for name in names:
-            runs[name].append(_worker(trees[name], workload))
-
-    benchmark.pedantic(alternate, rounds=ROUNDS, iterations=1)
-    summary = old_new_summary(runs)
+    summary = alternate_old_new(benchmark, "stage_workload.py", [str(workload)], ROUNDS,
+                                environment={"OMP_NUM_THREADS": "1"})
     benchmark.extra_info.update(summary)
     print("STAGES", json.dumps(summary))
     assert summary["checksum"]["new"] == pytest.approx(summary["checksum"]["old"], rel=1e-9)
