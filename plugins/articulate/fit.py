@@ -299,9 +299,10 @@ def _fit_from(model: ArticulatedModel, base: np.ndarray, points, normals, q0: np
 
 class _Scan:
     """Nearest scan points of points given in the instance's frame: a tree over the scan points within
-    the robot's reach (and crop margin) of its base, in that frame. The samples stay within the reach
-    of the corrected base, so for hits within a few centimetres these are the whole scene's nearest
-    points, in a smaller tree."""
+    the robot's reach plus ``crop_margin_m`` of its base, in that frame. Every sample lies within the
+    reach of the corrected base, so while the base moves less than the margin less the hit distance
+    (centimetres against a 0.1 m margin) these are the whole scene's nearest points, from a tree of
+    one robot's surroundings."""
 
     def __init__(self, points: np.ndarray, normals: np.ndarray | None) -> None:
         self.tree, self.normals = cKDTree(points), normals
