@@ -246,13 +246,8 @@ def articulate(config: ArticulateConfig, registrations: Registrations, kinematic
     rescue = (config.rescue_candidates and ours_candidates is not None and len(ours_candidates)
               and ours_model is not None)
     if kinematics.articulated and (ours.any() or rescue):
-        # torch (through .fit) only when there is something to fit: listing stages, --help and
-        # mesh-model runs do not load it.
-        import torch
-
         from .fit import ArticulatedModel, FitSettings, fit_instance
 
-        torch.set_num_threads(max(config.workers, 1))
         prepared = ArticulatedModel(kinematics, config.search_samples, config.refine_samples)
         settings = FitSettings(**{name: getattr(config, name) for name in FitSettings.__dataclass_fields__})
         local = cloud.points.astype(np.float64)

@@ -44,7 +44,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import torch
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
@@ -158,8 +157,7 @@ class ArticulatedModel:
 
     def frames(self, q: np.ndarray) -> np.ndarray:
         """(..., L, 4, 4) float64 link frames at actuated values q (..., A)."""
-        with torch.no_grad():
-            return self.chain(torch.as_tensor(q, dtype=torch.float64)).numpy()
+        return self.chain(q)
 
     def posed(self, frames: np.ndarray, correction: np.ndarray, index: np.ndarray | None = None):
         """Samples (and normals) at link ``frames`` (..., L, 4, 4) then ``correction`` (4, 4):

@@ -1,9 +1,8 @@
-"""Forward kinematics of a URDF tree in torch, batched over configurations."""
+"""Forward kinematics of a URDF tree in numpy, batched over configurations."""
 
 from __future__ import annotations
 
 import numpy as np
-import torch
 
 from mrg_pipeline.artefacts import KinematicModel
 
@@ -11,16 +10,17 @@ _REVOLUTE, _PRISMATIC, _FIXED = 0, 1, 2
 _KIND = {"revolute": _REVOLUTE, "continuous": _REVOLUTE, "prismatic": _PRISMATIC, "fixed": _FIXED}
 
 
-class KinematicChain(torch.nn.Module):
+class KinematicChain:
     """Link frames of a :class:`KinematicModel` as a function of its actuated joint values.
 
-    ``forward(q)``: q (..., A) actuated joint values (rad, m) in ``model.actuated`` order ->
-    (..., L, 4, 4) every link's frame in the root frame. Mimic joints follow their leader;
-    the loop runs over joints (a handful), every configuration of the batch at once.
+    ``chain(q)``: q (..., A) actuated joint values (rad, m) in ``model.actuated`` order ->
+    (..., L, 4, 4) float64 every link's frame in the root frame. Mimic joints follow their leader;
+    the loop runs over joints (a handful), every configuration of the batch at once. The fit calls
+    it hundreds of times per instance on batches of one to a few dozen configurations, where
+    numpy's per-call cost is a fraction of a tensor library's.
     """
 
-    def __init__(self, model: KinematicModel, dtype: torch.dtype = torch.float64) -> None:
-        super().__init__()
+    def __init__(self, model: KinematicModel) -> None:
         self.link_count = len(model.link_names)
         self.kinds = [_KIND[t] for t in model.joint_types]
         self.parents = [int(p) for p in model.joint_parent]
@@ -37,16 +37,14 @@ class KinematicChain(torch.nn.Module):
                                      float(model.mimic_offset[j])))
             else:
                 self.sources.append(None)
-        self.register_buffer("origins", torch.as_tensor(model.joint_origins, dtype=dtype))
-        self.register_buffer("axes", torch.as_tensor(model.joint_axes, dtype=dtype))
-        axes = self.axes
-        skew = torch.zeros(len(axes), 3, 3, dtype=dtype)
-        if len(axes):
-            skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 2] = -axes[:, 2], axes[:, 1], -axes[:, 0]
-            skew = skew - skew.transpose(1, 2)
-        self.register_buffer("skew", skew)
+        self.origins = np.asarray(model.joint_origins, np.float64).reshape(-1, 4, 4)
+        self.axes = np.asarray(model.joint_axes, np.float64).reshape(-1, 3)
+        skew = np.zeros((len(self.axes), 3, 3))
+        skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 2] = -self.axes[:, 2], self.axes[:, 1], -self.axes[:, 0]
+        self.skew = skew - skew.transpose(0, 2, 1)
+        self.skew_squared = self.skew @ self.skew
 
-    def joint_values(self, q: torch.Tensor) -> list[torch.Tensor | None]:
+    def joint_values(self, q: np.ndarray) -> list[np.ndarray | None]:
         """Each joint's value (..., ) from the actuated values (..., A); None for a fixed joint."""
         values = []
         for source in self.sources:
@@ -57,24 +55,20 @@ class KinematicChain(torch.nn.Module):
                 values.append(q[..., column] * multiplier + offset)
         return values
 
-    def forward(self, q: torch.Tensor) -> torch.Tensor:
+    def __call__(self, q: np.ndarray) -> np.ndarray:
+        q = np.asarray(q, np.float64)
         batch = q.shape[:-1]
-        eye = torch.eye(4, dtype=self.origins.dtype).expand(*batch, 4, 4)
-        frames: list[torch.Tensor] = [eye] * self.link_count
+        frames: list[np.ndarray] = [np.broadcast_to(np.eye(4), batch + (4, 4))] * self.link_count
         for j, value in enumerate(self.joint_values(q)):
-            local = self.origins[j].expand(*batch, 4, 4)
-            if value is not None:
-                local = local @ self._motion(j, value)
+            local = self.origins[j] if value is None else self.origins[j] @ self._motion(j, value)
             frames[self.children[j]] = frames[self.parents[j]] @ local
-        return torch.stack(frames, dim=-3)
+        return np.stack(frames, axis=-3)
 
-    def _motion(self, j: int, value: torch.Tensor) -> torch.Tensor:
-        batch = value.shape
-        motion = torch.eye(4, dtype=self.origins.dtype).repeat(*batch, 1, 1)
+    def _motion(self, j: int, value: np.ndarray) -> np.ndarray:
+        motion = np.tile(np.eye(4), value.shape + (1, 1))
         if self.kinds[j] == _REVOLUTE:
-            k = self.skew[j]
-            s, c = torch.sin(value)[..., None, None], torch.cos(value)[..., None, None]
-            motion[..., :3, :3] = torch.eye(3, dtype=k.dtype) + s * k + (1 - c) * (k @ k)
+            s, c = np.sin(value)[..., None, None], np.cos(value)[..., None, None]
+            motion[..., :3, :3] = np.eye(3) + s * self.skew[j] + (1 - c) * self.skew_squared[j]
         elif self.kinds[j] == _PRISMATIC:
             motion[..., :3, 3] = value[..., None] * self.axes[j]
         return motion

@@ -7,7 +7,7 @@ the UR10's kinematics read by the timed checkout itself (its scans.py's ur10_mod
 
 Run as a script (``python tests/benchmarks/stage_workload.py WORKLOAD.npz`` with the checkout to
 time first on PYTHONPATH), it runs each stage once as a warm-up, then times one call of
-preprocess and one articulate call per scan (CPU and wall seconds, one torch thread) in this
+preprocess and one articulate call per scan (CPU and wall seconds) in this
 fresh process and prints one JSON line, with a checksum of the outputs so old and new can be
 checked to agree. Only the artefacts' and the stages' public signatures are used, so an older
 checkout runs it too.
@@ -59,9 +59,6 @@ def run_articulate(data, model, k: int):
 
 
 def main(workload: str) -> None:
-    import torch
-
-    torch.set_num_threads(1)
     from tests.plugins.articulate.scans import ur10_model
 
     data = dict(np.load(workload))

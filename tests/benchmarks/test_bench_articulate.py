@@ -51,8 +51,6 @@ def _one(model, seed, config):
 
 @pytest.mark.parametrize("name", list(CONFIGS))
 def test_joint_errors_and_seconds_per_instance(ur10, benchmark, name):
-    torch = pytest.importorskip("torch")
-    torch.set_num_threads(1)
     config = CONFIGS[name]
     rows = [_one(ur10, seed, config) for seed in range(SCANS)]
     errors = np.concatenate([e[o] for e, o, *_ in rows])
@@ -77,7 +75,6 @@ def test_joint_errors_and_seconds_per_instance(ur10, benchmark, name):
 def test_seconds_of_a_candidate_refit(ur10, benchmark):
     """The cost a filter candidate adds: one posed UR10 given only as a candidate (no instance), the
     model cloud at 1 cm, against the stage with the candidate switched off (interleaved rounds)."""
-    pytest.importorskip("torch")
     model = model_cloud(ur10)
     scan = scan_robot(ur10, np.random.default_rng(1))
     cloud = PointCloud(scan.points, normals=scan.normals)

@@ -26,7 +26,6 @@ ROUNDS = 5
 
 @pytest.fixture(scope="module")
 def workload(tmp_path_factory) -> Path:
-    pytest.importorskip("torch")
     path = tmp_path_factory.mktemp("stages") / "workload.npz"
     save_workload(path)
     return path
@@ -39,11 +38,8 @@ def test_preprocess_demo_cell(benchmark, workload):
 
 
 def test_articulate_ur10_scans(benchmark, workload):
-    import torch
-
     from tests.plugins.articulate.scans import ur10_model
 
-    torch.set_num_threads(1)
     data, model = dict(np.load(workload)), ur10_model()
     out = benchmark.pedantic(lambda: [run_articulate(data, model, k) for k in range(SCANS)], rounds=2, iterations=1)
     assert all(one["articulations"].fitted[0] for one in out)

@@ -1,10 +1,9 @@
-"""The articulate stage: joint angles of a scanned UR10, rigid models passing through, the torch FK."""
+"""The articulate stage: joint angles of a scanned UR10, rigid models passing through, the batched FK."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
-import torch
 
 from mrg_pipeline.artefacts import Articulations, KinematicModel, PointCloud, Registrations
 from mrg_pipeline.codecs import read_artefacts, write_artefacts
@@ -33,7 +32,7 @@ def _rotation_deg(a, b) -> float:
     return float(np.rad2deg(np.arccos(np.clip((np.trace(d[:3, :3]) - 1) / 2, -1, 1))))
 
 
-def test_torch_chain_matches_yourdfpy(ur10):
+def test_batched_chain_matches_yourdfpy(ur10):
     import yourdfpy
 
     from plugins.io.urdf import _handler
@@ -43,7 +42,7 @@ def test_torch_chain_matches_yourdfpy(ur10):
                                    load_meshes=False)
     q = np.random.default_rng(3).uniform(-2, 2, len(ur10.actuated))
     reference.update_cfg(dict(zip([ur10.joint_names[j] for j in ur10.actuated], q)))
-    frames = KinematicChain(ur10)(torch.as_tensor(q)).numpy()
+    frames = KinematicChain(ur10)(q)
     full = ur10.nominal.copy()
     full[ur10.actuated] = q
     numpy_frames = link_transforms(ur10, full)
@@ -52,9 +51,10 @@ def test_torch_chain_matches_yourdfpy(ur10):
         np.testing.assert_allclose(frames[index], expected, atol=1e-9)
         np.testing.assert_allclose(numpy_frames[index], expected, atol=1e-9)
     # batched: one call, every configuration
-    batch = KinematicChain(ur10)(torch.as_tensor(np.stack([q, q * 0.5])))
+    batch = KinematicChain(ur10)(np.stack([q, q * 0.5]))
     assert batch.shape == (2, len(ur10.link_names), 4, 4)
-    np.testing.assert_allclose(batch[0].numpy(), frames, atol=1e-12)
+    np.testing.assert_allclose(batch[0], frames, atol=1e-12)
+    np.testing.assert_allclose(batch[1], KinematicChain(ur10)(q * 0.5), atol=1e-12)
 
 
 @pytest.mark.parametrize("seed", [0, 7])
