@@ -5,6 +5,9 @@
 # different robots (unseen arms, posed arms, single stations), and together they find more than
 # either, at twice the network's time (the figures: docs/BENCHMARKS.md). One network, the paper's
 # method and what the ablations and trainings run: estimator=mrg.
+# Each network also runs with the model upside down (orientations: inverted): robots hung from a
+# ceiling or gantry are found, and no val split loses a robot (docs/BENCHMARKS.md); a model file
+# whose up axis is not +z, or robots on walls: estimator.orientations=axes.
 #
 #   python -m mrg_pipeline estimator=mrg                                  # the first network alone
 #   python -m mrg_pipeline mrg_weights.checkpoint=runs/mrg/train/model.pt  # yours beside the catalogue one
@@ -18,3 +21,4 @@ inputs:
   model: preprocess.model_coarse
   scene: preprocess.scene_coarse
   weights: [mrg_weights.weights, mrg_weights_catalogue.weights]
+orientations: inverted

@@ -51,8 +51,8 @@ _SYNTH_SUFFIXES = (".urdf", ".stl", ".obj", ".ply", ".glb", ".gltf", ".off")
 
 def _cells() -> DatasetConfig:
     """The target robot's cells: the generality protocol's layouts and training scanners
-    (conf/dataset/_generality.yaml), without wall and ceiling mounts (the default pipeline looks
-    for upright robots; estimator.orientations=axes finds the others)."""
+    (conf/dataset/_generality.yaml), without wall and ceiling mounts: the network learns the
+    robot upright, and the pipeline turns the model for the others (estimator.orientations)."""
     return DatasetConfig(
         seed=31,
         distractors=["ur5", "ur10", "panda", "xarm7", "kuka_iiwa", "kuka_kr6_r900", "unitree_z1"],

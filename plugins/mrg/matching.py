@@ -78,10 +78,18 @@ class MRGMatchingConfig:
     # The network learnt robots that stand upright as their CAD model does in its base frame (z up,
     # the URDF convention), turned only about the vertical. A model file whose up is another axis,
     # or a robot hung from a wall or ceiling, is not found (a small tilt is tolerated, a quarter
-    # turn is not). "axes" also runs the network with the model's other five
-    # axes (-z, +y, -y, +x, -x) turned up, and keeps the hypotheses and correspondences of every
-    # orientation whose best score reaches half the best of all: six network runs per scene.
+    # turn is not). "inverted" also runs the network with the model upside down (robots hung
+    # from a ceiling or gantry: two network runs per scene); "axes" with each of the model's other
+    # five axes (-z, +y, -y, +x, -x) turned up (walls too: six runs). Every orientation's
+    # hypotheses and correspondences go on to the filter, less those of orientation_min_score_ratio.
+    # upright is the paper's method (estimator=mrg, the ablations); the default estimator
+    # (conf/estimator/mrg_ensemble.yaml) sets inverted.
     orientations: str = "upright"
+    # An orientation whose best hypothesis scores under this fraction of the best orientation's
+    # is dropped; 0 (the default) keeps every one: a cell of many upright robots and one hung
+    # from the ceiling scores the ceiling's orientation lowest, and the filter tells real fits
+    # from fits on clutter better than the score does (docs/BENCHMARKS.md, generality val).
+    orientation_min_score_ratio: float = 0.0
     # Arithmetic of the transformer blocks (most of the network's time): float32, bfloat16, or
     # auto = bfloat16 where the CPU computes it natively (AVX512-BF16 or AMX: faster there, and
     # the benchmark's robots are found as with float32), float32 elsewhere (emulated bfloat16
@@ -110,6 +118,9 @@ def inference_config(trained: MRGConfig, config: MRGMatchingConfig) -> MRGConfig
 
 def _check(config: MRGMatchingConfig) -> None:
     model_orientations(config.orientations)
+    if not 0 <= config.orientation_min_score_ratio <= 1:
+        raise ValueError(f"mrg_matching.orientation_min_score_ratio must be in [0, 1] (0 keeps every orientation), "
+                         f"got {config.orientation_min_score_ratio}")
     if config.num_hypotheses < 1:
         raise ValueError(f"mrg_matching.num_hypotheses must be >= 1, got {config.num_hypotheses}")
     if config.threads < 0:
@@ -187,7 +198,7 @@ def mrg_matching(config: MRGMatchingConfig, model: PointCloud, scene: PointCloud
 def _network_runs(config: MRGMatchingConfig, model: PointCloud, scene: PointCloud, weights: NetworkWeights,
                   field: str, network_threads, inputs: dict) -> list[dict]:
     """One network's runs (``_run_outputs``), one per model orientation, less the orientations whose
-    best score is under half the best (they found nothing comparable and add only false matches).
+    best score is under ``orientation_min_score_ratio`` x the best (they found nothing comparable).
     ``inputs`` holds the clouds' network inputs by the settings they were built with, so networks
     of one architecture build them once; ``network_threads()`` is called before each run."""
     import torch
@@ -218,8 +229,15 @@ def _network_runs(config: MRGMatchingConfig, model: PointCloud, scene: PointClou
         with torch.inference_mode():  # no autograd bookkeeping; the modules take their inference paths
             out = network(batch, cfg)
         runs.append(_run_outputs(out, batch, rotation))
-    best = max(run["scores"].max(initial=0.0) for run in runs)
-    return [run for run in runs if run["scores"].max(initial=0.0) >= 0.5 * best]
+    kept = kept_orientations(np.array([run["scores"].max(initial=0.0) for run in runs]),
+                             config.orientation_min_score_ratio)
+    return [runs[turn] for turn in kept]
+
+
+def kept_orientations(best_scores: np.ndarray, ratio: float) -> np.ndarray:
+    """Rows of the orientations (best hypothesis score of each, (R,)) whose best reaches ``ratio``
+    x the best of all, in their order; ratio 0 keeps every one."""
+    return np.flatnonzero(best_scores >= ratio * best_scores.max(initial=0.0))
 
 
 def _inputs(memo: dict, key: tuple, build):

@@ -307,6 +307,19 @@ def test_each_orientation_keeps_its_own_best_hypotheses():
     assert matching.best_of_each_run([upright, np.zeros(0)], 9).tolist() == [0, 1, 2, 3]
 
 
+def test_an_orientation_is_kept_when_its_best_reaches_the_ratio_of_the_best():
+    """A robot hung from the ceiling among upright ones: its orientation's best score is a quarter
+    of the upright one's, so a ratio of 0.5 drops it and the default 0 keeps it; the best one is
+    always kept."""
+    best = np.array([8.0, 2.0, 4.0, 0.0])
+    assert matching.kept_orientations(best, 0.5).tolist() == [0, 2]
+    assert matching.kept_orientations(best, 0.0).tolist() == [0, 1, 2, 3]
+    assert matching.kept_orientations(best, 1.0).tolist() == [0]
+    assert matching.kept_orientations(np.zeros(2), 0.5).tolist() == [0, 1]
+    with pytest.raises(ValueError, match="orientation_min_score_ratio"):
+        mrg_matching(MRGMatchingConfig(orientation_min_score_ratio=1.5), model=None, scene=None, weights=[])
+
+
 def test_model_orientations_turn_each_model_axis_up():
     rotations = orientations.model_orientations("axes")
     assert rotations.shape == (6, 3, 3)
@@ -316,6 +329,7 @@ def test_model_orientations_turn_each_model_axis_up():
         assert np.allclose(rotation @ rotation.T, np.eye(3)) and np.isclose(np.linalg.det(rotation), 1.0)
         assert np.allclose(rotation @ np.asarray(axis, float), (0.0, 0.0, 1.0))
     assert np.array_equal(orientations.model_orientations("upright"), np.eye(3)[None])
+    assert np.array_equal(orientations.model_orientations("inverted"), rotations[:2])
     with pytest.raises(ValueError, match="mrg_matching.orientations"):
         orientations.model_orientations("any")
 
@@ -342,6 +356,30 @@ def test_axes_orientations_find_robots_whose_model_file_has_another_up_axis(toy_
         found[orientations] = ((te < 0.05) & (re < 5.0)).any(axis=0)
     assert not found["upright"].any()
     assert found["axes"].any()
+
+
+def test_inverted_orientation_finds_a_robot_hung_upside_down(toy_mesh, toy_scene, toy_poses, pose_errors,
+                                                             shipped_weights):
+    """The toy scene's robots against their model file turned upside down, as a robot hung from a
+    ceiling stands to its upright model: upright matching poses no instance within 5 cm / 5
+    degrees; orientations=inverted (upright and the model's -z up) finds one."""
+    from mrg_pipeline.artefacts import TriangleMesh
+    from plugins.preprocess.preprocess import PreprocessConfig, preprocess
+
+    turn = np.diag([1.0, -1.0, -1.0])  # half a turn about x: the model's +z points down
+    turned = TriangleMesh(toy_mesh.vertices @ turn.T, toy_mesh.faces, name="hung")
+    clouds = preprocess(PreprocessConfig(), scene=toy_scene, model=turned)
+    truth = toy_poses.copy()
+    truth[:, :3, :3] = toy_poses[:, :3, :3] @ turn.T
+    found = {}
+    for orientations in ("upright", "inverted"):
+        config = MRGMatchingConfig(k=8, num_correspondences=16, threads=1, orientations=orientations)
+        hypotheses = mrg_matching(config, model=clouds["model_coarse"], scene=clouds["scene_coarse"],
+                                  weights=shipped_weights)["hypotheses"]
+        te, re = pose_errors(hypotheses.transforms, truth)
+        found[orientations] = ((te < 0.05) & (re < 5.0)).any(axis=0)
+    assert not found["upright"].any()
+    assert found["inverted"].any()
 
 
 def test_native_bfloat16_reads_the_cpu_flags(tmp_path):
