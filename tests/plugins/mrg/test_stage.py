@@ -334,50 +334,47 @@ def test_model_orientations_turn_each_model_axis_up():
         orientations.model_orientations("any")
 
 
-def test_axes_orientations_find_robots_whose_model_file_has_another_up_axis(toy_mesh, toy_scene, toy_poses,
-                                                                           pose_errors, shipped_weights):
-    """The shipped network on the toy scene, with the model file turned so that its up axis is -y
-    (as some CAD exports are): upright matching poses no instance within 5 cm / 5 degrees; with
-    orientations=axes an instance is found, and its pose maps the turned model file onto the scan."""
+def _found_with_turned_model(turn, orientation_sets, toy_mesh, toy_scene, toy_poses, pose_errors, weights):
+    """The shipped network on the toy scene with its model file turned by ``turn`` (3, 3): for each
+    orientation set, which true robots (R,) bool a hypothesis poses within 5 cm / 5 degrees, the
+    truth being the turned model file's pose (x_scene = R (turn^T x_turned) + t)."""
     from mrg_pipeline.artefacts import TriangleMesh
     from plugins.preprocess.preprocess import PreprocessConfig, preprocess
 
-    turn = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])  # model +z -> -y
     turned = TriangleMesh(toy_mesh.vertices @ turn.T, toy_mesh.faces, name="turned")
     clouds = preprocess(PreprocessConfig(), scene=toy_scene, model=turned)
     truth = toy_poses.copy()
-    truth[:, :3, :3] = toy_poses[:, :3, :3] @ turn.T          # x_scene = R (turn^T x_turned) + t
+    truth[:, :3, :3] = toy_poses[:, :3, :3] @ turn.T
     found = {}
-    for orientations in ("upright", "axes"):
+    for orientations in orientation_sets:
         config = MRGMatchingConfig(k=8, num_correspondences=16, threads=1, orientations=orientations)
         hypotheses = mrg_matching(config, model=clouds["model_coarse"], scene=clouds["scene_coarse"],
-                                  weights=shipped_weights)["hypotheses"]
+                                  weights=weights)["hypotheses"]
         te, re = pose_errors(hypotheses.transforms, truth)
         found[orientations] = ((te < 0.05) & (re < 5.0)).any(axis=0)
+    return found
+
+
+def test_axes_orientations_find_robots_whose_model_file_has_another_up_axis(toy_mesh, toy_scene, toy_poses,
+                                                                           pose_errors, shipped_weights):
+    """The model file turned so that its up axis is -y (as some CAD exports are): upright matching
+    poses no instance within 5 cm / 5 degrees; with orientations=axes an instance is found, and its
+    pose maps the turned model file onto the scan."""
+    turn = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])  # model +z -> -y
+    found = _found_with_turned_model(turn, ("upright", "axes"), toy_mesh, toy_scene, toy_poses, pose_errors,
+                                     shipped_weights)
     assert not found["upright"].any()
     assert found["axes"].any()
 
 
 def test_inverted_orientation_finds_a_robot_hung_upside_down(toy_mesh, toy_scene, toy_poses, pose_errors,
                                                              shipped_weights):
-    """The toy scene's robots against their model file turned upside down, as a robot hung from a
-    ceiling stands to its upright model: upright matching poses no instance within 5 cm / 5
-    degrees; orientations=inverted (upright and the model's -z up) finds one."""
-    from mrg_pipeline.artefacts import TriangleMesh
-    from plugins.preprocess.preprocess import PreprocessConfig, preprocess
-
+    """The model file turned upside down, as a robot hung from a ceiling stands to its upright
+    model: upright matching poses no instance within 5 cm / 5 degrees; orientations=inverted
+    (upright and the model's -z up) finds one."""
     turn = np.diag([1.0, -1.0, -1.0])  # half a turn about x: the model's +z points down
-    turned = TriangleMesh(toy_mesh.vertices @ turn.T, toy_mesh.faces, name="hung")
-    clouds = preprocess(PreprocessConfig(), scene=toy_scene, model=turned)
-    truth = toy_poses.copy()
-    truth[:, :3, :3] = toy_poses[:, :3, :3] @ turn.T
-    found = {}
-    for orientations in ("upright", "inverted"):
-        config = MRGMatchingConfig(k=8, num_correspondences=16, threads=1, orientations=orientations)
-        hypotheses = mrg_matching(config, model=clouds["model_coarse"], scene=clouds["scene_coarse"],
-                                  weights=shipped_weights)["hypotheses"]
-        te, re = pose_errors(hypotheses.transforms, truth)
-        found[orientations] = ((te < 0.05) & (re < 5.0)).any(axis=0)
+    found = _found_with_turned_model(turn, ("upright", "inverted"), toy_mesh, toy_scene, toy_poses, pose_errors,
+                                     shipped_weights)
     assert not found["upright"].any()
     assert found["inverted"].any()
 
