@@ -34,7 +34,7 @@ from plugins.benchmark.split import open_split
 from mrg_pipeline.dag import build_pipeline
 from mrg_pipeline.geometry import model_diameter, pairwise_add, rotation_error_deg, transform_points, world_to_local
 from mrg_pipeline.runner import run_pipeline
-from plugins.evaluate.metrics import EvaluateConfig, aggregate, evaluate
+from plugins.evaluate.metrics import EvaluateConfig, aggregate, evaluate, proposed_counts
 from plugins.filter import filter_optimize as fo
 
 THETAS = (0.05, 0.4, 0.6, 0.8, 0.9, 0.99)
@@ -73,15 +73,6 @@ def _hit_matrix(transforms: np.ndarray, truth: GroundTruth, thresholds: Evaluate
     re = rotation_error_deg(truth.transforms[None, :, :3, :3], transforms[:, None, :3, :3])
     te = np.linalg.norm(transforms[:, None, :3, 3] - truth.transforms[None, :, :3, 3], axis=-1)
     return (re <= thresholds.rotation_threshold_deg) & (te <= thresholds.translation_threshold_m)
-
-
-def hits_per_truth(transforms: np.ndarray, truth: GroundTruth, thresholds: EvaluateConfig) -> np.ndarray:
-    """(G,) bool: a ground-truth pose with any of (H, 4, 4) ``transforms`` within the paper's thresholds."""
-    if len(transforms) == 0 or len(truth) == 0:
-        return np.zeros(len(truth), bool)
-    re = rotation_error_deg(truth.transforms[None, :, :3, :3], transforms[:, None, :3, :3])
-    te = np.linalg.norm(transforms[:, None, :3, 3] - truth.transforms[None, :, :3, 3], axis=-1)
-    return ((re <= thresholds.rotation_threshold_deg) & (te <= thresholds.translation_threshold_m)).any(axis=0)
 
 
 def _filter_args(outputs: dict) -> dict:
@@ -295,7 +286,7 @@ def ihg_study(overrides: list[str]) -> None:
                 row["gt"] += len(truth)
                 row["touched"] += int((touched > 0).sum())
                 row["touched_min"].extend(touched.tolist())
-                row["recalled"] += int(hits_per_truth(hypotheses.transforms, truth, thresholds).sum())
+                row["recalled"] += proposed_counts(hypotheses.transforms, truth, thresholds)["recalled_proposed_0"]
                 row["hypotheses"] += len(hypotheses)
                 row["seconds"] += network
                 row["scenes"] += 1

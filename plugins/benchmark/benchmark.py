@@ -43,7 +43,7 @@ from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 from tqdm.auto import tqdm
 
-from mrg_pipeline.artefacts import GroundTruth, Metrics, Registrations
+from mrg_pipeline.artefacts import GroundTruth, InstanceHypotheses, Metrics, Registrations
 from mrg_pipeline.cache import Cache, write_bytes_atomic
 from mrg_pipeline.cli import command_line_overrides, resolve_cache_dir
 from mrg_pipeline.dag import Pipeline, PipelineError, build_pipeline
@@ -256,9 +256,17 @@ def _run_scene(cfg: DictConfig, bench: BenchmarkConfig, cache: Cache, scene: Ben
     entries, targets = metrics_subgraph(scene_config(cfg, bench.input_node, scene))
     pipeline = build_pipeline(entries)
     entry: dict[str, Any] = {"scene_id": scene.scene_id, "tier": scene.tier, **scene.info}
+    from plugins.evaluate.metrics import proposed_counts
+
+    proposing = _hypotheses_port(pipeline, bench.input_node)
     try:
-        result = run_pipeline(pipeline, cache, requested=targets, progress=False)
+        extra = ["estimator", bench.input_node] if proposing else []
+        result = run_pipeline(pipeline, cache, requested=[*targets, *extra], progress=False)
         metrics = _metrics_of(result, targets[-1])
+        if proposing and metrics.scalars:
+            truth = next(v for v in result.outputs[bench.input_node].values() if isinstance(v, GroundTruth))
+            metrics.scalars.update(proposed_counts(result.outputs["estimator"][proposing].transforms, truth,
+                                                   pipeline.nodes[targets[-1]].config))
         seconds, ran, cached = _method_seconds(pipeline, result, targets)
         entry.update(status="ok", seconds=seconds, stages_ran=ran, stages_cached=cached)
     except (StageError, ValueError, OSError) as error:
@@ -273,6 +281,15 @@ def _run_scene(cfg: DictConfig, bench: BenchmarkConfig, cache: Cache, scene: Ben
     entry["wall_seconds"] = time.perf_counter() - tick
     entry["metrics"] = metrics
     return entry
+
+
+def _hypotheses_port(pipeline: Pipeline, input_node: str) -> str | None:
+    """The port of the pipeline's ``estimator`` node that holds its hypotheses (the benchmark
+    scores what it proposes before the filter: recall_proposed), None without one."""
+    estimator = pipeline.nodes.get("estimator")
+    if estimator is None or input_node not in pipeline.nodes:
+        return None
+    return next((port for port, kind in estimator.spec.outputs.items() if kind is InstanceHypotheses), None)
 
 
 VISIBLE_POINTS_VOXEL_M = 0.01  # the voxel at which a robot's visible points are counted
@@ -385,12 +402,15 @@ def pose_error_table(rows: dict[str, dict]) -> str:
 def visibility_table(rows: dict[str, dict]) -> str:
     """One row per tier (and 'all'): recall (one-to-one, paper thresholds) in % by bucket of the
     robots' visible surface share and, where the scenes carry them, of their visible points at
-    1 cm; each cell ``recall (instances)``, '-' for an empty bucket. Empty string without buckets."""
+    1 cm; then "proposed": the share of robots with an estimator hypothesis within the paper's
+    thresholds, before the filter (what the estimator alone can offer it). Each cell
+    ``recall (instances)``, '-' for an empty bucket. Empty string without buckets."""
     from plugins.evaluate.metrics import VISIBILITY_EDGES, VISIBLE_POINTS_EDGES, bucket_labels
 
     groups = [(name, labels) for name, labels in (
         ("visible", [f"{label} % visible" for label in bucket_labels(VISIBILITY_EDGES)]),
         ("visible_points", [f"{label} points" for label in bucket_labels(VISIBLE_POINTS_EDGES, 1.0)]),
+        ("proposed", ["proposed"]),
     ) if any(f"n_gt_{name}_0" in row for row in rows.values())]
     if not groups:
         return ""

@@ -235,6 +235,7 @@ def _row(document: dict, method: str, variant: str, stage_seconds: dict) -> dict
         "MR_pointclm": overall.get("MR_pointclm"), "MP_pointclm": overall.get("MP_pointclm"),
         "MF_pointclm": overall.get("MF_pointclm"), "MF_strict": overall.get("MF_o2o_strict"),
         "n_gt": overall.get("n_gt"), "n_pred": overall.get("n_pred"),
+        "MR_proposed": overall.get("recall_proposed_0"),
         "mean_re_deg": overall.get("mean_re_deg"), "mean_te_m": overall.get("mean_te_m"),
         "seconds_per_scene": overall.get("seconds_per_scene"),
         "estimator_seconds": stage_seconds.get("estimator"), "filter_seconds": stage_seconds.get("filter"),
@@ -299,16 +300,18 @@ def markdown_tables(rows: list[dict], compare: CompareConfig, theta_rows: list[d
         for method, reason in compare.not_implemented.items():
             lines.append(f"| {label(method)} | not implemented | | | | | {reason} |")
         lines.append("")
-    lines += ["### Details (PointCLM counting, strict MF, per-tier MF o2o, errors)", "",
+    lines += ["### Details (PointCLM counting, strict MF, per-tier MF o2o, proposed: robots with an estimator "
+              "hypothesis within the paper's thresholds before the filter, errors)", "",
               "| Method | variant | MR pclm | MP pclm | MF pclm | MF strict | " + " | ".join(
-                  f"MF {t}" for t in (rows[0]["tiers"] if rows else {})) + " | GT | pred | RE deg | TE cm |",
-              "|---|---|---|---|---|---|" + "---|" * len(rows[0]["tiers"] if rows else {}) + "---|---|---|---|"]
+                  f"MF {t}" for t in (rows[0]["tiers"] if rows else {})) + " | GT | pred | proposed | RE deg | TE cm |",
+              "|---|---|---|---|---|---|" + "---|" * len(rows[0]["tiers"] if rows else {}) + "---|---|---|---|---|"]
     for row in rows:
         tiers = " | ".join(_pct(t["MF"]) for t in row["tiers"].values())
         te = row["mean_te_m"]
         lines.append(f"| {label(row['method'])} | {row['variant']} | {_pct(row['MR_pointclm'])} | "
                      f"{_pct(row['MP_pointclm'])} | {_pct(row['MF_pointclm'])} | {_pct(row['MF_strict'])} | {tiers} | "
-                     f"{int(row['n_gt'] or 0)} | {int(row['n_pred'] or 0)} | {_sec(row['mean_re_deg'])} | "
+                     f"{int(row['n_gt'] or 0)} | {int(row['n_pred'] or 0)} | {_pct(row.get('MR_proposed'))} | "
+                     f"{_sec(row['mean_re_deg'])} | "
                      f"{'-' if te is None else f'{100 * te:.2f}'} |")
     if trial_rows:
         lines += ["", f"### MR over {compare.trials} seeds ({compare.trial_variant}, first {compare.trial_scenes} "

@@ -251,6 +251,22 @@ def bucket_counts(values: np.ndarray, recalled: np.ndarray, edges, name: str) ->
     return out
 
 
+def proposed_counts(transforms: np.ndarray, ground_truth: GroundTruth, config: EvaluateConfig) -> dict[str, float]:
+    """``bucket_counts`` of one bucket named ``proposed``: the ground-truth instances, and those with
+    any of the estimator's (H, 4, 4) hypothesis ``transforms`` within the paper's thresholds
+    (``config``): what the estimator proposes, before any filter. {} without ground truth."""
+    if not ground_truth.known:
+        return {}
+    transforms = np.asarray(transforms, np.float64).reshape(-1, 4, 4)
+    truth = ground_truth.transforms
+    proposed = np.zeros(len(truth), bool)
+    if len(transforms) and len(truth):
+        re = rotation_error_deg(truth[None, :, :3, :3], transforms[:, None, :3, :3])
+        te = np.linalg.norm(transforms[:, None, :3, 3] - truth[None, :, :3, 3], axis=-1)
+        proposed = ((re <= config.rotation_threshold_deg) & (te <= config.translation_threshold_m)).any(axis=0)
+    return bucket_counts(np.zeros(len(truth)), proposed, (), "proposed")
+
+
 def pooled_bucket_recall(scenes: list[dict], name: str) -> dict[str, float]:
     """``n_gt_<name>_<i>`` (summed) and ``recall_<name>_<i>`` (recalled / n, NaN for an empty
     bucket) over scenes' scalars that carry ``bucket_counts`` keys of ``name``; {} when none does."""

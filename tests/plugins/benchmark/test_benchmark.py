@@ -65,6 +65,9 @@ def test_per_tier_and_overall_metrics(warm):
     assert "% visible" in table and "points |" in table
     assert sum(overall[f"n_gt_visible_{i}"] for i in range(5)) == 3
     assert sum(overall[f"n_gt_visible_points_{i}"] for i in range(4)) == 3
+    # what the estimator proposed before the filter, over the same instances
+    assert overall["n_gt_proposed_0"] == 3 and 0.0 <= overall["recall_proposed_0"] <= 1.0
+    assert "| proposed |" in table
 
 
 def test_second_run_is_cached_and_keeps_the_method_time(warm, tmp_path):

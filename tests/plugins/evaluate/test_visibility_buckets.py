@@ -10,7 +10,7 @@ import pytest
 from mrg_pipeline.artefacts import GroundTruth, Registrations
 from mrg_pipeline.geometry import make_transform, yaw_rotation
 from plugins.evaluate.metrics import (
-    VISIBILITY_EDGES, EvaluateConfig, aggregate, bucket_counts, bucket_index, bucket_labels, evaluate,
+    VISIBILITY_EDGES, EvaluateConfig, aggregate, bucket_counts, bucket_index, bucket_labels, evaluate, proposed_counts,
 )
 
 GT = np.array([make_transform(yaw_rotation(0.1 * i), [2.0 * i, 0.0, 0.0]) for i in range(4)])
@@ -74,3 +74,25 @@ def test_an_unknown_visibility_is_in_no_bucket():
     assert sum(counts[f"n_gt_visible_{i}"] for i in range(n)) == 1
     assert counts["n_gt_visible_0"] == 1 and counts["recalled_visible_0"] == 1
     assert counts[f"n_gt_visible_{n - 1}"] == 0
+
+
+def test_proposed_counts_the_robots_with_a_hypothesis_within_the_thresholds():
+    """Robot 0 has a hypothesis 5 cm / 3 degrees off, robot 1 one 30 cm off, robot 2 one turned 20
+    degrees, robot 3 none: one of four proposed; pooled over two scenes by aggregate."""
+    truth = GroundTruth(GT, np.full(4, 0.5))
+    near = GT[0].copy()
+    near[:3, 3] += [0.05, 0.0, 0.0]
+    near[:3, :3] = near[:3, :3] @ yaw_rotation(np.radians(3.0))
+    shifted, turned = GT[1].copy(), GT[2].copy()
+    shifted[:3, 3] += [0.3, 0.0, 0.0]
+    turned[:3, :3] = turned[:3, :3] @ yaw_rotation(np.radians(20.0))
+    counts = proposed_counts(np.stack([near, shifted, turned]), truth, EvaluateConfig())
+    assert counts == {"n_gt_proposed_0": 4, "recalled_proposed_0": 1}
+    assert proposed_counts(np.zeros((0, 4, 4)), truth, EvaluateConfig())["recalled_proposed_0"] == 0
+    assert proposed_counts(GT, GroundTruth.unknown(), EvaluateConfig()) == {}
+    metrics = _score([0.5, 0.5, 0.5, 0.5], [0])
+    metrics.scalars.update(counts)
+    other = _score([0.5, 0.5], [0, 1])
+    other.scalars.update(proposed_counts(GT[:2], GroundTruth(GT[:2], np.full(2, 0.5)), EvaluateConfig()))
+    summary = aggregate([metrics, other])
+    assert summary["n_gt_proposed_0"] == 6 and math.isclose(summary["recall_proposed_0"], 3 / 6)
