@@ -123,6 +123,21 @@ def test_multirun_over_theta_reuses_cached_stages(warm, tmp_path):
     assert (table["cache_hits"] >= 2).all() and table["recall_o2o"].notna().all()
 
 
+def test_a_run_without_simulator_world_and_pictures_writes_the_instances(warm, tmp_path):
+    """'~sim' '~report' (a sweep that needs instances and metrics only): those nodes are gone, so
+    neither scene.xml nor the pictures are written, and the rest comes from the cache as before."""
+    root, _ = warm
+    cache = tmp_path / "cache"
+    shutil.copytree(root / "cache", cache)
+    run = tmp_path / "run"
+    execute(_compose(cache, ["~sim", "~report", "filter.theta=0.7"]), run)
+    statuses = _statuses(run)
+    assert "sim" not in statuses and "report" not in statuses
+    assert statuses["estimator"] == "cached" and statuses["filter"] == "ran"
+    assert (run / "instances.json").exists() and (run / "metrics.json").exists()
+    assert not (run / "scene.xml").exists() and not (run / "top.png").exists()
+
+
 def test_file_contract_and_unreadable_file(warm, tmp_path):
     """input.scene=... input.model=... hydra.run.dir=OUT writes OUT/instances.json; a bad file is one line."""
     import open3d as o3d
