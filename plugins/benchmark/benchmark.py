@@ -252,12 +252,12 @@ def _score_as_empty(pipeline: Pipeline, cache: Cache, node: str, metrics_node: s
 
 
 def _run_scene(cfg: DictConfig, bench: BenchmarkConfig, cache: Cache, scene: BenchmarkScene) -> dict:
+    from plugins.evaluate.metrics import proposed_counts
+
     tick = time.perf_counter()
     entries, targets = metrics_subgraph(scene_config(cfg, bench.input_node, scene))
     pipeline = build_pipeline(entries)
     entry: dict[str, Any] = {"scene_id": scene.scene_id, "tier": scene.tier, **scene.info}
-    from plugins.evaluate.metrics import proposed_counts
-
     proposing = _hypotheses_port(pipeline, bench.input_node)
     try:
         extra = ["estimator", bench.input_node] if proposing else []

@@ -254,8 +254,9 @@ def bucket_counts(values: np.ndarray, recalled: np.ndarray, edges, name: str) ->
 def proposed_counts(transforms: np.ndarray, ground_truth: GroundTruth, config: EvaluateConfig) -> dict[str, float]:
     """``bucket_counts`` of one bucket named ``proposed``: the ground-truth instances, and those with
     any of the estimator's (H, 4, 4) hypothesis ``transforms`` within the paper's thresholds
-    (``config``): what the estimator proposes, before any filter. {} without ground truth."""
-    if not ground_truth.known:
+    (``config``): what the estimator proposes, before any filter. {} without ground truth, and for
+    ground truth that names its models (which rows a run's model looks for is evaluate's to say)."""
+    if not ground_truth.known or ground_truth.model_names is not None:
         return {}
     transforms = np.asarray(transforms, np.float64).reshape(-1, 4, 4)
     truth = ground_truth.transforms

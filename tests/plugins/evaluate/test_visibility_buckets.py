@@ -90,6 +90,8 @@ def test_proposed_counts_the_robots_with_a_hypothesis_within_the_thresholds():
     assert counts == {"n_gt_proposed_0": 4, "recalled_proposed_0": 1}
     assert proposed_counts(np.zeros((0, 4, 4)), truth, EvaluateConfig())["recalled_proposed_0"] == 0
     assert proposed_counts(GT, GroundTruth.unknown(), EvaluateConfig()) == {}
+    named = GroundTruth(GT, np.full(4, 0.5), model_names=["ur10"] * 4)
+    assert proposed_counts(GT, named, EvaluateConfig()) == {}  # which rows count is evaluate's to say
     metrics = _score([0.5, 0.5, 0.5, 0.5], [0])
     metrics.scalars.update(counts)
     other = _score([0.5, 0.5], [0, 1])
