@@ -32,9 +32,9 @@ from mrg_pipeline.artefacts import GroundTruth, Registrations
 from plugins.benchmark.benchmark import metrics_subgraph, scene_config
 from plugins.benchmark.split import open_split
 from mrg_pipeline.dag import build_pipeline
-from mrg_pipeline.geometry import model_diameter, pairwise_add, rotation_error_deg, transform_points, world_to_local
+from mrg_pipeline.geometry import model_diameter, pairwise_add, transform_points, world_to_local
 from mrg_pipeline.runner import run_pipeline
-from plugins.evaluate.metrics import EvaluateConfig, aggregate, evaluate, proposed_counts
+from plugins.evaluate.metrics import EvaluateConfig, aggregate, evaluate, pose_error_matrices, proposed_counts
 from plugins.filter import filter_optimize as fo
 
 THETAS = (0.05, 0.4, 0.6, 0.8, 0.9, 0.99)
@@ -68,10 +68,7 @@ def _truth(outputs: dict, input_node: str) -> GroundTruth:
 def _hit_matrix(transforms: np.ndarray, truth: GroundTruth, thresholds: EvaluateConfig | None = None) -> np.ndarray:
     """(H, G) bool: hypothesis h within the paper's thresholds of ground-truth robot g."""
     thresholds = thresholds or EvaluateConfig()
-    if len(transforms) == 0 or len(truth) == 0:
-        return np.zeros((len(transforms), len(truth)), bool)
-    re = rotation_error_deg(truth.transforms[None, :, :3, :3], transforms[:, None, :3, :3])
-    te = np.linalg.norm(transforms[:, None, :3, 3] - truth.transforms[None, :, :3, 3], axis=-1)
+    re, te = pose_error_matrices(transforms, truth.transforms)
     return (re <= thresholds.rotation_threshold_deg) & (te <= thresholds.translation_threshold_m)
 
 

@@ -31,20 +31,11 @@ from plugins.benchmark.benchmark import metrics_subgraph, scene_config, visible_
 from plugins.benchmark.split import open_split
 from plugins.dataset.synthetic.format import read_index, read_scene_file
 from plugins.evaluate.metrics import (VISIBILITY_EDGES, VISIBLE_POINTS_EDGES, EvaluateConfig, bucket_index,
-                                      bucket_labels)
+                                      bucket_labels, pose_error_matrices)
 from plugins.lib import meshes
 
 UNDER_DISTANCE_M = 0.02
 PROPOSED_FACTOR = 2.0  # "proposed": a hypothesis within this many times the paper's thresholds  # a placed model sample "sits on" the scan points within this distance
-
-
-def _errors(predicted: np.ndarray, truth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(P, G) rotation errors in degrees and translation errors in metres."""
-    if len(predicted) == 0 or len(truth) == 0:
-        return np.zeros((len(predicted), len(truth))), np.zeros((len(predicted), len(truth)))
-    re = rotation_error_deg(predicted[:, None, :3, :3], truth[None, :, :3, :3])
-    te = np.linalg.norm(predicted[:, None, :3, 3] - truth[None, :, :3, 3], axis=-1)
-    return re, te
 
 
 def main(prefix: str, overrides: list[str]) -> None:
@@ -74,7 +65,7 @@ def main(prefix: str, overrides: list[str]) -> None:
         found = np.zeros(len(truth), bool)
         matched = metrics.matched_ground_truth
         found[matched[matched >= 0]] = True
-        re, te = _errors(hypotheses, truth.transforms)
+        re, te = pose_error_matrices(hypotheses, truth.transforms)
         # Hypotheses within twice the paper's thresholds: the filter's refinement brings those in.
         close = (re <= PROPOSED_FACTOR * thresholds.rotation_threshold_deg) & (
             te <= PROPOSED_FACTOR * thresholds.translation_threshold_m)
@@ -99,7 +90,7 @@ def main(prefix: str, overrides: list[str]) -> None:
         if (matched < 0).any():
             tree = cKDTree(points)
             samples = meshes.sample_mesh_surface(model.vertices, model.faces, 4000, np.random.default_rng(0))
-            rre, rte = _errors(registrations.transforms, truth.transforms)
+            rre, rte = pose_error_matrices(registrations.transforms, truth.transforms)
             for i in np.flatnonzero(matched < 0):
                 placed = transform_points(registrations.transforms[i], samples)
                 distance, index = tree.query(placed, distance_upper_bound=UNDER_DISTANCE_M)

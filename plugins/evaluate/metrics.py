@@ -128,9 +128,7 @@ def evaluate(config: EvaluateConfig, registrations: list[Registrations], ground_
     rows_gt = ground_truth.target_rows(model_names)
     truth = ground_truth.transforms[rows_gt]
     n_pred, n_gt = len(predicted), len(truth)
-    # (J, G) error matrices, vectorised over every prediction/ground-truth pair.
-    re = rotation_error_deg(truth[None, :, :3, :3], predicted[:, None, :3, :3]).reshape(n_pred, n_gt)
-    te = translation_error(predicted[:, None, :3, 3], truth[None, :, :3, 3]).reshape(n_pred, n_gt)
+    re, te = pose_error_matrices(predicted, truth)
     if ground_truth.model_names is not None:
         truth_model = np.array([model_names.index(ground_truth.model_names[r]) for r in rows_gt], np.int64)
         same_model = predicted_model[:, None] == truth_model[None, :]
@@ -179,6 +177,17 @@ def evaluate(config: EvaluateConfig, registrations: list[Registrations], ground_
     # Assigned indices refer to the ground truth as given (all models), not to the filtered rows.
     matched = np.where(matched >= 0, rows_gt[np.maximum(matched, 0)] if n_gt else -1, -1).astype(np.int64)
     return {"metrics": Metrics(scalars, rotation_errors, translation_errors, matched)}
+
+
+def pose_error_matrices(predicted: np.ndarray, truth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(P, G) rotation errors in degrees and translation errors in metres of every pair of
+    predicted (P, 4, 4) and true (G, 4, 4) poses, vectorised."""
+    predicted = np.asarray(predicted, np.float64).reshape(-1, 4, 4)
+    truth = np.asarray(truth, np.float64).reshape(-1, 4, 4)
+    shape = (len(predicted), len(truth))
+    re = rotation_error_deg(truth[None, :, :3, :3], predicted[:, None, :3, :3]).reshape(shape)
+    te = translation_error(predicted[:, None, :3, 3], truth[None, :, :3, 3]).reshape(shape)
+    return re, te
 
 
 def one_to_one(hits: np.ndarray, te: np.ndarray, translation_threshold: float) -> np.ndarray:
@@ -258,14 +267,9 @@ def proposed_counts(transforms: np.ndarray, ground_truth: GroundTruth, config: E
     ground truth that names its models (which rows a run's model looks for is evaluate's to say)."""
     if not ground_truth.known or ground_truth.model_names is not None:
         return {}
-    transforms = np.asarray(transforms, np.float64).reshape(-1, 4, 4)
-    truth = ground_truth.transforms
-    proposed = np.zeros(len(truth), bool)
-    if len(transforms) and len(truth):
-        re = rotation_error_deg(truth[None, :, :3, :3], transforms[:, None, :3, :3])
-        te = np.linalg.norm(transforms[:, None, :3, 3] - truth[None, :, :3, 3], axis=-1)
-        proposed = ((re <= config.rotation_threshold_deg) & (te <= config.translation_threshold_m)).any(axis=0)
-    return bucket_counts(np.zeros(len(truth)), proposed, (), "proposed")
+    re, te = pose_error_matrices(transforms, ground_truth.transforms)
+    proposed = ((re <= config.rotation_threshold_deg) & (te <= config.translation_threshold_m)).any(axis=0)
+    return bucket_counts(np.zeros(len(ground_truth)), proposed, (), "proposed")
 
 
 def pooled_bucket_recall(scenes: list[dict], name: str) -> dict[str, float]:
