@@ -12,3 +12,4 @@ urdf:
   package_paths: ${input.urdf.package_paths}
   joints: ${input.urdf.joints}
 work_dir: runs/adapted      # relative to the directory you run from: cells, samples, the resumable training
+progress: ${oc.select:progress,true}   # the top-level progress=false turns its bars off too

@@ -219,3 +219,9 @@ def test_a_spent_budget_trains_no_epoch_and_keeps_the_starting_network(tmp_path,
     assert report["kept_starting_network"] and report["weights"] == tiny_checkpoint
     spent = json.loads((Path(report["work_dir"]) / "state.json").read_text())["seconds"]
     assert spent >= 60 * 1e-4
+
+
+def test_the_top_level_progress_switch_reaches_the_adaptation(compose_config, robot_stl):
+    quiet = compose_config(["+experiment=adapt", f"input.model={robot_stl}", "progress=false"])
+    assert quiet.adapt.progress is False
+    assert compose_config(["+experiment=adapt", f"input.model={robot_stl}", "progress=true"]).adapt.progress is True
