@@ -34,8 +34,8 @@ from plugins.evaluate.metrics import (VISIBILITY_EDGES, VISIBLE_POINTS_EDGES, Ev
                                       bucket_labels, pose_error_matrices)
 from plugins.lib import meshes
 
-UNDER_DISTANCE_M = 0.02
-PROPOSED_FACTOR = 2.0  # "proposed": a hypothesis within this many times the paper's thresholds  # a placed model sample "sits on" the scan points within this distance
+UNDER_DISTANCE_M = 0.02  # a placed model sample "sits on" the scan points within this distance
+PROPOSED_FACTOR = 2.0  # "proposed": a hypothesis within this many times the paper's thresholds
 
 
 def main(prefix: str, overrides: list[str]) -> None:

@@ -6,7 +6,7 @@
 # either, at twice the network's time (the figures: docs/BENCHMARKS.md). One network, the paper's
 # method and what the ablations and trainings run: estimator=mrg.
 # Each network also runs with the model upside down (orientations: inverted): robots hung from a
-# ceiling or gantry are found, and no val split loses a robot (docs/BENCHMARKS.md); a model file
+# ceiling or gantry are found, and the UR10 val splits find the same robots (docs/BENCHMARKS.md); a model file
 # whose up axis is not +z, or robots on walls: estimator.orientations=axes.
 #
 #   python -m mrg_pipeline estimator=mrg                                  # the first network alone
